@@ -1,0 +1,39 @@
+# balance-harness: one-command set-up. `make demo` and `make test` create .venv if missing.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint typecheck pytest reproduce bench clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+$(STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/balance-harness batch scenarios/reach_far.toml --demo --out logs/demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+typecheck: $(STAMP)
+	$(BIN)/mypy models controllers harness
+
+pytest: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+test: lint typecheck pytest
+
+reproduce: $(STAMP)
+	$(BIN)/balance-harness reproduce --out logs/reproduce
+
+bench: $(STAMP)
+	$(BIN)/balance-harness bench --json logs/bench.json
+
+clean:
+	rm -rf $(VENV) build *.egg-info

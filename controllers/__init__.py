@@ -1,0 +1,1 @@
+"""Balance controllers: the shared interface, classic and robust TSID."""

@@ -1,0 +1,1 @@
+"""Robot models: description, nominal Pinocchio model, true MuJoCo model, inertial errors, bridge."""

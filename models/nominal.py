@@ -1,0 +1,160 @@
+"""The nominal robot model the controllers use: Pinocchio with a free-flyer root.
+
+Pinocchio conventions (used everywhere outside :mod:`models.bridge`): ``q = [p_base (3), quat_xyzw (4),
+joints]`` (nq = 39 for Talos), ``v = [v_base (3, base frame), ω_base (3, base frame), joints]`` (nv = 38).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from models.inertial import InertialErrors, LinkInertial, moving_links, parse_urdf_inertials, perturbed_urdf
+from models.robot import JointLimits, RobotDescription, RobotError, get_robot, read_group_state
+
+
+@dataclass(frozen=True)
+class NominalModel:
+    """A Pinocchio model of one robot, with the names resolved once.
+
+    Attributes:
+        robot: the robot description.
+        model: Pinocchio model (free-flyer root).
+        urdf_text: the URDF text the model was built from.
+        actuated_joints: actuated joint names in Pinocchio order.  # (na,)
+        idx_q: index in q of each actuated joint.  # (na,)
+        idx_v: index in v of each actuated joint.  # (na,)
+        limits: joint limits of the actuated joints.
+        sole_frames: frame ids of the left and right soles.
+        hand_frame: frame id of the reaching hand.
+        links: moving links (uncertain inertia), root first.
+        link_frames: Pinocchio BODY frame id of each moving link.  # (nlinks,)
+        link_inertials: nominal URDF inertial of each moving link.
+        q_ref: reference configuration (SRDF posture, soles on z = 0).  # (nq,)
+        total_mass: total mass [kg].
+    """
+
+    robot: RobotDescription
+    model: pin.Model
+    urdf_text: str
+    actuated_joints: tuple[str, ...]
+    idx_q: np.ndarray
+    idx_v: np.ndarray
+    limits: JointLimits
+    sole_frames: tuple[int, int]
+    hand_frame: int
+    links: tuple[str, ...]
+    link_frames: np.ndarray
+    link_inertials: tuple[LinkInertial, ...]
+    q_ref: np.ndarray
+    total_mass: float
+
+    @property
+    def nq(self) -> int:
+        """Configuration size."""
+        return int(self.model.nq)
+
+    @property
+    def nv(self) -> int:
+        """Velocity size."""
+        return int(self.model.nv)
+
+    @property
+    def na(self) -> int:
+        """Number of actuated joints."""
+        return len(self.actuated_joints)
+
+    def frame_id(self, name: str) -> int:
+        """Frame id by name.
+
+        Raises:
+            RobotError: no such frame; the message lists similar frames.
+        """
+        if not self.model.existFrame(name):
+            names = [f.name for f in self.model.frames]
+            close = [n for n in names if name.split("_")[0] in n][:10]
+            raise RobotError(f"no frame '{name}' in {self.robot.name}; similar frames: {', '.join(close)}")
+        return int(self.model.getFrameId(name))
+
+    def data(self) -> pin.Data:
+        """A fresh Pinocchio data object."""
+        return self.model.createData()
+
+
+def build_nominal(robot: RobotDescription, errors: InertialErrors | None = None) -> NominalModel:
+    """Build the Pinocchio model of a robot, optionally with inertial errors applied to the URDF.
+
+    Args:
+        robot: robot description.
+        errors: if given, a perturbed model (used by tests as an independent true model).
+    """
+    urdf_text = robot.urdf_path.read_text()
+    links = moving_links(urdf_text, robot.root_link)
+    if errors is not None:
+        errors.validate(links)
+        urdf_text_model = perturbed_urdf(urdf_text, errors)
+    else:
+        urdf_text_model = urdf_text
+    model = pin.buildModelFromXML(urdf_text_model, pin.JointModelFreeFlyer())
+    names = tuple(str(n) for n in model.names[2:])  # universe, root_joint, then actuated joints
+    idx_q = np.array([model.joints[model.getJointId(n)].idx_q for n in names], dtype=np.int64)
+    idx_v = np.array([model.joints[model.getJointId(n)].idx_v for n in names], dtype=np.int64)
+    iv = idx_v
+    limits = JointLimits(
+        names=names,
+        lower=np.array(model.lowerPositionLimit[idx_q]),
+        upper=np.array(model.upperPositionLimit[idx_q]),
+        velocity=np.array(model.velocityLimit[iv]),
+        effort=np.array(model.effortLimit[iv]),
+    )
+
+    def fid(name: str) -> int:
+        if not model.existFrame(name):
+            raise RobotError(f"robot '{robot.name}': no frame '{name}' in the URDF")
+        return int(model.getFrameId(name))
+
+    inertials = parse_urdf_inertials(urdf_text)
+    link_frames = np.array([fid(n) for n in links], dtype=np.int64)
+
+    q_ref = _reference_configuration(robot, model, fid(robot.sole_links[0]), fid(robot.sole_links[1]))
+    return NominalModel(
+        robot=robot,
+        model=model,
+        urdf_text=urdf_text,
+        actuated_joints=names,
+        idx_q=idx_q,
+        idx_v=idx_v,
+        limits=limits,
+        sole_frames=(fid(robot.sole_links[0]), fid(robot.sole_links[1])),
+        hand_frame=fid(robot.hand_link),
+        links=links,
+        link_frames=link_frames,
+        link_inertials=tuple(inertials[n] for n in links),
+        q_ref=q_ref,
+        total_mass=float(sum(i.mass for i in model.inertias)),
+    )
+
+
+def _reference_configuration(robot: RobotDescription, model: pin.Model, lf: int, rf: int) -> np.ndarray:
+    """SRDF posture with the base height set so that the lower sole lies on z = 0."""
+    state = read_group_state(robot.srdf_path, robot.reference_posture)
+    q = pin.neutral(model)
+    for name, vals in state.items():
+        if not model.existJointName(name):
+            raise RobotError(f"SRDF posture names joint '{name}', absent from the URDF")
+        j = model.joints[model.getJointId(name)]
+        q[j.idx_q : j.idx_q + j.nq] = vals
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    z = min(data.oMf[lf].translation[2], data.oMf[rf].translation[2])
+    q[2] -= z
+    return q
+
+
+@functools.cache
+def nominal(robot_name: str = "talos") -> NominalModel:
+    """The nominal model of a registered robot, cached per process."""
+    return build_nominal(get_robot(robot_name))
