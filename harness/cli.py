@@ -77,12 +77,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_export_mjcf)
 
     for module in COMMAND_MODULES:
-        importlib.import_module(module).register(sub)
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as exc:  # TODO(dev): remove once every command module exists
+            if exc.name != module:
+                raise
+            continue
+        mod.register(sub)
     return parser
 
 
 # Each module registers its own sub-commands with ``register(subparsers)``.
-COMMAND_MODULES = ("harness.commands",)
+COMMAND_MODULES = ("harness.commands", "harness.batch", "harness.replay", "harness.bench")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,78 @@
+"""One trial: build the true robot from its errors, run the 500 Hz loop with one controller, return metrics.
+
+``run_trial(spec)`` is the unit every executor (local pool, Ray) runs. It is deterministic: the same
+spec gives bit-identical metrics.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from harness.scenario import Scenario
+from models.inertial import InertialErrors
+
+#: fields of the result row (``run --json`` and every line of ``results.jsonl``)
+RESULT_FIELDS = (
+    "controller",
+    "seed",
+    "mass_error_pct",
+    "com_error_mm",
+    "fell",
+    "fall_time_s",
+    "tip_time_s",
+    "task_time_s",
+    "task_error_mm",
+    "max_cp_violation_real_mm",
+    "max_cp_violation_est_mm",
+    "qp_failures",
+    "qp_relaxed",
+    "steps",
+    "wall_time_s",
+    "errors_hash",
+)
+
+
+def trial_seed(base_seed: int, cell: int, trial: int) -> int:
+    """Seed of trial ``trial`` of grid cell ``cell``: a hash of (base seed, cell, trial), 63 bits.
+
+    Both controllers of a trial use this seed, so they run on exactly the same true robot.
+    """
+    h = hashlib.sha256(f"{base_seed}/{cell}/{trial}".encode()).digest()
+    return int.from_bytes(h[:8], "little") >> 1
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """Everything that defines one trial.
+
+    Attributes:
+        scenario: the resolved scenario.
+        controller: ``"classic"`` or ``"robust"``.
+        mass_error_pct: mass error bound [%]: the sampling bound, and the robust controller's bound.
+        com_error_mm: CoM error bound [mm], same roles.
+        seed: seed of the sampled errors (ignored when ``errors`` is given).
+        errors: explicit true-robot errors (e.g. from ``--errors-file``); None: sample from ``seed``.
+        cell: grid cell index (-1 outside a batch).
+        trial: trial index in the cell (-1 outside a batch).
+        log_path: where to write the trial's MCAP log; None: no log.
+    """
+
+    scenario: Scenario
+    controller: str
+    mass_error_pct: float
+    com_error_mm: float
+    seed: int = 0
+    errors: InertialErrors | None = None
+    cell: int = -1
+    trial: int = -1
+    log_path: Path | None = None
+
+
+def run_trial(spec: TrialSpec) -> dict[str, Any]:
+    """Run one trial and return its result row (keys :data:`RESULT_FIELDS` plus ``cell``, ``trial``)."""
+    from harness.loop import run_trial as _run
+
+    return _run(spec)
