@@ -320,7 +320,7 @@ def schema_markdown() -> str:
             if f.name in _SECTIONS and cls is Scenario:
                 continue
             m = f.metadata
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc,operator]
             if m.get("choices"):
                 allowed = ", ".join(map(str, m["choices"]))
             elif m.get("lo") is not None:
