@@ -1,0 +1,773 @@
+"""Batches: every (cell, trial, controller) of a scenario on a process pool, resumable.
+
+Trial ``k`` of grid cell ``c`` has the seed ``trial_seed(scenario.uncertainty.seed, c, k)`` and every
+controller of the scenario runs that same seed, hence the same true robot (paired trials). Each
+finished trial is appended at once as one JSON line to ``DIR/results.jsonl`` (flushed and fsynced), so a
+batch killed at any point loses at most the trials in flight; re-running the same command skips every
+``(cell, trial, controller)`` already recorded and runs the rest. See docs/batches.md.
+
+Sub-commands (registered by :func:`register`): ``batch``, ``report`` (:mod:`harness.report`) and
+``reproduce`` (the paper's Tests 1 and 2 with their Tables 2 and 3 beside ours).
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import contextlib
+import importlib
+import json
+import multiprocessing
+import os
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from harness import report
+from harness.cli import UsageError
+from harness.paper_tables import TABLE_2, TABLE_3, PaperTable
+from harness.scenario import Scenario, ScenarioError, load, loads
+from harness.trial import RESULT_FIELDS, TrialSpec, trial_seed
+
+#: a function running one trial (``harness.trial.run_trial`` or a test fake)
+TrialFn = Callable[[TrialSpec], Mapping[str, Any]]
+
+#: test-only: ``module:function`` of a fake trial function used instead of the real loop
+FAKE_TRIAL_ENV = "BALANCE_HARNESS_FAKE_TRIAL"
+#: the scenarios shipped with the package (``reproduce``)
+SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "scenarios"
+RESULTS_FILE = report.RESULTS_FILE
+SCENARIO_FILE = report.SCENARIO_FILE
+LOCK_FILE = ".batch.lock"
+#: fields a batch adds to the trial function's row
+BATCH_FIELDS = ("cell", "trial", "cell_label", "errors_hash", "log_path", "status", "error")
+#: scenario fields that do not change any trial's result (may differ on a resumed run)
+_RESUMABLE_FIELDS = {("uncertainty", "trials")}
+
+
+class BatchError(RuntimeError):
+    """The batch could not go on (e.g. a worker process died); the rows written so far are kept."""
+
+
+# ---------------------------------------------------------------------------------------------------------
+# planning
+
+
+def cell_label(mass_error_pct: float, com_error_mm: float) -> str:
+    """Directory-safe label of a cell: ``m10_c20`` (``m12.5_c7.5``)."""
+    return f"m{mass_error_pct:g}_c{com_error_mm:g}"
+
+
+def parse_cells(text: str, scenario: Scenario) -> list[int]:
+    """Cell indices from ``--cells``: comma-separated indices (``0,3``) or labels (``m10_c20``).
+
+    Raises:
+        UsageError: an unknown label or an index out of range (the message lists the cells).
+    """
+    labels = [cell_label(m, c) for m, c in scenario.cells]
+    allowed = ", ".join(f"{i}={lab}" for i, lab in enumerate(labels))
+    out: set[int] = set()
+    for tok in (t.strip() for t in text.split(",")):
+        if not tok:
+            continue
+        if tok.lstrip("-").isdigit():
+            i = int(tok)
+            if not 0 <= i < len(labels):
+                raise UsageError(f"--cells {tok}: no such cell; allowed: {allowed}")
+            out.add(i)
+        elif tok in labels:
+            out.add(labels.index(tok))
+        else:
+            raise UsageError(f"--cells {tok!r}: no such cell; allowed: {allowed}")
+    if not out:
+        raise UsageError(f"--cells {text!r}: no cell given; allowed: {allowed}")
+    return sorted(out)
+
+
+@dataclass(frozen=True)
+class Job:
+    """One trial of a batch: the spec plus what the batch knows about it beforehand.
+
+    Attributes:
+        spec: the trial.
+        cell_label: label of its cell.
+        errors_hash: ``InertialErrors.digest()`` of the true robot's errors sampled from the spec's seed.
+    """
+
+    spec: TrialSpec
+    cell_label: str
+    errors_hash: str
+
+    @property
+    def key(self) -> tuple[int, int, str]:
+        """``(cell, trial, controller)``."""
+        return self.spec.cell, self.spec.trial, self.spec.controller
+
+
+def plan_jobs(
+    scenario: Scenario, out_dir: Path, cells: Sequence[int] | None = None, log: bool = True
+) -> list[Job]:
+    """Every job of a batch, ordered (cell, trial, controller): the two controllers of a trial are adjacent.
+
+    Trial ``k`` of cell ``c`` has seed ``trial_seed(scenario.uncertainty.seed, c, k)`` for every
+    controller; its log is ``out_dir/<cell_label>/<controller>-<k>.mcap`` (none if ``log`` is False).
+
+    Raises:
+        UsageError: a cell index out of range, or two cells with the same label.
+    """
+    from models.inertial import InertialErrors
+    from models.nominal import nominal
+
+    grid = scenario.cells
+    labels = [cell_label(m, c) for m, c in grid]
+    dup = sorted({lab for lab in labels if labels.count(lab) > 1})
+    if dup:
+        raise UsageError(
+            f"the grid has duplicate cells {', '.join(dup)}: uncertainty.mass_error_pct = "
+            f"{scenario.uncertainty.mass_error_pct} and uncertainty.com_error_mm = "
+            f"{scenario.uncertainty.com_error_mm} must each list distinct values"
+        )
+    idx = list(range(len(grid))) if cells is None else list(cells)
+    for i in idx:
+        if not 0 <= i < len(grid):
+            raise UsageError(f"cell {i} is out of range: the grid has cells 0..{len(grid) - 1}")
+    links = nominal(scenario.robot).links
+    jobs = []
+    for ci in idx:
+        m, c = grid[ci]
+        for k in range(scenario.uncertainty.trials):
+            seed = trial_seed(scenario.uncertainty.seed, ci, k)
+            digest = InertialErrors.sample(links, m, c, seed).digest()
+            for ctrl in scenario.controllers:
+                log_path = out_dir / labels[ci] / f"{ctrl}-{k}.mcap" if log else None
+                spec = TrialSpec(scenario, ctrl, m, c, seed, cell=ci, trial=k, log_path=log_path)
+                jobs.append(Job(spec, labels[ci], digest))
+    return jobs
+
+
+# ---------------------------------------------------------------------------------------------------------
+# running one job (in a worker)
+
+
+def _jsonable(v: Any) -> Any:
+    """Numpy scalars and arrays, paths and tuples to JSON types (recursively)."""
+    if v is None or isinstance(v, bool | int | float | str):
+        return v
+    if isinstance(v, Mapping):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, os.PathLike):
+        return os.fspath(v)
+    if hasattr(v, "tolist"):  # numpy scalar or array
+        return _jsonable(v.tolist())
+    return repr(v)
+
+
+def _base_row(job: Job) -> dict[str, Any]:
+    s = job.spec
+    row: dict[str, Any] = dict.fromkeys(RESULT_FIELDS)
+    row.update(
+        controller=s.controller,
+        seed=s.seed,
+        mass_error_pct=s.mass_error_pct,
+        com_error_mm=s.com_error_mm,
+        errors_hash=job.errors_hash,
+    )
+    return row
+
+
+def _finish_row(job: Job, row: dict[str, Any], status: str, error: str | None) -> dict[str, Any]:
+    s = job.spec
+    row.update(
+        cell=s.cell,
+        trial=s.trial,
+        cell_label=job.cell_label,
+        errors_hash=job.errors_hash,
+        log_path=None if s.log_path is None else str(s.log_path),
+        status=status,
+        error=error,
+    )
+    return row
+
+
+def _identity_problems(job: Job, res: Mapping[str, Any]) -> list[str]:
+    """Fields of a trial's row that contradict its spec (a broken pairing must not go unnoticed)."""
+    s = job.spec
+    expect = {
+        "controller": s.controller,
+        "seed": s.seed,
+        "mass_error_pct": s.mass_error_pct,
+        "com_error_mm": s.com_error_mm,
+        "cell": s.cell,
+        "trial": s.trial,
+        "errors_hash": job.errors_hash,
+    }
+    return [
+        f"{k} = {res[k]!r} but the batch expected {v!r}"
+        for k, v in expect.items()
+        if res.get(k) is not None and res[k] != v
+    ]
+
+
+def run_job(trial_fn: TrialFn, job: Job) -> dict[str, Any]:
+    """Run one job and return its ``results.jsonl`` row; never raises for an error inside the trial.
+
+    A trial that raises is a row with ``status`` "error" and the traceback in ``error``. A trial whose row
+    lacks a :data:`~harness.trial.RESULT_FIELDS` field, or contradicts its spec (controller, seed, bounds,
+    cell, trial, errors hash), is also an "error" row (keeping the metrics it returned).
+    """
+    t0 = time.perf_counter()
+    try:
+        res = trial_fn(job.spec)
+        if not isinstance(res, Mapping):
+            raise TypeError(f"the trial function returned {type(res).__name__}, expected a dict")
+        res = _jsonable(res)
+        missing = [f for f in RESULT_FIELDS if f not in res and f != "errors_hash"]
+        if missing:
+            raise ValueError(f"the trial function's row lacks field(s) {', '.join(missing)}")
+    except Exception:
+        row = _base_row(job)
+        row["wall_time_s"] = time.perf_counter() - t0
+        return _finish_row(job, row, "error", traceback.format_exc())
+    problems = _identity_problems(job, res)
+    row = _base_row(job)
+    row.update(res)
+    if problems:
+        return _finish_row(job, row, "error", "trial row contradicts its spec: " + "; ".join(problems))
+    return _finish_row(job, row, "ok", None)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# executors
+
+
+class Executor(Protocol):
+    """Maps jobs to their rows, yielding each row as soon as its trial finishes (any order).
+
+    Raises:
+        BatchError: the executor itself broke (rows already yielded are kept by the caller).
+    """
+
+    def __call__(self, jobs: Sequence[Job], trial_fn: TrialFn, workers: int) -> Iterator[dict[str, Any]]:
+        """Run ``jobs`` with ``trial_fn`` on ``workers`` workers."""
+        ...
+
+
+def serial_executor(jobs: Sequence[Job], trial_fn: TrialFn, workers: int = 1) -> Iterator[dict[str, Any]]:
+    """Run the jobs one by one in this process (debugging, tests)."""
+    for job in jobs:
+        yield run_job(trial_fn, job)
+
+
+def _watch_parent(parent_pid: int) -> None:
+    """Exit the worker if the batch process died (e.g. SIGKILL), instead of lingering as an orphan."""
+    while True:
+        time.sleep(1.0)
+        if os.getppid() != parent_pid:
+            os._exit(3)
+
+
+def _worker_init(parent_pid: int, warm_robot: str | None) -> None:
+    """Worker start-up: the orphan watchdog, and the nominal model built once per worker process."""
+    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True).start()
+    if warm_robot is not None:
+        from models.nominal import nominal
+
+        nominal(warm_robot)  # functools.cache: every trial of this worker reuses it
+
+
+def local_executor(jobs: Sequence[Job], trial_fn: TrialFn, workers: int) -> Iterator[dict[str, Any]]:
+    """Run the jobs on a local ``ProcessPoolExecutor`` ('spawn' context), at most ``2 × workers`` queued.
+
+    Worker processes live for the whole batch, so per-process caches (the nominal model, built by the
+    initializer) are built once per worker. Jobs are submitted in order, so the controllers of a trial
+    run close together.
+
+    Raises:
+        BatchError: a worker process died (crash, out of memory); the trials in flight are named.
+    """
+    if not jobs:
+        return
+    from harness.trial import run_trial
+
+    warm = jobs[0].spec.scenario.robot if trial_fn is run_trial else None
+    pool = cf.ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_worker_init,
+        initargs=(os.getpid(), warm),
+    )
+    todo = iter(jobs)
+    inflight: dict[cf.Future[dict[str, Any]], Job] = {}
+
+    def submit() -> None:
+        job = next(todo, None)
+        if job is not None:
+            inflight[pool.submit(run_job, trial_fn, job)] = job
+
+    clean = False
+    try:
+        for _ in range(2 * workers):
+            submit()
+        while inflight:
+            done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
+            for fut in done:
+                job = inflight.pop(fut)
+                try:
+                    row = fut.result()
+                except cf.process.BrokenProcessPool as exc:
+                    names = ", ".join(
+                        f"{j.cell_label} trial {j.spec.trial} {j.spec.controller}"
+                        for j in [job, *inflight.values()]
+                    )
+                    raise BatchError(
+                        f"a worker process died ({exc}); trials not recorded: {names}. "
+                        "The rows written so far are kept: re-run the same command to resume."
+                    ) from exc
+                except Exception:  # e.g. the result could not be sent back
+                    row = _finish_row(job, _base_row(job), "error", traceback.format_exc())
+                yield row
+                submit()
+        clean = True
+    finally:
+        pool.shutdown(wait=clean, cancel_futures=not clean)
+
+
+#: executors by ``--executor`` name (a Ray executor will be added here)
+EXECUTORS: dict[str, Executor] = {"local": local_executor}
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the batch directory
+
+
+def _flatten(d: Mapping[str, Any], prefix: tuple[str, ...] = ()) -> dict[tuple[str, ...], Any]:
+    out: dict[tuple[str, ...], Any] = {}
+    for k, v in d.items():
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, (*prefix, k)))
+        else:
+            out[(*prefix, k)] = v
+    return out
+
+
+def scenario_differences(stored: Scenario, current: Scenario) -> list[str]:
+    """Fields that differ between two scenarios, except those changing no trial (``uncertainty.trials``)."""
+    a, b = _flatten(stored.to_dict()), _flatten(current.to_dict())
+    return [
+        f"{'.'.join(k)}: stored {a.get(k)!r}, now {b.get(k)!r}"
+        for k in sorted(set(a) | set(b))
+        if k not in _RESUMABLE_FIELDS and a.get(k) != b.get(k)
+    ]
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def prepare_dir(out_dir: Path, scenario: Scenario) -> None:
+    """Create the batch directory and store the resolved scenario; refuse a different stored one.
+
+    Raises:
+        UsageError: ``out_dir`` holds results of another scenario (the differing fields are named), or
+            results without a stored scenario.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sp = out_dir / SCENARIO_FILE
+    if sp.exists():
+        try:
+            stored = loads(sp.read_text())
+        except ScenarioError as exc:
+            raise UsageError(f"'{sp}' is not a valid scenario ({exc}); use another --out directory") from exc
+        diffs = scenario_differences(stored, scenario)
+        if diffs:
+            raise UsageError(
+                f"'{out_dir}' holds a batch of a different scenario; differing fields: {'; '.join(diffs)}. "
+                "Use another --out directory (or remove this one) to run this scenario"
+            )
+    elif (out_dir / RESULTS_FILE).exists():
+        raise UsageError(
+            f"'{out_dir}' has {RESULTS_FILE} but no {SCENARIO_FILE}: its scenario is unknown, so it cannot "
+            "be resumed; use another --out directory"
+        )
+    _write_text_atomic(sp, scenario.to_toml())
+
+
+@contextlib.contextmanager
+def _dir_lock(out_dir: Path) -> Iterator[None]:
+    """Exclusive lock of a batch directory (two batches appending to one results.jsonl would clash)."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        yield
+        return
+    with open(out_dir / LOCK_FILE, "w") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as exc:
+            raise UsageError(f"another batch is running in '{out_dir}' (lock {out_dir / LOCK_FILE})") from exc
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+class ResultsWriter:
+    """Appends rows to ``results.jsonl``, one ``write`` + fsync per row."""
+
+    def __init__(self, path: Path) -> None:
+        """Open for appending, after cutting a truncated last line and ending the last line with a newline.
+
+        Raises:
+            UsageError: the file is corrupt before its last line.
+        """
+        try:
+            rf = report.read_results(path)
+        except report.ResultsError as exc:
+            raise UsageError(str(exc)) from exc
+        self.existing = rf
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        if os.fstat(self._fd).st_size > rf.keep_bytes:
+            os.ftruncate(self._fd, rf.keep_bytes)
+        if rf.needs_newline:
+            os.write(self._fd, b"\n")
+        os.fsync(self._fd)
+
+    def append(self, row: Mapping[str, Any]) -> None:
+        """Write one row as one JSON line and fsync it."""
+        data = (json.dumps(row) + "\n").encode()
+        view = memoryview(data)
+        while view:
+            n = os.write(self._fd, view)
+            view = view[n:]
+        os.fsync(self._fd)
+
+    def close(self) -> None:
+        """Close the file."""
+        os.close(self._fd)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the batch
+
+
+@dataclass
+class BatchResult:
+    """Outcome of :func:`run_batch`.
+
+    Attributes:
+        out_dir: the batch directory.
+        total: jobs of the selection.
+        skipped: of those, already in ``results.jsonl`` before this run.
+        ran: run by this call.
+        errors: rows of the selection with status "error" (old and new).
+        falls: per controller, falls among the selection's "ok" rows.
+        dropped_tail: a truncated last line was found and cut.
+    """
+
+    out_dir: Path
+    total: int = 0
+    skipped: int = 0
+    ran: int = 0
+    errors: int = 0
+    falls: dict[str, int] = field(default_factory=dict)
+    dropped_tail: bool = False
+
+
+def run_batch(
+    scenario: Scenario,
+    out_dir: str | Path,
+    *,
+    cells: Sequence[int] | None = None,
+    workers: int | None = None,
+    log: bool = True,
+    trial_fn: TrialFn | None = None,
+    executor: str | Executor = "local",
+    progress: bool = True,
+) -> BatchResult:
+    """Run (or resume) a batch: ``scenario.uncertainty.trials`` trials per selected cell, every controller.
+
+    Args:
+        scenario: the resolved scenario.
+        out_dir: batch directory (``results.jsonl``, ``scenario.toml``, logs).
+        cells: cell indices to run (None: the whole grid).
+        workers: parallel workers (None: ``os.cpu_count()``); capped at the number of pending jobs.
+        log: write each trial's MCAP log to ``out_dir/<cell_label>/<controller>-<trial>.mcap``.
+        trial_fn: the trial function (None: :func:`harness.trial.run_trial`); must be picklable (a
+            module-level function) for a process pool.
+        executor: a name in :data:`EXECUTORS` or an :class:`Executor`.
+        progress: show a tqdm progress bar on stderr.
+
+    Raises:
+        UsageError: bad workers, cells or executor; a directory of another scenario, or locked.
+        BatchError: the executor broke (the rows written so far are kept).
+    """
+    from harness.trial import run_trial
+
+    out = Path(out_dir)
+    fn: TrialFn = trial_fn if trial_fn is not None else run_trial
+    if isinstance(executor, str):
+        if executor not in EXECUTORS:
+            raise UsageError(f"--executor {executor!r}: allowed: {', '.join(EXECUTORS)}")
+        execute = EXECUTORS[executor]
+    else:
+        execute = executor
+    n_workers = (os.cpu_count() or 1) if workers is None else workers
+    if n_workers < 1:
+        raise UsageError(f"--workers {n_workers} is not allowed: must be >= 1")
+    jobs = plan_jobs(scenario, out, cells, log)
+    out.mkdir(parents=True, exist_ok=True)
+    with _dir_lock(out):
+        prepare_dir(out, scenario)
+        writer = ResultsWriter(out / RESULTS_FILE)
+        try:
+            return _run(scenario, out, jobs, writer, fn, execute, n_workers, progress)
+        finally:
+            writer.close()
+
+
+def _run(
+    scenario: Scenario,
+    out: Path,
+    jobs: list[Job],
+    writer: ResultsWriter,
+    fn: TrialFn,
+    execute: Executor,
+    n_workers: int,
+    progress: bool,
+) -> BatchResult:
+    from tqdm import tqdm
+
+    keys = {j.key for j in jobs}
+    done = {report.row_key(r): r for r in writer.existing.rows if report.row_key(r) in keys}
+    pending = [j for j in jobs if j.key not in done]
+    res = BatchResult(out, total=len(jobs), skipped=len(done), dropped_tail=writer.existing.dropped_tail)
+    res.falls = dict.fromkeys(scenario.controllers, 0)
+    n_ok = dict.fromkeys(scenario.controllers, 0)
+
+    def count(row: Mapping[str, Any]) -> None:
+        if row["status"] == "error":
+            res.errors += 1
+            return
+        c = row["controller"]
+        n_ok[c] = n_ok.get(c, 0) + 1
+        res.falls[c] = res.falls.get(c, 0) + (row.get("fell") is True)
+
+    for r in done.values():
+        count(r)
+    for lab in {j.cell_label for j in pending if j.spec.log_path is not None}:
+        (out / lab).mkdir(exist_ok=True)
+    bar = tqdm(
+        total=len(jobs),
+        initial=len(done),
+        desc=scenario.name,
+        unit="trial",
+        file=sys.stderr,
+        disable=not progress,
+        mininterval=0.5,
+        dynamic_ncols=True,
+    )
+
+    def postfix() -> None:
+        falls = " ".join(f"{c}={res.falls[c]}/{n_ok[c]}" for c in res.falls)
+        bar.set_postfix_str(f"falls {falls} errors={res.errors}", refresh=False)
+
+    postfix()
+    try:
+        for row in execute(pending, fn, min(n_workers, max(1, len(pending)))):
+            writer.append(row)
+            res.ran += 1
+            count(row)
+            postfix()
+            bar.update(1)
+    finally:
+        bar.close()
+    return res
+
+
+# ---------------------------------------------------------------------------------------------------------
+# command line
+
+
+def resolve_trial_fn() -> TrialFn:
+    """The trial function: the test-only fake named by ``$BALANCE_HARNESS_FAKE_TRIAL``, else the real loop.
+
+    Raises:
+        UsageError: the fake cannot be imported, or the real loop (``harness.loop``) is not available.
+    """
+    spec = os.environ.get(FAKE_TRIAL_ENV)
+    if spec:
+        mod_name, _, fn_name = spec.partition(":")
+        try:
+            fn = getattr(importlib.import_module(mod_name), fn_name)
+        except (ImportError, AttributeError) as exc:
+            raise UsageError(
+                f"{FAKE_TRIAL_ENV}={spec!r}: cannot load it ({exc}); expected module:function"
+            ) from exc
+        if not callable(fn):
+            raise UsageError(f"{FAKE_TRIAL_ENV}={spec!r}: not a function")
+        return fn  # type: ignore[no-any-return]
+    try:
+        importlib.import_module("harness.loop")
+    except ImportError as exc:
+        raise UsageError(f"the trial loop is not available (cannot import harness.loop: {exc})") from exc
+    from harness.trial import run_trial
+
+    return run_trial
+
+
+def _load_scenario(path: str, sets: list[str], trials: int | None) -> Scenario:
+    overrides = list(sets)
+    if trials is not None:
+        overrides.append(f"uncertainty.trials={trials}")
+    return load(path, overrides)
+
+
+def _print_done(res: BatchResult, scenario: Scenario) -> None:
+    falls = ", ".join(f"{c} {n}" for c, n in res.falls.items())
+    print(
+        f"{scenario.name}: {res.total} trials ({res.skipped} already done, {res.ran} run, "
+        f"{res.errors} errors); "
+        f"falls: {falls}; results in {res.out_dir / RESULTS_FILE}"
+    )
+    if res.dropped_tail:
+        print("note: a truncated last line of results.jsonl (interrupted write) was removed and re-run")
+
+
+def _batch_or_exit(scenario: Scenario, out: Path, **kw: Any) -> BatchResult | int:
+    try:
+        return run_batch(scenario, out, **kw)
+    except BatchError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(
+            f"\ninterrupted: the finished trials are in {out / RESULTS_FILE}; "
+            "re-run the same command to resume",
+            file=sys.stderr,
+        )
+        return 130
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    """``balance-harness batch SCENARIO.toml ...``."""
+    trials = args.trials if args.trials is not None else (3 if args.demo else None)
+    scenario = _load_scenario(args.scenario, args.set or [], trials)
+    cells = parse_cells(args.cells, scenario) if args.cells else ([0] if args.demo else None)
+    default_out = Path("logs") / (f"{scenario.name}-demo" if args.demo else scenario.name)
+    out = Path(args.out) if args.out else default_out
+    fn = resolve_trial_fn()
+    res = _batch_or_exit(
+        scenario,
+        out,
+        cells=cells,
+        workers=args.workers,
+        log=not args.no_log,
+        trial_fn=fn,
+        executor=args.executor,
+    )
+    if isinstance(res, int):
+        return res
+    _print_done(res, scenario)
+    if args.demo:
+        rep = report.write_report(out)
+        print()
+        print(report.tables_markdown(rep.summaries))
+        print(f"report: {out / 'summary.md'}")
+    return 1 if res.errors else 0
+
+
+#: the paper's tests: (scenario file stem, table)
+REPRODUCE_TESTS: tuple[PaperTable, ...] = (TABLE_2, TABLE_3)
+
+
+def reproduce_markdown(out: Path, parts: Sequence[tuple[PaperTable, Scenario, report.Report]]) -> str:
+    """``DIR/summary.md`` of ``reproduce``: each test's tables with the paper's numbers beside ours."""
+    md = [
+        "# Reproduction of Giftsun, Del Prete, Lamiraux (ICINCO 2017), Tables 2 and 3\n",
+        "Each value is ours, followed in parentheses by the paper's (HRP-2 in the authors' simulator; "
+        "ours: the scenario's robot in MuJoCo).\n",
+    ]
+    for table, scenario, rep in parts:
+        md.append(f"\n## {table.test}: {table.caption} — `{table.scenario}` vs paper Table {table.number}\n")
+        md.append(f"{rep.n_rows} trial rows in `{rep.directory}`; scenario `{scenario.name}`.\n")
+        md.append(report.tables_markdown(rep.summaries, table))
+        md.append(f"\nPlots: `{table.scenario}/fall_rates.png`, `{table.scenario}/task_error.png`.\n")
+    md.append("\n" + report.DEFINITIONS)
+    return "\n".join(md)
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """``balance-harness reproduce``: Tests 1 and 2 over their full grids, compared with the paper."""
+    paths = [SCENARIOS_DIR / f"{t.scenario}.toml" for t in REPRODUCE_TESTS]
+    missing = [str(p) for p in paths if not p.exists()]
+    if missing:
+        raise UsageError(f"reproduce needs the scenario file(s) {', '.join(missing)}, which do not exist")
+    scenarios = [_load_scenario(str(p), args.set or [], args.trials) for p in paths]
+    out = Path(args.out)
+    fn = resolve_trial_fn()
+    parts = []
+    n_errors = 0
+    for table, scenario in zip(REPRODUCE_TESTS, scenarios, strict=True):
+        d = out / table.scenario
+        res = _batch_or_exit(scenario, d, workers=args.workers, log=not args.no_log, trial_fn=fn)
+        if isinstance(res, int):
+            return res
+        _print_done(res, scenario)
+        n_errors += res.errors
+        parts.append((table, scenario, report.write_report(d, table)))
+    text = reproduce_markdown(out, parts)
+    (out / "summary.md").write_text(text)
+    print()
+    print(text)
+    print(f"wrote {out / 'summary.md'}")
+    return 1 if n_errors else 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Register ``batch``, ``report`` and ``reproduce``."""
+    p = sub.add_parser(
+        "batch",
+        help="run every (cell, trial, controller) of a scenario on a process pool (resumable)",
+        description="Run a scenario's grid: trial k of cell c has the same seed (true robot) for every "
+        "controller. Rows go to DIR/results.jsonl as trials finish; re-running resumes.",
+    )
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--trials", type=int, help="trials per cell (default: the scenario's uncertainty.trials)")
+    p.add_argument("--cells", help="cells to run: indices (0,3) or labels (m10_c20), comma-separated")
+    p.add_argument("--workers", type=int, help="parallel worker processes (default: os.cpu_count())")
+    p.add_argument("--out", help="batch directory (default: logs/<scenario name>)")
+    p.add_argument("--no-log", action="store_true", help="do not write per-trial MCAP logs")
+    p.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="override a scenario field (repeatable)"
+    )
+    p.add_argument("--executor", choices=sorted(EXECUTORS), default="local", help="where trials run")
+    p.add_argument(
+        "--demo",
+        action="store_true",
+        help="small batch: the first cell, 3 trials (unless --cells/--trials), out logs/<name>-demo; "
+        "then print the report",
+    )
+    p.set_defaults(func=cmd_batch)
+
+    report.register(sub)
+
+    p = sub.add_parser(
+        "reproduce",
+        help="run the paper's Tests 1 and 2 (scenarios/reach_far.toml, reach_fast.toml) and compare with "
+        "its Tables 2 and 3",
+    )
+    p.add_argument("--trials", type=int, default=100, help="trials per cell (default: 100, as the paper)")
+    p.add_argument("--out", default="logs/reproduce", help="output directory (default: logs/reproduce)")
+    p.add_argument("--workers", type=int, help="parallel worker processes (default: os.cpu_count())")
+    p.add_argument("--no-log", action="store_true", help="do not write per-trial MCAP logs")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field of both scenarios")
+    p.set_defaults(func=cmd_reproduce)

@@ -1,0 +1,735 @@
+"""Batch reports: read ``results.jsonl``, tabulate per cell and controller, plot.
+
+``balance-harness report DIR`` prints and writes ``DIR/summary.md``, ``DIR/summary.csv``,
+``DIR/fall_rates.png`` and ``DIR/task_error.png``. The first Markdown table has the layout of the
+paper's Tables 2-3 (Falls [%], Task Time [s], Task Error [mm] per controller and cell); the second has
+what the paper lacks: the number of trials, a 95 % Wilson score interval on each fall rate, the paired
+comparison of the first two controllers (trials where one fell and the other did not, with an exact
+McNemar p-value), QP fallbacks and trial errors. See docs/batches.md for every definition.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from harness.paper_tables import PAPER_TABLES, PaperTable
+
+RESULTS_FILE = "results.jsonl"
+SCENARIO_FILE = "scenario.toml"
+#: two-sided 95 % standard normal quantile
+Z95 = 1.959963984540054
+#: values of ``status`` in a result row
+STATUSES = ("ok", "error")
+
+
+class ResultsError(ValueError):
+    """A results file is missing or corrupt (other than a truncated last line)."""
+
+
+# ---------------------------------------------------------------------------------------------------------
+# results.jsonl
+
+
+@dataclass
+class ResultsFile:
+    """The parsed content of a ``results.jsonl``.
+
+    Attributes:
+        rows: the valid rows, in file order, duplicates of a key dropped (first kept).
+        keep_bytes: length of the file prefix holding every valid line (a truncated tail excluded).
+        needs_newline: the last kept line lacks its trailing newline (must be added before appending).
+        dropped_tail: a truncated or unparsable last line was found (and is not in ``rows``).
+        duplicates: rows dropped because their key was already present.
+    """
+
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    keep_bytes: int = 0
+    needs_newline: bool = False
+    dropped_tail: bool = False
+    duplicates: int = 0
+
+
+def row_key(row: dict[str, Any]) -> tuple[int, int, str]:
+    """The identity of a result row: ``(cell, trial, controller)``."""
+    return int(row["cell"]), int(row["trial"]), str(row["controller"])
+
+
+def _valid_row(obj: Any) -> bool:
+    return (
+        isinstance(obj, dict)
+        and isinstance(obj.get("cell"), int)
+        and isinstance(obj.get("trial"), int)
+        and isinstance(obj.get("controller"), str)
+        and obj.get("status") in STATUSES
+    )
+
+
+def read_results(path: str | Path) -> ResultsFile:
+    """Read a ``results.jsonl``, tolerating a truncated last line (a batch killed mid-write).
+
+    Args:
+        path: the file; a missing file reads as empty.
+
+    Raises:
+        ResultsError: a line other than the last is not a valid result row.
+    """
+    p = Path(path)
+    out = ResultsFile()
+    if not p.exists():
+        return out
+    data = p.read_bytes()
+    seen: set[tuple[int, int, str]] = set()
+    pos = 0
+    lineno = 0
+    while pos < len(data):
+        nl = data.find(b"\n", pos)
+        end = len(data) if nl < 0 else nl + 1
+        raw = data[pos:end]
+        lineno += 1
+        is_last = not data[end:].strip()
+        if raw.strip():
+            try:
+                obj = json.loads(raw.decode())
+            except (UnicodeDecodeError, json.JSONDecodeError):
+                obj = None
+            if not _valid_row(obj):
+                if is_last:
+                    out.dropped_tail = True
+                    break
+                raise ResultsError(
+                    f"{p}:{lineno}: not a valid result row (expected one JSON object with cell, trial, "
+                    f"controller and status in {STATUSES}); the file is corrupt before its last line, so it "
+                    "was not written by an interrupted batch: fix or remove that line"
+                )
+            key = row_key(obj)
+            if key in seen:
+                out.duplicates += 1
+            else:
+                seen.add(key)
+                out.rows.append(obj)
+        out.keep_bytes = end
+        out.needs_newline = nl < 0 and bool(raw.strip())
+        pos = end
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------------
+# statistics
+
+
+def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion ``k / n``.
+
+    ``(p̂ + z²/2n ± z·sqrt(p̂(1−p̂)/n + z²/4n²)) / (1 + z²/n)``, with ``p̂ = k/n``.
+
+    Args:
+        k: successes (here: falls), ``0 ≤ k ≤ n``.
+        n: trials.
+        z: standard normal quantile (default: 95 % two-sided).
+
+    Returns:
+        ``(low, high)`` as fractions in [0, 1]; ``(nan, nan)`` when ``n == 0``.
+
+    Raises:
+        ValueError: ``k`` outside ``[0, n]`` or ``n < 0``.
+    """
+    if n < 0 or k < 0 or k > n:
+        raise ValueError(f"wilson_interval(k={k}, n={n}): need 0 <= k <= n")
+    if n == 0:
+        return math.nan, math.nan
+    p = k / n
+    z2 = z * z
+    denom = 1.0 + z2 / n
+    centre = (p + z2 / (2 * n)) / denom
+    half = z * math.sqrt(p * (1.0 - p) / n + z2 / (4 * n * n)) / denom
+    lo = 0.0 if k == 0 else max(0.0, centre - half)
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return lo, hi
+
+
+def mcnemar_exact_p(b: int, c: int) -> float:
+    """Exact two-sided McNemar p-value: binomial test of ``b`` discordant pairs of ``b + c`` at 1/2.
+
+    ``p = min(1, 2 · Σ_{i ≤ min(b, c)} C(b + c, i) / 2^(b + c))``; 1 when there is no discordant pair.
+
+    Raises:
+        ValueError: a negative count.
+    """
+    if b < 0 or c < 0:
+        raise ValueError(f"mcnemar_exact_p(b={b}, c={c}): counts must be >= 0")
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(b, c) + 1))
+    return min(1.0, 2 * tail / 2**n)
+
+
+@dataclass
+class ControllerStats:
+    """One controller in one cell.
+
+    Attributes:
+        controller: controller name.
+        n: trials with status "ok".
+        falls: of those, trials that fell.
+        errors: trials with status "error".
+        task_time_s: mean task time over the trials with one (None if none has one).
+        n_task_time: trials with a task time.
+        task_error_mm: mean task error over the trials with one.
+        task_error_sd_mm: sample standard deviation of the task error (None for fewer than 2).
+        n_task_error: trials with a task error.
+        qp_failures: sum of ``qp_failures``.
+        qp_relaxed: sum of ``qp_relaxed``.
+    """
+
+    controller: str
+    n: int = 0
+    falls: int = 0
+    errors: int = 0
+    task_time_s: float | None = None
+    n_task_time: int = 0
+    task_error_mm: float | None = None
+    task_error_sd_mm: float | None = None
+    n_task_error: int = 0
+    qp_failures: int = 0
+    qp_relaxed: int = 0
+
+    @property
+    def fall_pct(self) -> float:
+        """Falls [%] (nan without trials)."""
+        return 100.0 * self.falls / self.n if self.n else math.nan
+
+    @property
+    def fall_ci_pct(self) -> tuple[float, float]:
+        """95 % Wilson interval of the fall rate [%]."""
+        lo, hi = wilson_interval(self.falls, self.n)
+        return 100.0 * lo, 100.0 * hi
+
+    @property
+    def qp_fallbacks(self) -> int:
+        """QP fallbacks: ``qp_failures + qp_relaxed``."""
+        return self.qp_failures + self.qp_relaxed
+
+
+@dataclass
+class PairedStats:
+    """Paired comparison of two controllers over the trials (same seed) where both ran without error.
+
+    Attributes:
+        a: first controller (e.g. "classic").
+        b: second controller (e.g. "robust").
+        n_pairs: trials where both have status "ok".
+        a_only: trials where ``a`` fell and ``b`` did not.
+        b_only: trials where ``b`` fell and ``a`` did not.
+        both: trials where both fell.
+        p_value: exact two-sided McNemar p-value of ``a_only`` vs ``b_only``.
+    """
+
+    a: str
+    b: str
+    n_pairs: int = 0
+    a_only: int = 0
+    b_only: int = 0
+    both: int = 0
+    p_value: float = 1.0
+
+
+@dataclass
+class CellSummary:
+    """One grid cell.
+
+    Attributes:
+        cell: cell index in the scenario grid.
+        label: cell label (``m10_c20``).
+        mass_error_pct: max mass error [%].
+        com_error_mm: max CoM error [mm].
+        stats: per controller.
+        paired: first two controllers compared (None with fewer than two).
+        error_messages: ``(controller, trial, last line of the traceback)`` of each errored trial.
+    """
+
+    cell: int
+    label: str
+    mass_error_pct: float
+    com_error_mm: float
+    stats: dict[str, ControllerStats]
+    paired: PairedStats | None
+    error_messages: list[tuple[str, int, str]] = field(default_factory=list)
+
+
+def _num(v: Any) -> float | None:
+    if v is None or isinstance(v, bool) or not isinstance(v, int | float):
+        return None
+    f = float(v)
+    return f if math.isfinite(f) else None
+
+
+def _mean_sd(vals: Sequence[float]) -> tuple[float | None, float | None]:
+    if not vals:
+        return None, None
+    m = sum(vals) / len(vals)
+    if len(vals) < 2:
+        return m, None
+    return m, math.sqrt(sum((x - m) ** 2 for x in vals) / (len(vals) - 1))
+
+
+def _last_line(text: Any) -> str:
+    lines = [ln for ln in str(text or "").strip().splitlines() if ln.strip()]
+    return lines[-1].strip() if lines else "(no message)"
+
+
+def summarize(rows: Iterable[dict[str, Any]], controllers: Sequence[str] | None = None) -> list[CellSummary]:
+    """Per-cell, per-controller statistics of result rows.
+
+    Args:
+        rows: result rows (one per (cell, trial, controller)).
+        controllers: controller order (e.g. the scenario's); controllers found only in the rows follow.
+
+    Returns:
+        One summary per cell that has rows, by cell index (the scenario's mass-major order).
+    """
+    rows = list(rows)
+    order = list(controllers or [])
+    for r in rows:
+        if r["controller"] not in order:
+            order.append(r["controller"])
+    by_cell: dict[int, list[dict[str, Any]]] = {}
+    for r in rows:
+        by_cell.setdefault(int(r["cell"]), []).append(r)
+    out = []
+    for cell in sorted(by_cell):
+        crow = by_cell[cell]
+        first = crow[0]
+        stats = {c: ControllerStats(c) for c in order if any(r["controller"] == c for r in crow)}
+        errors: list[tuple[str, int, str]] = []
+        for c, st in stats.items():
+            mine = [r for r in crow if r["controller"] == c]
+            ok = [r for r in mine if r["status"] == "ok"]
+            st.n = len(ok)
+            st.falls = sum(1 for r in ok if r.get("fell") is True)
+            st.errors = len(mine) - len(ok)
+            times = [t for r in ok if (t := _num(r.get("task_time_s"))) is not None]
+            errs = [e for r in ok if (e := _num(r.get("task_error_mm"))) is not None]
+            st.task_time_s, _ = _mean_sd(times)
+            st.n_task_time = len(times)
+            st.task_error_mm, st.task_error_sd_mm = _mean_sd(errs)
+            st.n_task_error = len(errs)
+            st.qp_failures = sum(int(r.get("qp_failures") or 0) for r in ok)
+            st.qp_relaxed = sum(int(r.get("qp_relaxed") or 0) for r in ok)
+            errors.extend(
+                (c, int(r["trial"]), _last_line(r.get("error"))) for r in mine if r["status"] == "error"
+            )
+        paired = None
+        names = list(stats)
+        if len(names) >= 2:
+            a, b = names[0], names[1]
+            paired = PairedStats(a, b)
+            ra = {int(r["trial"]): r for r in crow if r["controller"] == a and r["status"] == "ok"}
+            rb = {int(r["trial"]): r for r in crow if r["controller"] == b and r["status"] == "ok"}
+            for k in sorted(set(ra) & set(rb)):
+                if ra[k].get("seed") != rb[k].get("seed"):
+                    continue  # not a pair (cannot happen for rows written by one batch)
+                fa, fb = ra[k].get("fell") is True, rb[k].get("fell") is True
+                paired.n_pairs += 1
+                paired.a_only += fa and not fb
+                paired.b_only += fb and not fa
+                paired.both += fa and fb
+            paired.p_value = mcnemar_exact_p(paired.a_only, paired.b_only)
+        out.append(
+            CellSummary(
+                cell=cell,
+                label=str(first.get("cell_label") or f"cell{cell}"),
+                mass_error_pct=float(first["mass_error_pct"]),
+                com_error_mm=float(first["com_error_mm"]),
+                stats=stats,
+                paired=paired,
+                error_messages=sorted(errors, key=lambda e: (e[1], e[0])),
+            )
+        )
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------------
+# tables
+
+
+def _fmt(v: float | None, digits: int) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "–"
+    return f"{v:.{digits}f}"
+
+
+def _paper_fmt(v: float | None) -> str:
+    return "–" if v is None else f"{v:g}"
+
+
+def _md_table(header: Sequence[str], body: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---:" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in body]
+    return "\n".join(lines) + "\n"
+
+
+def _controllers(summaries: Sequence[CellSummary]) -> list[str]:
+    out: list[str] = []
+    for s in summaries:
+        out += [c for c in s.stats if c not in out]
+    return out
+
+
+def paper_layout_markdown(summaries: Sequence[CellSummary], paper: PaperTable | None = None) -> str:
+    """The paper's layout: per cell, per controller, Falls [%], Task Time [s], Task Error [mm].
+
+    Args:
+        summaries: from :func:`summarize`.
+        paper: if given, each value is followed by the paper's value in parentheses, ``12.0 (31)``
+            (``(–)`` where the paper has no such cell or controller).
+    """
+    ctrls = _controllers(summaries)
+    header = ["Max Mass Error [%]", "Max CoM Error [mm]"]
+    for c in ctrls:
+        header += [f"{c} Falls [%]", f"{c} Task Time [s]", f"{c} Task Error [mm]"]
+    body = []
+    for s in summaries:
+        prow = paper.row(s.mass_error_pct, s.com_error_mm) if paper else None
+        cells = [f"{s.mass_error_pct:g}", f"{s.com_error_mm:g}"]
+        for c in ctrls:
+            st = s.stats.get(c)
+            ours = (
+                [_fmt(st.fall_pct, 1), _fmt(st.task_time_s, 2), _fmt(st.task_error_mm, 1)]
+                if st
+                else ["–"] * 3
+            )
+            if paper is not None:
+                pr = prow.results.get(c) if prow else None
+                theirs = [pr.falls_pct, pr.task_time_s, pr.task_error_mm] if pr else [None] * 3
+                ours = [f"{o} ({_paper_fmt(t)})" for o, t in zip(ours, theirs, strict=True)]
+            cells += ours
+        body.append(cells)
+    return _md_table(header, body)
+
+
+def stats_markdown(summaries: Sequence[CellSummary]) -> str:
+    """What the paper lacks: n, Wilson intervals, paired differences, QP fallbacks, errors, per cell."""
+    ctrls = _controllers(summaries)
+    header = ["Max Mass Error [%]", "Max CoM Error [mm]"]
+    for c in ctrls:
+        header += [
+            f"{c} falls/n",
+            f"{c} falls 95% CI [%]",
+            f"{c} reached",
+            f"{c} QP fallbacks",
+            f"{c} errors",
+        ]
+    pair = next((s.paired for s in summaries if s.paired), None)
+    if pair:
+        header += [f"{pair.a} fell, {pair.b} not", f"{pair.b} fell, {pair.a} not", "McNemar p"]
+    body = []
+    for s in summaries:
+        cells = [f"{s.mass_error_pct:g}", f"{s.com_error_mm:g}"]
+        for c in ctrls:
+            st = s.stats.get(c)
+            if st is None:
+                cells += ["–"] * 5
+                continue
+            lo, hi = st.fall_ci_pct
+            ci = "–" if math.isnan(lo) else f"{lo:.1f}–{hi:.1f}"
+            cells += [
+                f"{st.falls}/{st.n}",
+                ci,
+                f"{st.n_task_time}/{st.n}",
+                str(st.qp_fallbacks),
+                str(st.errors),
+            ]
+        if pair:
+            p = s.paired
+            cells += (
+                [f"{p.a_only}/{p.n_pairs}", f"{p.b_only}/{p.n_pairs}", f"{p.p_value:.3g}"] if p else ["–"] * 3
+            )
+        body.append(cells)
+    return _md_table(header, body)
+
+
+def summary_csv(summaries: Sequence[CellSummary]) -> str:
+    """Every statistic, one row per cell, flat columns (``<controller>_<statistic>``)."""
+    ctrls = _controllers(summaries)
+    cols = ["cell", "cell_label", "mass_error_pct", "com_error_mm"]
+    stat_cols = [
+        "n",
+        "falls",
+        "falls_pct",
+        "falls_ci_lo_pct",
+        "falls_ci_hi_pct",
+        "task_time_s",
+        "n_task_time",
+        "task_error_mm",
+        "task_error_sd_mm",
+        "n_task_error",
+        "qp_failures",
+        "qp_relaxed",
+        "errors",
+    ]
+    for c in ctrls:
+        cols += [f"{c}_{k}" for k in stat_cols]
+    pair = next((s.paired for s in summaries if s.paired), None)
+    if pair:
+        cols += ["n_pairs", f"{pair.a}_only_fell", f"{pair.b}_only_fell", "both_fell", "mcnemar_p"]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+
+    def cell(v: Any) -> Any:
+        if v is None or (isinstance(v, float) and math.isnan(v)):
+            return ""
+        return repr(v) if isinstance(v, float) else v
+
+    for s in summaries:
+        row: list[Any] = [s.cell, s.label, s.mass_error_pct, s.com_error_mm]
+        for c in ctrls:
+            st = s.stats.get(c)
+            if st is None:
+                row += [None] * len(stat_cols)
+                continue
+            lo, hi = st.fall_ci_pct
+            row += [
+                st.n,
+                st.falls,
+                st.fall_pct,
+                lo,
+                hi,
+                st.task_time_s,
+                st.n_task_time,
+                st.task_error_mm,
+                st.task_error_sd_mm,
+                st.n_task_error,
+                st.qp_failures,
+                st.qp_relaxed,
+                st.errors,
+            ]
+        if pair:
+            p = s.paired
+            row += [p.n_pairs, p.a_only, p.b_only, p.both, p.p_value] if p else [None] * 5
+        w.writerow([cell(v) for v in row])
+    return buf.getvalue()
+
+
+def errors_markdown(summaries: Sequence[CellSummary], limit: int = 20) -> str:
+    """A list of the errored trials (last line of each traceback), or "" if none."""
+    items = [(s.label, c, k, msg) for s in summaries for c, k, msg in s.error_messages]
+    if not items:
+        return ""
+    lines = [f"- `{lab}` {c} trial {k}: {msg}" for lab, c, k, msg in items[:limit]]
+    if len(items) > limit:
+        lines.append(f'- … and {len(items) - limit} more (see `status` = "error" rows in {RESULTS_FILE})')
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------------------
+# plots
+
+
+def plot_fall_rates(summaries: Sequence[CellSummary], path: str | Path, title: str = "") -> None:
+    """Bar chart of the fall rate per cell and controller with 95 % Wilson intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ctrls = _controllers(summaries)
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.2 * len(summaries) + 2), 3.8))
+    width = 0.8 / max(1, len(ctrls))
+    for j, c in enumerate(ctrls):
+        xs, ys, lo, hi = [], [], [], []
+        for i, s in enumerate(summaries):
+            st = s.stats.get(c)
+            if st is None or st.n == 0:
+                continue
+            a, b = st.fall_ci_pct
+            xs.append(i + (j - (len(ctrls) - 1) / 2) * width)
+            ys.append(st.fall_pct)
+            lo.append(st.fall_pct - a)
+            hi.append(b - st.fall_pct)
+        ax.bar(xs, ys, width, yerr=[lo, hi], capsize=3, label=c)
+    ax.set_xticks(range(len(summaries)))
+    ax.set_xticklabels([f"{s.mass_error_pct:g} %\n{s.com_error_mm:g} mm" for s in summaries])
+    ax.set_xlabel("max mass error / max CoM error")
+    ax.set_ylabel("falls [%] (95 % Wilson interval)")
+    ax.set_ylim(0, 100)
+    ax.set_title(title or "Fall rate")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_task_error(summaries: Sequence[CellSummary], path: str | Path, title: str = "") -> None:
+    """Bar chart of the mean task error per cell and controller (whiskers: ± one standard deviation)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ctrls = _controllers(summaries)
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.2 * len(summaries) + 2), 3.8))
+    width = 0.8 / max(1, len(ctrls))
+    for j, c in enumerate(ctrls):
+        xs, ys, sd = [], [], []
+        for i, s in enumerate(summaries):
+            st = s.stats.get(c)
+            if st is None or st.task_error_mm is None:
+                continue
+            xs.append(i + (j - (len(ctrls) - 1) / 2) * width)
+            ys.append(st.task_error_mm)
+            sd.append(st.task_error_sd_mm or 0.0)
+        ax.bar(xs, ys, width, yerr=sd, capsize=3, label=c)
+    ax.set_xticks(range(len(summaries)))
+    ax.set_xticklabels([f"{s.mass_error_pct:g} %\n{s.com_error_mm:g} mm" for s in summaries])
+    ax.set_xlabel("max mass error / max CoM error")
+    ax.set_ylabel("task error [mm] (mean ± SD)")
+    ax.set_title(title or "Task error")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the report
+
+
+@dataclass
+class Report:
+    """A rendered report of one batch directory.
+
+    Attributes:
+        directory: the batch directory.
+        title: the scenario name (or the directory name).
+        summaries: per cell.
+        markdown: the content of ``summary.md``.
+        csv: the content of ``summary.csv``.
+        n_rows: result rows read.
+        dropped_tail: a truncated last line was ignored.
+    """
+
+    directory: Path
+    title: str
+    summaries: list[CellSummary]
+    markdown: str
+    csv: str
+    n_rows: int
+    dropped_tail: bool
+
+
+def _scenario_info(directory: Path) -> tuple[str, list[str] | None]:
+    """The stored scenario's name and controllers (the directory name and None without one)."""
+    p = directory / SCENARIO_FILE
+    if p.exists():
+        from harness.scenario import ScenarioError, loads
+
+        try:
+            s = loads(p.read_text())
+            return s.name, list(s.controllers)
+        except ScenarioError:
+            pass
+    return directory.name, None
+
+
+def tables_markdown(summaries: Sequence[CellSummary], paper: PaperTable | None = None) -> str:
+    """Both tables (paper layout, then statistics) and the error list, as Markdown."""
+    parts = []
+    if paper is not None:
+        parts.append(
+            f"Ours, with the paper's Table {paper.number} ({paper.test}, HRP-2, "
+            f"{paper.trials_per_cell} trials per cell) in parentheses:\n"
+        )
+    parts.append(paper_layout_markdown(summaries, paper))
+    parts.append("\nStatistics (not in the paper):\n")
+    parts.append(stats_markdown(summaries))
+    errs = errors_markdown(summaries)
+    if errs:
+        parts.append("\nTrials that raised an error (not counted above):\n\n" + errs)
+    return "\n".join(parts)
+
+
+DEFINITIONS = """\
+Falls [%]: trials that fell / trials without error. Task Time [s]: mean over the trials with a task time.
+Task Error [mm]: mean over the trials with a task error. 95% CI: Wilson score interval. reached: trials
+with a task time. QP fallbacks: sum of qp_failures and qp_relaxed over the trials. Paired columns: trials
+(same seed, same true robot) where one controller fell and the other did not; McNemar p: exact two-sided
+binomial test of those two counts. See docs/batches.md.
+"""
+
+
+def build_report(directory: str | Path, paper: PaperTable | None = None) -> Report:
+    """Read ``DIR/results.jsonl`` and render the report (writes nothing).
+
+    Raises:
+        ResultsError: no results file, no rows, or a corrupt line.
+    """
+    d = Path(directory)
+    path = d / RESULTS_FILE
+    if not path.exists():
+        raise ResultsError(f"no {RESULTS_FILE} in '{d}': run `balance-harness batch` with --out {d} first")
+    rf = read_results(path)
+    if not rf.rows:
+        raise ResultsError(f"'{path}' has no result rows yet")
+    title, controllers = _scenario_info(d)
+    summaries = summarize(rf.rows, controllers)
+    n_err = sum(1 for r in rf.rows if r["status"] == "error")
+    md = [f"# {title}\n", f'{len(rf.rows)} trial rows from `{path}` ({n_err} with status "error").\n']
+    if rf.dropped_tail:
+        md.append("A truncated last line (batch interrupted mid-write) was ignored.\n")
+    md.append(tables_markdown(summaries, paper))
+    md.append("\n" + DEFINITIONS)
+    md.append("\n![fall rates](fall_rates.png)\n\n![task error](task_error.png)\n")
+    return Report(d, title, summaries, "\n".join(md), summary_csv(summaries), len(rf.rows), rf.dropped_tail)
+
+
+def write_report(directory: str | Path, paper: PaperTable | None = None, plots: bool = True) -> Report:
+    """Build the report and write ``summary.md``, ``summary.csv`` and (optionally) the two PNG plots."""
+    rep = build_report(directory, paper)
+    (rep.directory / "summary.md").write_text(rep.markdown)
+    (rep.directory / "summary.csv").write_text(rep.csv)
+    if plots:
+        plot_fall_rates(rep.summaries, rep.directory / "fall_rates.png", f"{rep.title}: fall rate")
+        plot_task_error(rep.summaries, rep.directory / "task_error.png", f"{rep.title}: task error")
+    return rep
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """``balance-harness report DIR``."""
+    from harness.cli import UsageError
+
+    paper = None
+    if args.paper is not None:
+        paper = next(t for t in PAPER_TABLES.values() if t.number == args.paper)
+    try:
+        rep = write_report(args.dir, paper, plots=not args.no_plots)
+    except ResultsError as exc:
+        raise UsageError(str(exc)) from exc
+    print(f"# {rep.title}\n")
+    print(tables_markdown(rep.summaries, paper))
+    written = ["summary.md", "summary.csv"] + ([] if args.no_plots else ["fall_rates.png", "task_error.png"])
+    print(f"wrote {', '.join(str(rep.directory / w) for w in written)}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Register ``report`` (called by :func:`harness.batch.register`)."""
+    p = sub.add_parser("report", help="tabulate and plot a batch directory's results.jsonl")
+    p.add_argument("dir", help="batch directory (holding results.jsonl)")
+    p.add_argument(
+        "--paper",
+        type=int,
+        choices=sorted(t.number for t in PAPER_TABLES.values()),
+        help="show the paper's Table N values beside ours",
+    )
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.set_defaults(func=cmd_report)

@@ -1,0 +1,78 @@
+"""Test-only fake trial functions: fast, deterministic in the spec, importable from worker processes.
+
+Use from the command line with ``BALANCE_HARNESS_FAKE_TRIAL=tests.fake_trial:fake_trial``. Knobs (read
+from the environment, so they reach spawned workers and subprocesses):
+
+- ``FAKE_TRIAL_SLEEP``: seconds to sleep per trial (to kill a batch mid-way).
+- ``FAKE_TRIAL_CALLS``: a file to which each call appends ``cell trial controller``.
+- ``FAKE_TRIAL_FAIL``: comma-separated ``cell:trial:controller`` keys that raise ``RuntimeError``.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import time
+from typing import Any
+
+import numpy as np
+
+from harness.trial import RESULT_FIELDS, TrialSpec
+
+
+def outcome(seed: int, controller: str) -> tuple[bool, float]:
+    """(fell, u): one uniform draw per seed shared by both controllers, so outcomes are correlated."""
+    u = random.Random(seed).random()
+    threshold = 0.45 if controller == "classic" else 0.15
+    return u < threshold, u
+
+
+def fake_trial(spec: TrialSpec) -> dict[str, Any]:
+    """A deterministic stand-in for ``harness.trial.run_trial``."""
+    key = f"{spec.cell}:{spec.trial}:{spec.controller}"
+    calls = os.environ.get("FAKE_TRIAL_CALLS")
+    if calls:
+        fd = os.open(calls, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        os.write(fd, f"{spec.cell} {spec.trial} {spec.controller}\n".encode())
+        os.close(fd)
+    if key in os.environ.get("FAKE_TRIAL_FAIL", "").split(","):
+        raise RuntimeError(f"fake failure of {key}")
+    sleep = float(os.environ.get("FAKE_TRIAL_SLEEP", "0"))
+    if sleep:
+        time.sleep(sleep)
+    fell, u = outcome(spec.seed, spec.controller)
+    rng = random.Random(f"{spec.seed}/{spec.controller}")
+    row: dict[str, Any] = dict.fromkeys(RESULT_FIELDS)
+    row.update(
+        controller=spec.controller,
+        seed=spec.seed,
+        mass_error_pct=spec.mass_error_pct,
+        com_error_mm=spec.com_error_mm,
+        fell=np.bool_(fell),  # numpy types, as the real loop may return
+        fall_time_s=1.0 + u if fell else None,
+        tip_time_s=0.5 + u if fell else None,
+        task_time_s=None if fell or u > 0.9 else float(np.float64(2.0 + u)),
+        task_error_mm=np.float64(10.0 + 100.0 * rng.random()),
+        max_cp_violation_real_mm=0.0,
+        max_cp_violation_est_mm=0.0,
+        qp_failures=np.int64(rng.randrange(3)),
+        qp_relaxed=rng.randrange(2),
+        steps=int(spec.scenario.duration / spec.scenario.control_period),
+        wall_time_s=0.001,
+        cell=spec.cell,
+        trial=spec.trial,
+    )
+    del row["errors_hash"]  # the batch fills it in
+    return row
+
+
+def fake_trial_wrong_hash(spec: TrialSpec) -> dict[str, Any]:
+    """Reports errors of another robot than the batch sampled (a broken pairing)."""
+    row = fake_trial(spec)
+    row["errors_hash"] = "0" * 16
+    return row
+
+
+def fake_trial_not_a_dict(spec: TrialSpec) -> Any:
+    """Returns garbage."""
+    return 42

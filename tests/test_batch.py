@@ -1,0 +1,366 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from harness import batch
+from harness.batch import cell_label, parse_cells, plan_jobs, run_batch, serial_executor
+from harness.cli import UsageError, main
+from harness.scenario import loads
+from harness.trial import RESULT_FIELDS, trial_seed
+from models.inertial import InertialErrors
+from models.nominal import nominal
+from tests.fake_trial import fake_trial, fake_trial_not_a_dict, fake_trial_wrong_hash, outcome
+
+FAKE = "tests.fake_trial:fake_trial"
+REPO = Path(__file__).resolve().parents[1]
+
+SCENARIO_TOML = """\
+name = "fake"
+duration = 1.0
+[uncertainty]
+mass_error_pct = [10.0, 20.0]
+com_error_mm = [10.0, 40.0]
+trials = 3
+seed = 7
+"""
+
+
+def scen(*overrides):
+    return loads(SCENARIO_TOML, list(overrides))
+
+
+def rows_of(d):
+    return [json.loads(line) for line in (Path(d) / "results.jsonl").read_text().splitlines() if line.strip()]
+
+
+def keys_of(rows):
+    return [(r["cell"], r["trial"], r["controller"]) for r in rows]
+
+
+def all_keys(s, cells=None):
+    idx = range(len(s.cells)) if cells is None else cells
+    return {(c, k, ctrl) for c in idx for k in range(s.uncertainty.trials) for ctrl in s.controllers}
+
+
+@pytest.fixture
+def fake_env(monkeypatch):
+    monkeypatch.setenv(batch.FAKE_TRIAL_ENV, FAKE)
+    for k in ("FAKE_TRIAL_SLEEP", "FAKE_TRIAL_CALLS", "FAKE_TRIAL_FAIL"):
+        monkeypatch.delenv(k, raising=False)
+    return monkeypatch
+
+
+# --- planning and pairing ------------------------------------------------------------------------------
+
+
+def test_cell_labels_and_cells_option():
+    s = scen()
+    assert [cell_label(m, c) for m, c in s.cells] == ["m10_c10", "m10_c40", "m20_c10", "m20_c40"]
+    assert cell_label(12.5, 7.5) == "m12.5_c7.5"
+    assert parse_cells("0,3", s) == [0, 3]
+    assert parse_cells("m20_c10, 0, m20_c10", s) == [0, 2]
+    with pytest.raises(UsageError, match=r"--cells 4: no such cell; allowed: 0=m10_c10, 1=m10_c40"):
+        parse_cells("4", s)
+    with pytest.raises(UsageError, match="'m30_c10': no such cell"):
+        parse_cells("m30_c10", s)
+
+
+def test_paired_specs_have_identical_seeds_and_errors(tmp_path):
+    s = scen()
+    jobs = plan_jobs(s, tmp_path, log=True)
+    assert len(jobs) == len(s.cells) * 3 * 2
+    links = nominal("talos").links
+    by_trial = {}
+    for j in jobs:
+        by_trial.setdefault((j.spec.cell, j.spec.trial), []).append(j)
+    seeds = set()
+    for (c, k), pair in by_trial.items():
+        assert [j.spec.controller for j in pair] == ["classic", "robust"]
+        a, b = (j.spec for j in pair)
+        assert a.seed == b.seed == trial_seed(7, c, k)
+        assert (a.mass_error_pct, a.com_error_mm) == (b.mass_error_pct, b.com_error_mm) == s.cells[c]
+        assert a.scenario is b.scenario and a.errors is None and b.errors is None
+        assert a.log_path == tmp_path / cell_label(*s.cells[c]) / f"classic-{k}.mcap"
+        assert b.log_path == tmp_path / cell_label(*s.cells[c]) / f"robust-{k}.mcap"
+        # the true robot each controller will get: sampled from the spec's own seed and bounds
+        da = InertialErrors.sample(links, a.mass_error_pct, a.com_error_mm, a.seed).digest()
+        db = InertialErrors.sample(links, b.mass_error_pct, b.com_error_mm, b.seed).digest()
+        assert da == db == pair[0].errors_hash == pair[1].errors_hash
+        seeds.add(a.seed)
+    assert len(seeds) == len(by_trial)  # every trial its own robot
+    assert all(j.spec.log_path is None for j in plan_jobs(s, tmp_path, log=False))
+
+
+def test_pool_batch_pairs_controllers_on_the_same_robot(tmp_path):
+    s = scen()
+    res = run_batch(s, tmp_path, cells=[1, 2], workers=2, log=False, trial_fn=fake_trial, progress=False)
+    assert (res.total, res.skipped, res.ran, res.errors) == (12, 0, 12, 0)
+    rows = rows_of(tmp_path)
+    assert sorted(keys_of(rows)) == sorted(all_keys(s, [1, 2]))
+    links = nominal("talos").links
+    for r in rows:
+        assert r["status"] == "ok" and r["error"] is None
+        assert set(RESULT_FIELDS) | set(batch.BATCH_FIELDS) <= set(r)
+        assert r["cell_label"] == cell_label(*s.cells[r["cell"]])
+        assert r["seed"] == trial_seed(7, r["cell"], r["trial"])
+        assert r["errors_hash"] == InertialErrors.sample(links, *s.cells[r["cell"]], r["seed"]).digest()
+        assert isinstance(r["fell"], bool) and isinstance(r["qp_failures"], int)  # numpy types converted
+        assert r["fell"] == outcome(r["seed"], r["controller"])[0]
+    pairs = {}
+    for r in rows:
+        pairs.setdefault((r["cell"], r["trial"]), {})[r["controller"]] = r
+    for p in pairs.values():
+        assert p["classic"]["seed"] == p["robust"]["seed"]
+        assert p["classic"]["errors_hash"] == p["robust"]["errors_hash"]
+    assert res.falls == {
+        c: sum(1 for r in rows if r["controller"] == c and r["fell"]) for c in ("classic", "robust")
+    }
+    assert (tmp_path / "scenario.toml").read_text() == s.to_toml()
+
+
+# --- errors --------------------------------------------------------------------------------------------
+
+
+def test_a_trial_that_raises_is_recorded_and_the_batch_goes_on(tmp_path, monkeypatch):
+    calls = tmp_path / "calls"
+    monkeypatch.setenv("FAKE_TRIAL_FAIL", "0:1:robust,0:2:classic")
+    monkeypatch.setenv("FAKE_TRIAL_CALLS", str(calls))
+    s = scen()
+    res = run_batch(
+        s, tmp_path / "b", cells=[0], trial_fn=fake_trial, executor=serial_executor, progress=False
+    )
+    assert (res.ran, res.errors) == (6, 2)
+    rows = {(r["trial"], r["controller"]): r for r in rows_of(tmp_path / "b")}
+    assert len(rows) == 6
+    bad = rows[(1, "robust")]
+    assert bad["status"] == "error"
+    assert "Traceback" in bad["error"] and "RuntimeError: fake failure of 0:1:robust" in bad["error"]
+    assert bad["fell"] is None and bad["seed"] == trial_seed(7, 0, 1)
+    assert bad["errors_hash"] == rows[(1, "classic")]["errors_hash"]
+    assert rows[(2, "classic")]["status"] == "error"
+    assert all(r["status"] == "ok" for k, r in rows.items() if k not in {(1, "robust"), (2, "classic")})
+    # a re-run skips error rows too: nothing runs again
+    calls.unlink()
+    res = run_batch(
+        s, tmp_path / "b", cells=[0], trial_fn=fake_trial, executor=serial_executor, progress=False
+    )
+    assert (res.skipped, res.ran, res.errors) == (6, 0, 2)
+    assert not calls.exists()
+
+
+@pytest.mark.parametrize(
+    "fn,msg",
+    [
+        (fake_trial_wrong_hash, "errors_hash = '0000000000000000' but the batch expected"),
+        (fake_trial_not_a_dict, "TypeError: the trial function returned int, expected a dict"),
+    ],
+)
+def test_a_row_contradicting_its_spec_is_an_error(tmp_path, fn, msg):
+    s = scen("uncertainty.trials=1")
+    res = run_batch(s, tmp_path, cells=[0], trial_fn=fn, executor=serial_executor, progress=False)
+    assert res.errors == 2
+    assert all(r["status"] == "error" and msg in r["error"] for r in rows_of(tmp_path))
+
+
+# --- resume --------------------------------------------------------------------------------------------
+
+
+def test_truncated_last_line_is_cut_and_rerun(tmp_path):
+    s = scen()
+    kw = dict(cells=[0], trial_fn=fake_trial, executor=serial_executor, progress=False, log=False)
+    run_batch(s, tmp_path, **kw)
+    path = tmp_path / "results.jsonl"
+    full = path.read_bytes()
+    lines = full.splitlines(keepends=True)
+    assert len(lines) == 6
+    path.write_bytes(b"".join(lines[:4]) + lines[4][:37])  # killed in the middle of writing row 5
+    res = run_batch(s, tmp_path, **kw)
+    assert (res.skipped, res.ran, res.dropped_tail) == (4, 2, True)
+    assert path.read_bytes() == full  # deterministic fake: same bytes, each key once
+    # a complete last row that lost only its newline is kept, and the newline restored
+    path.write_bytes(full.rstrip(b"\n"))
+    res = run_batch(s, tmp_path, **kw)
+    assert (res.skipped, res.ran) == (6, 0)
+    assert path.read_bytes() == full
+    # a corrupt line that is not the last is refused, not silently dropped
+    path.write_bytes(lines[0] + b'{"cell": 0, "tri\n' + b"".join(lines[1:]))
+    with pytest.raises(UsageError, match=r"results.jsonl:2: not a valid result row"):
+        run_batch(s, tmp_path, **kw)
+
+
+def test_rerun_with_another_scenario_is_refused(tmp_path):
+    kw = dict(cells=[0], trial_fn=fake_trial, executor=serial_executor, progress=False, log=False)
+    run_batch(scen(), tmp_path, **kw)
+    with pytest.raises(UsageError, match=r"differing fields: duration: stored 1.0, now 2.0"):
+        run_batch(scen("duration=2.0"), tmp_path, **kw)
+    with pytest.raises(UsageError, match=r"uncertainty.seed: stored 7, now 8"):
+        run_batch(scen("uncertainty.seed=8"), tmp_path, **kw)
+    # more trials only extends the batch (trial seeds do not depend on the trial count)
+    res = run_batch(scen("uncertainty.trials=5"), tmp_path, **kw)
+    assert (res.skipped, res.ran) == (6, 4)
+    assert len(rows_of(tmp_path)) == 10
+
+
+def test_locked_directory_is_refused(tmp_path):
+    import fcntl
+
+    s = scen()
+    batch.prepare_dir(tmp_path, s)
+    with open(tmp_path / batch.LOCK_FILE, "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        with pytest.raises(UsageError, match="another batch is running"):
+            run_batch(s, tmp_path, trial_fn=fake_trial, executor=serial_executor, progress=False)
+
+
+def _batch_cmd(scenario_path, out, *extra):
+    return [sys.executable, "-m", "harness", "batch", str(scenario_path), "--out", str(out), *extra]
+
+
+def test_resume_after_sigkill(tmp_path):
+    sp = tmp_path / "s.toml"
+    sp.write_text(SCENARIO_TOML)
+    out = tmp_path / "b"
+    s = scen()
+    env = {**os.environ, batch.FAKE_TRIAL_ENV: FAKE, "FAKE_TRIAL_SLEEP": "0.15"}
+    env["FAKE_TRIAL_CALLS"] = str(tmp_path / "calls1")
+    env["PYTHONPATH"] = str(REPO)
+    proc = subprocess.Popen(
+        _batch_cmd(sp, out, "--workers", "2"),
+        cwd=REPO,
+        env=env,
+        start_new_session=True,  # its own process group: the workers die with it
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    results = out / "results.jsonl"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if results.exists() and results.read_bytes().count(b"\n") >= 5:
+            break
+        if proc.poll() is not None:
+            pytest.fail(f"batch ended before the kill: {proc.communicate()}")
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=10)
+    proc.stdout.close()
+    proc.stderr.close()
+    before = [json.loads(line) for line in results.read_text().splitlines()]
+    n_total = len(all_keys(s))
+    assert 5 <= len(before) < n_total
+    # the second run: no sleep, its own calls log
+    env.pop("FAKE_TRIAL_SLEEP")
+    env["FAKE_TRIAL_CALLS"] = str(tmp_path / "calls2")
+    r = subprocess.run(
+        _batch_cmd(sp, out, "--workers", "2"), cwd=REPO, env=env, capture_output=True, text=True
+    )
+    assert r.returncode == 0, r.stderr
+    assert f"{len(before)} already done, {n_total - len(before)} run" in r.stdout
+    after = rows_of(out)
+    assert len(after) == n_total and set(keys_of(after)) == all_keys(s)  # exactly one row per key
+    assert after[: len(before)] == before  # nothing recorded was lost or rewritten
+    rerun = {
+        tuple(int(x) if x.isdigit() else x for x in ln.split())
+        for ln in (tmp_path / "calls2").read_text().splitlines()
+    }
+    assert rerun.isdisjoint(set(keys_of(before)))  # no recorded trial ran again
+    assert rerun == all_keys(s) - set(keys_of(before))
+
+
+# --- command line --------------------------------------------------------------------------------------
+
+
+def test_cli_batch_cells_by_label_and_demo(tmp_path, fake_env, capsys):
+    sp = tmp_path / "s.toml"
+    sp.write_text(SCENARIO_TOML)
+    out = tmp_path / "b"
+    rc = main(["batch", str(sp), "--out", str(out), "--cells", "m20_c40", "--trials", "2", "--workers", "1"])
+    assert rc == 0
+    assert set(keys_of(rows_of(out))) == {(3, k, c) for k in range(2) for c in ("classic", "robust")}
+    assert "trials = 2" in (out / "scenario.toml").read_text()
+    assert (out / "m20_c40").is_dir()  # log directory of the cell (the fake writes no log)
+    capsys.readouterr()
+    demo = tmp_path / "demo"
+    rc = main(["batch", str(sp), "--demo", "--out", str(demo), "--no-log", "--workers", "2"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "| Max Mass Error [%] | Max CoM Error [mm] | classic Falls [%]" in text
+    assert set(keys_of(rows_of(demo))) == {(0, k, c) for k in range(3) for c in ("classic", "robust")}
+    assert (demo / "summary.md").exists() and (demo / "summary.csv").exists()
+
+
+@pytest.mark.parametrize(
+    "args,msg",
+    [
+        (["--cells", "9"], "--cells 9: no such cell; allowed: 0=m10_c10"),
+        (["--workers", "0"], "--workers 0 is not allowed: must be >= 1"),
+        (["--trials", "0"], "uncertainty.trials = 0 is out of range"),
+        (["--set", "duration=-1"], "duration = -1.0 is out of range"),
+    ],
+)
+def test_cli_batch_bad_input(tmp_path, fake_env, capsys, args, msg):
+    sp = tmp_path / "s.toml"
+    sp.write_text(SCENARIO_TOML)
+    assert main(["batch", str(sp), "--out", str(tmp_path / "b"), *args]) == 2
+    assert msg in capsys.readouterr().err
+
+
+def test_cli_batch_missing_scenario_and_bad_fake(tmp_path, fake_env, capsys):
+    assert main(["batch", str(tmp_path / "nope.toml")]) == 2
+    assert "cannot read scenario" in capsys.readouterr().err
+    sp = tmp_path / "s.toml"
+    sp.write_text(SCENARIO_TOML)
+    fake_env.setenv(batch.FAKE_TRIAL_ENV, "tests.fake_trial:nope")
+    assert main(["batch", str(sp), "--out", str(tmp_path / "b")]) == 2
+    assert "BALANCE_HARNESS_FAKE_TRIAL='tests.fake_trial:nope': cannot load it" in capsys.readouterr().err
+
+
+def test_missing_trial_loop_is_a_clear_error(monkeypatch):
+    monkeypatch.delenv(batch.FAKE_TRIAL_ENV, raising=False)
+    monkeypatch.setitem(sys.modules, "harness.loop", None)  # import fails
+    with pytest.raises(UsageError, match="the trial loop is not available"):
+        batch.resolve_trial_fn()
+
+
+# --- the real trial loop -------------------------------------------------------------------------------
+
+
+def _real_loop_missing():
+    import importlib.util
+
+    missing = [
+        m
+        for m in ("harness.loop", "controllers.tsid", "controllers.robust")
+        if not importlib.util.find_spec(m)
+    ]
+    return ", ".join(missing)
+
+
+@pytest.mark.skipif(bool(_real_loop_missing()), reason=f"trial loop not there yet: {_real_loop_missing()}")
+def test_real_trial_loop_tiny_batch(tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv(batch.FAKE_TRIAL_ENV, raising=False)
+    sp = tmp_path / "s.toml"
+    sp.write_text(SCENARIO_TOML)
+    out = tmp_path / "real"
+    args = ["batch", str(sp), "--out", str(out), "--trials", "1", "--cells", "m20_c40", "--workers", "2"]
+    rc = main([*args, "--set", "duration=0.05"])
+    assert rc == 0, capsys.readouterr().err
+    rows = rows_of(out)
+    assert sorted(keys_of(rows)) == [(3, 0, "classic"), (3, 0, "robust")]
+    a, b = rows
+    links = nominal("talos").links
+    digest = InertialErrors.sample(links, 20.0, 40.0, trial_seed(7, 3, 0)).digest()
+    for r in rows:
+        assert r["status"] == "ok", r["error"]
+        assert r["steps"] == 25 and r["errors_hash"] == digest  # the loop sampled the batch's robot
+        assert Path(r["log_path"]).is_file() and Path(r["log_path"]).stat().st_size > 0
+    assert a["seed"] == b["seed"]
+    # resuming a finished batch runs nothing
+    capsys.readouterr()
+    assert main([*args, "--set", "duration=0.05"]) == 0
+    assert "2 already done, 0 run" in capsys.readouterr().out

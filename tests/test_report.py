@@ -1,0 +1,252 @@
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from harness import batch, report
+from harness.batch import run_batch, serial_executor
+from harness.cli import main
+from harness.paper_tables import PAPER_TABLES, TABLE_2, TABLE_3
+from harness.report import mcnemar_exact_p, read_results, wilson_interval
+from harness.scenario import loads
+from tests.fake_trial import fake_trial
+
+SCENARIO_TOML = """\
+name = "fake-report"
+duration = 1.0
+[uncertainty]
+mass_error_pct = [10.0, 20.0]
+com_error_mm = [10.0, 40.0]
+trials = 25
+seed = 3
+"""
+
+
+def hand_wilson(k, n, z=1.96):
+    """Wilson's formula written out independently (z = 1.96 as in the textbooks)."""
+    p = k / n
+    centre = p + z * z / (2 * n)
+    spread = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (centre - spread) / (1 + z * z / n), (centre + spread) / (1 + z * z / n)
+
+
+@pytest.mark.parametrize(
+    "k,n,published",
+    [
+        (0, 10, (0.0, 0.2775)),  # Newcombe (1998), Stat. Med. 17:857, Table I
+        (5, 10, (0.2366, 0.7634)),
+        (10, 10, (0.7225, 1.0)),
+        (31, 100, (0.2278, 0.4063)),
+        (1, 100, (0.0018, 0.0545)),
+    ],
+)
+def test_wilson_interval_known_values(k, n, published):
+    lo, hi = wilson_interval(k, n)
+    assert lo == pytest.approx(published[0], abs=6e-5) and hi == pytest.approx(published[1], abs=6e-5)
+    hlo, hhi = hand_wilson(k, n)
+    assert lo == pytest.approx(max(0.0, hlo), abs=1e-4) and hi == pytest.approx(min(1.0, hhi), abs=1e-4)
+    scipy_stats = pytest.importorskip("scipy.stats")
+    ci = scipy_stats.binomtest(k, n).proportion_ci(method="wilson")
+    assert (lo, hi) == pytest.approx((ci.low, ci.high), abs=1e-12)
+
+
+def test_wilson_edge_cases():
+    assert all(math.isnan(x) for x in wilson_interval(0, 0))
+    assert wilson_interval(0, 5)[0] == 0.0 and wilson_interval(5, 5)[1] == 1.0
+    with pytest.raises(ValueError, match="need 0 <= k <= n"):
+        wilson_interval(6, 5)
+
+
+@pytest.mark.parametrize("b,c", [(0, 0), (0, 1), (7, 0), (3, 9), (12, 12), (30, 5), (0, 60)])
+def test_mcnemar_exact_against_binomial_test(b, c):
+    p = mcnemar_exact_p(b, c)
+    if b + c == 0:
+        assert p == 1.0
+        return
+    scipy_stats = pytest.importorskip("scipy.stats")
+    assert p == pytest.approx(scipy_stats.binomtest(b, b + c, 0.5).pvalue, rel=1e-12)
+
+
+def test_paper_tables_are_the_papers():
+    assert PAPER_TABLES == {"reach_far": TABLE_2, "reach_fast": TABLE_3}
+    assert [(r.mass_error_pct, r.com_error_mm) for r in TABLE_2.rows] == [
+        (10, 10),
+        (10, 20),
+        (10, 40),
+        (20, 10),
+        (20, 20),
+        (20, 40),
+    ]
+    r = TABLE_2.row(20, 20)
+    assert r is not None
+    assert (r.results["classic"].falls_pct, r.results["robust"].task_time_s) == (49, 4.55)
+    assert TABLE_2.row(20, 40).results["robust"].task_error_mm == 122
+    assert TABLE_3.row(10, 10).results["classic"].task_time_s == 3.94
+    assert [r.results["robust"].falls_pct for r in TABLE_3.rows] == [0, 2, 0, 0, 0, 0]
+    assert TABLE_3.row(30, 10) is None
+
+
+def test_read_results_tolerates_only_a_truncated_tail(tmp_path):
+    p = tmp_path / "results.jsonl"
+    good = [{"cell": 0, "trial": k, "controller": "classic", "status": "ok"} for k in range(3)]
+    text = "".join(json.dumps(r) + "\n" for r in good)
+    p.write_text(text + json.dumps(good[0]) + "\n" + '{"cell": 0, "trial": 3, "contr')
+    rf = read_results(p)
+    assert rf.rows == good and rf.duplicates == 1 and rf.dropped_tail
+    assert rf.keep_bytes == len((text + json.dumps(good[0]) + "\n").encode()) and not rf.needs_newline
+    p.write_text(text.rstrip("\n"))
+    rf = read_results(p)
+    assert rf.rows == good and rf.needs_newline and not rf.dropped_tail
+    p.write_text('{"cell": 0}\n' + text)
+    with pytest.raises(report.ResultsError, match=r":1: not a valid result row"):
+        read_results(p)
+    assert read_results(tmp_path / "missing.jsonl").rows == []
+
+
+@pytest.fixture(scope="module")
+def batch_dir(tmp_path_factory):
+    import os
+
+    d = tmp_path_factory.mktemp("rep")
+    s = loads(SCENARIO_TOML)
+    old = os.environ.get("FAKE_TRIAL_FAIL")
+    os.environ["FAKE_TRIAL_FAIL"] = "1:4:robust,2:0:classic"
+    try:
+        run_batch(s, d, trial_fn=fake_trial, executor=serial_executor, progress=False, log=False)
+    finally:
+        if old is None:
+            del os.environ["FAKE_TRIAL_FAIL"]
+        else:
+            os.environ["FAKE_TRIAL_FAIL"] = old
+    return d
+
+
+def _recompute(rows, cell, ctrl):
+    """Statistics of one cell and controller straight from the JSON rows."""
+    mine = [r for r in rows if r["cell"] == cell and r["controller"] == ctrl]
+    ok = [r for r in mine if r["status"] == "ok"]
+    times = [r["task_time_s"] for r in ok if r["task_time_s"] is not None]
+    errs = [r["task_error_mm"] for r in ok if r["task_error_mm"] is not None]
+    return {
+        "n": len(ok),
+        "falls": sum(r["fell"] for r in ok),
+        "task_time_s": sum(times) / len(times),
+        "n_task_time": len(times),
+        "task_error_mm": sum(errs) / len(errs),
+        "qp_failures": sum(r["qp_failures"] for r in ok),
+        "qp_relaxed": sum(r["qp_relaxed"] for r in ok),
+        "errors": len(mine) - len(ok),
+    }
+
+
+def test_report_numbers_recomputed_from_results(batch_dir, capsys):
+    assert main(["report", str(batch_dir)]) == 0
+    printed = capsys.readouterr().out
+    rows = [json.loads(line) for line in (batch_dir / "results.jsonl").read_text().splitlines()]
+    table = list(csv.DictReader(io.StringIO((batch_dir / "summary.csv").read_text())))
+    assert [int(t["cell"]) for t in table] == [0, 1, 2, 3]
+    for t in table:
+        cell = int(t["cell"])
+        for ctrl in ("classic", "robust"):
+            exp = _recompute(rows, cell, ctrl)
+            assert int(t[f"{ctrl}_n"]) == exp["n"]
+            assert int(t[f"{ctrl}_falls"]) == exp["falls"]
+            assert float(t[f"{ctrl}_falls_pct"]) == pytest.approx(100 * exp["falls"] / exp["n"])
+            lo, hi = hand_wilson(exp["falls"], exp["n"], z=1.959963984540054)
+            assert float(t[f"{ctrl}_falls_ci_lo_pct"]) == pytest.approx(100 * max(0.0, lo))
+            assert float(t[f"{ctrl}_falls_ci_hi_pct"]) == pytest.approx(100 * min(1.0, hi))
+            assert float(t[f"{ctrl}_task_time_s"]) == pytest.approx(exp["task_time_s"])
+            assert int(t[f"{ctrl}_n_task_time"]) == exp["n_task_time"]
+            assert float(t[f"{ctrl}_task_error_mm"]) == pytest.approx(exp["task_error_mm"])
+            assert int(t[f"{ctrl}_qp_failures"]) == exp["qp_failures"]
+            assert int(t[f"{ctrl}_qp_relaxed"]) == exp["qp_relaxed"]
+            assert int(t[f"{ctrl}_errors"]) == exp["errors"]
+        # the paired counts over trials where both controllers ran without error
+        ok = {
+            (r["trial"], r["controller"]): r["fell"]
+            for r in rows
+            if r["cell"] == cell and r["status"] == "ok"
+        }
+        trials = {k for k, c in ok if c == "classic"} & {k for k, c in ok if c == "robust"}
+        b = sum(ok[(k, "classic")] and not ok[(k, "robust")] for k in trials)
+        c = sum(ok[(k, "robust")] and not ok[(k, "classic")] for k in trials)
+        assert (int(t["n_pairs"]), int(t["classic_only_fell"]), int(t["robust_only_fell"])) == (
+            len(trials),
+            b,
+            c,
+        )
+        assert float(t["mcnemar_p"]) == pytest.approx(mcnemar_exact_p(b, c))
+    assert {t["classic_errors"] for t in table} == {"0", "1"}  # cell 2 trial 0 classic
+    assert table[1]["robust_errors"] == "1" and table[1]["n_pairs"] == "24"
+    # the Markdown: paper layout first, the statistics, the errors
+    md = (batch_dir / "summary.md").read_text()
+    t0 = table[0]
+    first = (
+        f"| 10 | 10 | {float(t0['classic_falls_pct']):.1f} | {float(t0['classic_task_time_s']):.2f} | "
+        f"{float(t0['classic_task_error_mm']):.1f} | {float(t0['robust_falls_pct']):.1f} |"
+    )
+    assert first in md and first in printed
+    assert "| classic falls/n | classic falls 95% CI [%] |" in md
+    assert f"| {t0['classic_falls']}/{t0['classic_n']} |" in md
+    assert "`m10_c40` robust trial 4: RuntimeError: fake failure of 1:4:robust" in md
+    for png in ("fall_rates.png", "task_error.png"):
+        assert (batch_dir / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_report_with_the_papers_numbers_beside(batch_dir, capsys):
+    assert main(["report", str(batch_dir), "--paper", "2", "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert "Table 2" in out
+    line = next(ln for ln in out.splitlines() if ln.startswith("| 10 | 10 |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[2].endswith("(31)") and cells[3].endswith("(4.4)") and cells[7].endswith("(60)")
+    line40 = next(ln for ln in out.splitlines() if ln.startswith("| 10 | 40 |"))
+    assert line40.split("|")[3].strip().endswith("(45)")
+
+
+def test_report_bad_dir(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    assert "no results.jsonl in" in capsys.readouterr().err
+    (tmp_path / "results.jsonl").write_text("")
+    assert main(["report", str(tmp_path)]) == 2
+    assert "has no result rows yet" in capsys.readouterr().err
+
+
+def test_reproduce_runs_both_tests_and_compares_with_the_paper(tmp_path, monkeypatch, capsys):
+    sdir = tmp_path / "scenarios"
+    sdir.mkdir()
+    for stem, m in (("reach_far", "[10.0, 20.0]"), ("reach_fast", "[10.0]")):
+        (sdir / f"{stem}.toml").write_text(
+            f'name = "{stem}"\nduration = 1.0\n'
+            f"[uncertainty]\nmass_error_pct = {m}\ncom_error_mm = [10.0, 40.0]\n"
+        )
+    monkeypatch.setattr(batch, "SCENARIOS_DIR", sdir)
+    monkeypatch.setenv(batch.FAKE_TRIAL_ENV, "tests.fake_trial:fake_trial")
+    monkeypatch.delenv("FAKE_TRIAL_FAIL", raising=False)
+    out = tmp_path / "repro"
+    rc = main(["reproduce", "--trials", "4", "--out", str(out), "--no-log", "--workers", "2"])
+    assert rc == 0
+    md = (out / "summary.md").read_text()
+    assert "Test 1" in md and "paper Table 2" in md and "Test 2" in md and "paper Table 3" in md
+    far = [json.loads(x) for x in (out / "reach_far" / "results.jsonl").read_text().splitlines()]
+    fast = [json.loads(x) for x in (out / "reach_fast" / "results.jsonl").read_text().splitlines()]
+    assert len(far) == 4 * 4 * 2 and len(fast) == 2 * 4 * 2
+    sec1, sec2 = md.split("## Test 2")
+    assert "(29)" in sec2 and "(42)" in sec2  # Table 3, classic falls of the 10 % cells
+    assert "(31)" in sec1 and "(29)" not in sec1  # Table 2, classic falls of cell 10 %/10 mm
+    assert (out / "reach_far" / "summary.md").exists() and (out / "reach_fast" / "fall_rates.png").exists()
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_reproduce_without_scenario_files(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(batch, "SCENARIOS_DIR", tmp_path)
+    assert main(["reproduce", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "reach_far.toml" in err and "reach_fast.toml" in err and "do not exist" in err
+
+
+def test_default_scenarios_dir_is_the_repository_one():
+    assert batch.SCENARIOS_DIR == Path(__file__).resolve().parents[1] / "scenarios"
