@@ -115,6 +115,12 @@ def _user_errors() -> tuple[type[BaseException], ...]:
         errs.append(ScenarioError)
     except ImportError:
         pass
+    try:
+        from harness.mcap_log import LogError
+
+        errs.append(LogError)
+    except ImportError:
+        pass
     return tuple(errs) or (UsageError,)
 
 

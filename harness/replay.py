@@ -1,0 +1,781 @@
+"""``balance-harness replay``: a trial's MCAP log in the rerun viewer (or an ``.rrd`` file).
+
+``replay TRIAL.mcap [--save OUT.rrd | --serve]`` reads the log (:func:`harness.mcap_log.read_trial`) and
+sends it to rerun column by column (``rr.send_columns``, one call per entity for the whole trial) on the
+``sim_time`` timeline, with an embedded blueprint: a 3D view of ``world`` and time series.
+
+``replay DIR [--fell]`` lists the trials of a batch directory (``DIR/<cell_label>/<controller>-<k>.mcap``,
+with ``DIR/results.jsonl`` when present); ``replay DIR --trial CELL_LABEL/CONTROLLER-K`` replays one.
+
+Entities (see ``docs/log-format.md``):
+
+- ``world/floor`` (static box), ``world/robot/<link>``: per-step ``Transform3D`` of every body, with the
+  URDF visuals (STL meshes, boxes, cylinders, spheres; visual origin applied) as static children;
+- ``world/support_polygon`` (``LineStrips3D`` at z = 0, per step), ``world/support_polygon/robust``
+  (``b − robust offset``, robust controller only), ``world/capture_point/{real,estimated}``
+  (``Points3D``) and their ``.../trail`` (the last second), ``world/capture_point/polytope`` (robust
+  only), ``world/com/{real,estimated}``, ``world/contact_forces`` (``Arrows3D``, 1 mm per N),
+  ``world/hand/{position,target}``;
+- ``plots/cp_margin/{real,estimated}`` [m], ``plots/com_error/{x,y,z}`` (real − estimated) [m],
+  ``plots/hand_error`` [m], ``plots/tau/<joint>`` [N·m], ``plots/qp/{solve_time_ms,iterations,status,slack}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import math
+import os
+import shutil
+import sys
+import time
+import tomllib
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harness.mcap_log import (
+    FORCE_ARROW_SCALE,
+    MD_RESULT,
+    LogError,
+    TrialLog,
+    angular_order,
+    decode_result,
+    halfplane_polygon,
+    read_metadata,
+    read_trial,
+)
+
+TIMELINE = "sim_time"
+APP_ID = "balance-harness"
+#: trail of the capture points: this long [s], one point every TRAIL_STRIDE steps
+TRAIL_SECONDS = 1.0
+TRAIL_STRIDE = 10
+WEB_PORT = 9090
+Z_PLANAR = 0.002  # planar overlays drawn this high above the floor [m]
+
+_GREEN = (25, 190, 65, 255)
+_ORANGE = (255, 140, 0, 255)
+_PURPLE = (150, 50, 215, 255)
+_RED = (230, 25, 25, 255)
+_BLUE = (25, 90, 240, 255)
+_YELLOW = (240, 215, 25, 255)
+_GOLD = (255, 190, 0, 255)
+_CYAN = (0, 205, 205, 255)
+_LINK = (190, 190, 200, 255)
+_FLOOR = (120, 120, 125, 255)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# meshes
+
+
+@dataclass(frozen=True)
+class Visual:
+    """One URDF ``<visual>`` of a link.
+
+    Attributes:
+        link: link name.
+        kind: ``"mesh"``, ``"box"``, ``"cylinder"`` or ``"sphere"``.
+        rotation: visual origin rotation, link frame.  # (3, 3)
+        translation: visual origin translation, link frame [m].  # (3,)
+        path: mesh file (``kind == "mesh"``).
+        scale: mesh scale [-].  # (3,)
+        size: box size [m] (3,), cylinder (radius, length), sphere (radius,).
+    """
+
+    link: str
+    kind: str
+    rotation: np.ndarray
+    translation: np.ndarray
+    path: Path | None = None
+    scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    size: tuple[float, ...] = ()
+
+
+def _floats(text: str | None, n: int, default: float) -> list[float]:
+    if not text:
+        return [default] * n
+    vals = [float(x) for x in text.split()]
+    return vals if len(vals) == n else [default] * n
+
+
+def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
+    """URDF roll-pitch-yaw to a rotation matrix ``Rz(y) Ry(p) Rx(r)``."""
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def urdf_visuals(urdf_text: str, resolve: Any) -> list[Visual]:
+    """The ``<visual>`` elements of a URDF.
+
+    Args:
+        urdf_text: URDF XML.
+        resolve: ``uri -> Path`` for mesh file names (``RobotDescription.mesh_path``).
+    """
+    out = []
+    for link in ET.fromstring(urdf_text).findall("link"):
+        name = link.get("name", "")
+        for vis in link.findall("visual"):
+            org = vis.find("origin")
+            rot = rpy_matrix(_floats(org.get("rpy") if org is not None else None, 3, 0.0))
+            tr = np.array(_floats(org.get("xyz") if org is not None else None, 3, 0.0))
+            geom = vis.find("geometry")
+            if geom is None or len(geom) == 0:
+                continue
+            g = geom[0]
+            if g.tag == "mesh":
+                sx, sy, sz = _floats(g.get("scale"), 3, 1.0)
+                out.append(
+                    Visual(
+                        name, "mesh", rot, tr, path=Path(resolve(g.get("filename", ""))), scale=(sx, sy, sz)
+                    )
+                )
+            elif g.tag == "box":
+                out.append(Visual(name, "box", rot, tr, size=tuple(_floats(g.get("size"), 3, 0.0))))
+            elif g.tag == "cylinder":
+                size = (float(g.get("radius", 0)), float(g.get("length", 0)))
+                out.append(Visual(name, "cylinder", rot, tr, size=size))
+            elif g.tag == "sphere":
+                out.append(Visual(name, "sphere", rot, tr, size=(float(g.get("radius", 0)),)))
+    return out
+
+
+@functools.lru_cache(maxsize=512)
+def load_stl(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """Read a binary or ASCII STL file; shared vertices are merged (cached per process).
+
+    Args:
+        path: the file.
+
+    Returns:
+        Vertices [file units] (n, 3) float32 and triangle indices (m, 3) uint32.
+
+    Raises:
+        LogError: unreadable or malformed file.
+    """
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise LogError(f"cannot read mesh '{path}': {exc.strerror}") from exc
+    n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
+    if n >= 0 and len(data) == 84 + 50 * n:
+        dt = np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
+        tri = np.frombuffer(data, dtype=dt, count=n, offset=84)["v"].reshape(-1, 3)
+    else:
+        try:
+            words = data.decode("ascii", errors="strict").split()
+        except UnicodeDecodeError as exc:
+            raise LogError(f"mesh '{path}' is neither a binary nor an ASCII STL") from exc
+        idx = [i for i, w in enumerate(words) if w == "vertex"]
+        try:
+            tri = np.array([[float(words[i + 1]), float(words[i + 2]), float(words[i + 3])] for i in idx])
+        except (ValueError, IndexError) as exc:
+            raise LogError(f"mesh '{path}': malformed ASCII STL ({exc})") from exc
+        if len(tri) % 3:
+            raise LogError(f"mesh '{path}': {len(tri)} vertices is not a whole number of triangles")
+        tri = tri.astype(np.float32)
+    key = np.ascontiguousarray(tri, dtype=np.float32).view(np.dtype((np.void, 12))).ravel()
+    _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    verts = np.ascontiguousarray(tri[first], dtype=np.float32)
+    return verts, inv.reshape(-1, 3).astype(np.uint32)
+
+
+def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals, shape (n, 3)."""
+    v = verts.astype(np.float64)
+    fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    vn = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(vn, faces[:, k], fn)
+    nrm = np.linalg.norm(vn, axis=1, keepdims=True)
+    return (vn / np.where(nrm > 0, nrm, 1.0)).astype(np.float32)
+
+
+def _quat_xyzw(rot: np.ndarray) -> np.ndarray:
+    """Rotation matrix to a unit quaternion (x, y, z, w)."""
+    m = rot
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    a = np.array(q)
+    return a / np.linalg.norm(a)
+
+
+def _robot_name(log: TrialLog) -> str:
+    name = log.trial.get("robot")
+    if name:
+        return name
+    try:
+        scen = tomllib.loads(log.trial.get("scenario", ""))
+    except tomllib.TOMLDecodeError:
+        scen = {}
+    robot = scen.get("robot")
+    return robot if isinstance(robot, str) else "talos"
+
+
+# ---------------------------------------------------------------------------------------------------------
+# rerun logging
+
+
+@dataclass
+class ReplayStats:
+    """What a replay sent.
+
+    Attributes:
+        steps: control steps.
+        entities: entity paths logged.
+        meshes: link visuals logged.
+        seconds: wall time of reading + logging [s].
+    """
+
+    steps: int
+    entities: list[str]
+    meshes: int
+    seconds: float
+
+
+def build_blueprint(log: TrialLog) -> Any:
+    """The replay's blueprint: 3D view of ``world`` beside the time series."""
+    import rerun.blueprint as rrb
+
+    robust = bool(np.any(log.counts.get("cp_polytope", np.zeros(1)) > 0))
+    title = _title(log)
+    plots: list[Any] = [
+        rrb.TimeSeriesView(name="capture-point margin min(b − Bξ) [m]", origin="plots/cp_margin"),
+        rrb.TimeSeriesView(name="CoM error, real − estimated [m]", origin="plots/com_error"),
+        rrb.TimeSeriesView(name="hand error [m]", origin="plots/hand_error"),
+        rrb.Tabs(
+            rrb.TimeSeriesView(name="torques [N·m]", origin="plots/tau"),
+            rrb.TimeSeriesView(name="QP", origin="plots/qp"),
+        ),
+    ]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name=f"{title}{' (robust: polytope shown)' if robust else ''}", origin="world"),
+            rrb.Vertical(*plots),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=False,
+    )
+
+
+def _title(log: TrialLog) -> str:
+    tr = log.trial
+    return f"{tr.get('controller', '?')} trial {tr.get('trial', '?')} (cell {tr.get('cell', '?')})"
+
+
+def log_to_rerun(log: TrialLog, rec: Any, *, meshes: bool = True) -> ReplayStats:
+    """Send a trial log to a rerun recording, column by column.
+
+    Args:
+        log: the trial log.
+        rec: a ``rerun.RecordingStream`` with a sink set.
+        meshes: also log the robot's URDF visuals (static).
+
+    Returns:
+        What was sent.
+    """
+    import rerun as rr
+
+    t0 = time.perf_counter()
+    st = log.steps
+    n = log.n_steps
+    times = rr.TimeColumn(TIMELINE, duration=log.t)
+    sent: list[str] = []
+
+    def send(path: str, columns: Any) -> None:
+        rr.send_columns(path, indexes=[times], columns=columns, recording=rec)
+        sent.append(path)
+
+    def static(path: str, archetype: Any) -> None:
+        rec.log(path, archetype, static=True)
+
+    static("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP)
+    static(
+        "world/floor",
+        rr.Boxes3D(
+            half_sizes=[[1.5, 1.5, 0.0005]], centers=[[0.0, 0.0, -0.0005]], colors=[_FLOOR], fill_mode="solid"
+        ),
+    )
+    sent.append("world/floor")
+
+    # robot: per-step body poses, static visuals
+    n_vis = 0
+    for j, body in enumerate(log.body_names):
+        pos = log.body_pos[:, j]
+        wxyz = log.body_quat_wxyz[:, j]
+        ok = np.all(np.isfinite(pos), axis=1) & np.all(np.isfinite(wxyz), axis=1)
+        if not np.any(ok):
+            continue
+        quat = np.column_stack([wxyz[:, 1:], wxyz[:, :1]])
+        cols = rr.Transform3D.columns(
+            translation=np.where(ok[:, None], pos, 0.0),
+            quaternion=np.where(ok[:, None], quat, [0.0, 0.0, 0.0, 1.0]),
+        )
+        send(f"world/robot/{body}", cols)
+    if meshes:
+        n_vis = _log_visuals(log, rec)
+
+    # support polygon (per step; cached while it does not change) and the robust polygon
+    B, b = st["polygon_normals"], st["polygon_offsets"]
+    nrows = np.minimum(log.counts["polygon_normals"], log.counts["polygon_offsets"])
+    support = _polygons(B, b, nrows)
+    send("world/support_polygon", _strips_columns(support))
+    static("world/support_polygon", rr.LineStrips3D.from_fields(colors=[_GREEN], radii=[0.004]))
+    off = st["robust_offset"]
+    if np.any(np.nan_to_num(off) != 0.0):
+        robust = _polygons(B, b - np.nan_to_num(off), nrows)
+        send("world/support_polygon/robust", _strips_columns(robust))
+        static("world/support_polygon/robust", rr.LineStrips3D.from_fields(colors=[_ORANGE], radii=[0.003]))
+
+    # capture points, trails
+    z = np.full((n, 1), Z_PLANAR)
+    for name, key, color in (("real", "cp_real", _RED), ("estimated", "cp_est", _BLUE)):
+        xy = st[key]
+        pts = np.hstack([xy, z])
+        send(f"world/capture_point/{name}", rr.Points3D.columns(positions=pts))
+        static(f"world/capture_point/{name}", rr.Points3D.from_fields(colors=[color], radii=[0.015]))
+        send(f"world/capture_point/{name}/trail", _strips_columns(_trails(pts, log.t)))
+        static(
+            f"world/capture_point/{name}/trail", rr.LineStrips3D.from_fields(colors=[color], radii=[0.002])
+        )
+
+    # capture-point polytope (robust only)
+    kp = log.counts["cp_polytope"]
+    if np.any(kp > 0):
+        poly = st["cp_polytope"]
+        loops = [_closed(angular_order(poly[i, : kp[i]])) if kp[i] >= 3 else None for i in range(n)]
+        send("world/capture_point/polytope", _strips_columns(loops, z=Z_PLANAR + 0.001))
+        static("world/capture_point/polytope", rr.LineStrips3D.from_fields(colors=[_PURPLE], radii=[0.003]))
+
+    # CoM, contact forces, hand
+    for name, key, color in (("real", "com_real", _RED), ("estimated", "com_est", _BLUE)):
+        send(f"world/com/{name}", rr.Points3D.columns(positions=st[key]))
+        static(f"world/com/{name}", rr.Points3D.from_fields(colors=[color], radii=[0.02]))
+    cpts, cf = st["contact_points"], st["contact_forces"]
+    nc = cpts.shape[1]
+    send(
+        "world/contact_forces",
+        rr.Arrows3D.columns(
+            origins=cpts.reshape(-1, 3), vectors=(cf * FORCE_ARROW_SCALE).reshape(-1, 3)
+        ).partition(np.full(n, nc)),
+    )
+    static("world/contact_forces", rr.Arrows3D.from_fields(colors=[_YELLOW], radii=[0.003]))
+    send("world/hand/position", rr.Points3D.columns(positions=st["hand_pos"]))
+    static("world/hand/position", rr.Points3D.from_fields(colors=[_CYAN], radii=[0.015]))
+    send("world/hand/target", rr.Points3D.columns(positions=st["hand_target"]))
+    static("world/hand/target", rr.Points3D.from_fields(colors=[_GOLD], radii=[0.03]))
+
+    # time series
+    def series(
+        path: str, values: np.ndarray, name: str, color: tuple[int, int, int, int] | None = None
+    ) -> None:
+        send(path, rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
+        static(path, rr.SeriesLines(names=[name], colors=[color] if color else None))
+
+    series("plots/cp_margin/real", st["cp_margin_real"], "real", _RED)
+    series("plots/cp_margin/estimated", st["cp_margin_est"], "estimated", _BLUE)
+    err = st["com_real"] - st["com_est"]
+    for k, ax in enumerate("xyz"):
+        series(f"plots/com_error/{ax}", err[:, k], ax)
+    series("plots/hand_error", np.linalg.norm(st["hand_pos"] - st["hand_target"], axis=1), "|hand − target|")
+    tau = st["tau"]
+    names = (
+        log.joint_names
+        if len(log.joint_names) == tau.shape[1]
+        else [f"joint_{k}" for k in range(tau.shape[1])]
+    )
+    for k, jn in enumerate(names):
+        series(f"plots/tau/{jn}", tau[:, k], jn)
+    series("plots/qp/solve_time_ms", st["qp_solve_time"] * 1e3, "solve time [ms]")
+    series("plots/qp/iterations", st["qp_iterations"], "iterations")
+    series("plots/qp/status", st["qp_status"], "status (0 solved, 1 relaxed, 2 held)")
+    series("plots/qp/slack", st["slack"], "slack [m]")
+    return ReplayStats(steps=n, entities=sent, meshes=n_vis, seconds=time.perf_counter() - t0)
+
+
+def _closed(xy: np.ndarray) -> np.ndarray:
+    return np.vstack([xy, xy[:1]]) if len(xy) else xy
+
+
+def _polygons(B: np.ndarray, b: np.ndarray, rows: np.ndarray) -> list[np.ndarray | None]:
+    """Closed support-polygon loops per step (None when empty); consecutive equal inputs reuse the result."""
+    out: list[np.ndarray | None] = []
+    last_key: bytes | None = None
+    last: np.ndarray | None = None
+    for i in range(len(rows)):
+        r = int(rows[i])
+        Bi, bi = B[i, :r], b[i, :r]
+        key = Bi.tobytes() + bi.tobytes()
+        if key != last_key:
+            v = halfplane_polygon(Bi, bi)
+            last, last_key = (_closed(v) if len(v) >= 3 else None), key
+        out.append(last)
+    return out
+
+
+def _strips_columns(loops: Sequence[np.ndarray | None], z: float = Z_PLANAR) -> Any:
+    """A partitioned ``LineStrips3D`` column: one strip per step (none where the loop is None)."""
+    import rerun as rr
+
+    strips = []
+    lengths = np.zeros(len(loops), dtype=np.int64)
+    for i, lp in enumerate(loops):
+        if lp is None or len(lp) < 2:
+            continue
+        if lp.shape[1] == 2:
+            lp = np.column_stack([lp, np.full(len(lp), z)])
+        strips.append(lp)
+        lengths[i] = 1
+    return rr.LineStrips3D.columns(strips=strips).partition(lengths)
+
+
+def _trails(pts: np.ndarray, t: np.ndarray) -> list[np.ndarray | None]:
+    """Per step, the path of the last :data:`TRAIL_SECONDS` (one point every :data:`TRAIL_STRIDE` steps)."""
+    n = len(pts)
+    if n < 2:
+        return [None] * n
+    dt = float(np.median(np.diff(t))) if n > 1 else 0.002
+    span = max(1, int(round(TRAIL_SECONDS / max(dt, 1e-9) / TRAIL_STRIDE)))
+    offs = np.arange(span, -1, -1) * TRAIL_STRIDE  # oldest first
+    out: list[np.ndarray | None] = []
+    for i in range(n):
+        idx = i - offs
+        idx = idx[idx >= 0]
+        out.append(pts[idx] if len(idx) >= 2 else None)
+    return out
+
+
+def _log_visuals(log: TrialLog, rec: Any) -> int:
+    """Log the URDF visuals of the logged bodies, static, under ``world/robot/<link>/visual_<i>``."""
+    import rerun as rr
+
+    from models.robot import RobotError, get_robot
+
+    try:
+        robot = get_robot(_robot_name(log))
+        visuals = urdf_visuals(robot.urdf_path.read_text(), robot.mesh_path)
+    except (RobotError, OSError, ET.ParseError) as exc:
+        print(f"warning: no robot meshes ({exc}); showing the bodies' poses only", file=sys.stderr)
+        return 0
+    bodies = set(log.body_names)
+    count: dict[str, int] = {}
+    n = 0
+    for vis in visuals:
+        if vis.link not in bodies:
+            continue
+        k = count.get(vis.link, 0)
+        count[vis.link] = k + 1
+        path = f"world/robot/{vis.link}/visual_{k}"
+        q = _quat_xyzw(vis.rotation)
+        if vis.kind == "mesh" and vis.path is not None:
+            try:
+                verts, faces = load_stl(str(vis.path))
+            except LogError as exc:
+                print(f"warning: {exc}", file=sys.stderr)
+                continue
+            v = (verts.astype(np.float64) * np.asarray(vis.scale)) @ vis.rotation.T + vis.translation
+            arch: Any = rr.Mesh3D(
+                vertex_positions=v.astype(np.float32),
+                triangle_indices=faces,
+                vertex_normals=_cached_normals(str(vis.path), vis.rotation.tobytes(), tuple(vis.scale)),
+                albedo_factor=_LINK,
+            )
+        elif vis.kind == "box":
+            arch = rr.Boxes3D(
+                half_sizes=[np.asarray(vis.size) / 2],
+                centers=[vis.translation],
+                quaternions=[rr.Quaternion(xyzw=q)],
+                colors=[_LINK],
+                fill_mode="solid",
+            )
+        elif vis.kind == "cylinder":
+            arch = rr.Cylinders3D(
+                lengths=[vis.size[1]],
+                radii=[vis.size[0]],
+                centers=[vis.translation],
+                quaternions=[rr.Quaternion(xyzw=q)],
+                colors=[_LINK],
+                fill_mode="solid",
+            )
+        elif vis.kind == "sphere":
+            arch = rr.Ellipsoids3D(
+                half_sizes=[[vis.size[0]] * 3], centers=[vis.translation], colors=[_LINK], fill_mode="solid"
+            )
+        else:
+            continue
+        rec.log(path, arch, static=True)
+        n += 1
+    return n
+
+
+@functools.lru_cache(maxsize=512)
+def _cached_normals(path: str, rot: bytes, scale: tuple[float, float, float]) -> np.ndarray:
+    verts, faces = load_stl(path)
+    r = np.frombuffer(rot).reshape(3, 3)
+    v = (verts.astype(np.float64) * np.asarray(scale)) @ r.T
+    return vertex_normals(v, faces)
+
+
+def _spawn_viewer(rec: Any, blueprint: Any) -> None:
+    """Spawn the native viewer (the ``rerun`` executable of this environment, even if not on PATH).
+
+    Raises:
+        harness.cli.UsageError: the viewer cannot be started (e.g. no display); suggests ``--save``.
+    """
+    from harness.cli import UsageError
+
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        raise UsageError(
+            "no display (DISPLAY/WAYLAND_DISPLAY unset) for the rerun viewer; use --save OUT.rrd or --serve"
+        )
+    bindir = Path(sys.executable).parent
+    if shutil.which("rerun") is None and (bindir / "rerun").is_file():
+        os.environ["PATH"] = f"{bindir}{os.pathsep}{os.environ.get('PATH', '')}"
+    try:
+        rec.spawn(default_blueprint=blueprint)
+    except (RuntimeError, OSError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UsageError(f"cannot start the rerun viewer ({first}); use --save OUT.rrd or --serve") from exc
+
+
+def replay(path: Path, *, save: Path | None = None, serve: bool = False, out: Any = None) -> ReplayStats:
+    """Replay one trial log: to an ``.rrd`` file (``save``), a served web viewer, or a spawned viewer.
+
+    Args:
+        path: the trial's ``.mcap`` file.
+        save: write this ``.rrd`` file instead of showing.
+        serve: serve the recording over gRPC and a web viewer (blocks until Ctrl-C).
+        out: where to print progress (default: stdout).
+
+    Raises:
+        LogError: unreadable, not a trial log, or no control step in it.
+    """
+    import rerun as rr
+
+    out = sys.stdout if out is None else out
+
+    t0 = time.perf_counter()
+    log = read_trial(path)
+    if log.truncated:
+        print(
+            f"warning: {path} is truncated ({log.truncation}); replaying the {log.n_steps} steps it holds",
+            file=out,
+        )
+    if log.n_steps == 0:
+        raise LogError(f"'{path}' holds no control step (the trial stopped before its first flush)")
+    rec = rr.RecordingStream(APP_ID, recording_id=f"{path.stem}-{log.trial.get('seed', '')}")
+    bp = build_blueprint(log)
+    url = None
+    if save is not None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+        rec.save(save, default_blueprint=bp)
+    elif serve:
+        url = rec.serve_grpc(default_blueprint=bp)
+    else:
+        _spawn_viewer(rec, bp)
+    rec.send_recording_name(_title(log))
+    stats = log_to_rerun(log, rec)
+    rec.flush(timeout_sec=60.0)
+    stats.seconds = time.perf_counter() - t0
+    res = log.result
+    fell = "" if res is None else (" fell" if res.get("fell") else " ok")
+    where = f"-> {save}" if save is not None else (f"served at {url}" if url else "-> viewer")
+    print(
+        f"replayed {path.name}: {log.n_steps} steps, {log.t[-1]:.3f} s of sim time{fell}, "
+        f"{stats.meshes} link visuals, {len(stats.entities)} entities {where} ({stats.seconds:.2f} s)",
+        file=out,
+    )
+    if serve and url is not None:
+        display = (
+            bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform == "darwin"
+        )
+        rr.serve_web_viewer(web_port=WEB_PORT, open_browser=display, connect_to=url)
+        print(f"web viewer at http://localhost:{WEB_PORT} (recording at {url}); Ctrl-C to stop", file=out)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+    rec.disconnect()
+    return stats
+
+
+# ---------------------------------------------------------------------------------------------------------
+# batch directories
+
+
+@dataclass
+class BatchTrial:
+    """One trial of a batch directory.
+
+    Attributes:
+        label: ``<cell_label>/<controller>-<trial>``.
+        path: its ``.mcap`` file (None: a ``results.jsonl`` row without a log).
+        status: ``"fell"``, ``"ok"``, ``"error"`` or ``"incomplete"`` (no result yet: running or killed).
+        detail: extra text (fall time, error, truncation).
+    """
+
+    label: str
+    path: Path | None
+    status: str
+    detail: str = ""
+
+
+def batch_trials(directory: Path) -> list[BatchTrial]:
+    """The trials of a batch directory, from its logs and its ``results.jsonl`` (if present).
+
+    Raises:
+        LogError: the directory holds neither logs nor ``results.jsonl``.
+    """
+    rows: dict[str, dict[str, Any]] = {}
+    res_file = directory / "results.jsonl"
+    if res_file.is_file():
+        for line in res_file.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a truncated last line
+            if isinstance(row, dict) and row.get("cell_label") is not None:
+                rows[f"{row['cell_label']}/{row.get('controller')}-{row.get('trial')}"] = row
+    logs = sorted(directory.glob("*/*.mcap"))
+    if not logs and not rows:
+        raise LogError(
+            f"'{directory}' holds no trial log (<cell_label>/<controller>-<trial>.mcap) nor results.jsonl"
+        )
+    out: list[BatchTrial] = []
+    seen = set()
+    for p in logs:
+        label = f"{p.parent.name}/{p.stem}"
+        seen.add(label)
+        row = rows.get(label)
+        try:
+            md, truncated = read_metadata(p)
+        except LogError as exc:
+            out.append(BatchTrial(label, p, "error", str(exc)))
+            continue
+        result = decode_result(md[MD_RESULT]) if MD_RESULT in md else row
+        out.append(BatchTrial(label, p, *_status(result, truncated)))
+    for label, row in rows.items():
+        if label not in seen:
+            status, detail = _status(row, False)
+            out.append(BatchTrial(label, None, status, (detail + " (no log)").strip()))
+    return sorted(out, key=lambda bt: bt.label)
+
+
+def _status(result: dict[str, Any] | None, truncated: bool) -> tuple[str, str]:
+    if result is None:
+        return "incomplete", "no result (truncated log)" if truncated else "no result"
+    if result.get("status") not in (None, "ok"):
+        return "error", str(result.get("error") or result.get("status"))
+    if result.get("fell"):
+        ft = result.get("fall_time_s")
+        reason = result.get("fall_reason") or ""
+        return "fell", (f"at {ft:.3f} s" if isinstance(ft, int | float) else "") + (
+            f" ({reason})" if reason else ""
+        )
+    return "ok", ""
+
+
+def _batch_trial_path(directory: Path, label: str) -> Path:
+    rel = label[:-5] if label.endswith(".mcap") else label
+    p = directory / f"{rel}.mcap"
+    if p.is_file():
+        return p
+    known = [f"{q.parent.name}/{q.stem}" for q in sorted(directory.glob("*/*.mcap"))]
+    near = [k for k in known if rel.split("/")[-1] in k][:8] or known[:8]
+    raise LogError(
+        f"--trial {label}: no log {p}; trials look like CELL_LABEL/CONTROLLER-TRIAL, "
+        f"e.g. {', '.join(near) or 'none'}"
+    )
+
+
+# ---------------------------------------------------------------------------------------------------------
+# CLI
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """``replay``: one log, or a batch directory."""
+    path = Path(args.path)
+    save = Path(args.save) if args.save else None
+    if save is not None and args.serve:
+        raise LogError("--save and --serve are exclusive")
+    if path.is_dir():
+        if args.trial:
+            replay(_batch_trial_path(path, args.trial), save=save, serve=args.serve)
+            return 0
+        trials = batch_trials(path)
+        shown = [t for t in trials if t.status == "fell"] if args.fell else trials
+        counts = {s: sum(t.status == s for t in trials) for s in ("fell", "ok", "error", "incomplete")}
+        print(f"{path}: {len(trials)} trials — " + ", ".join(f"{v} {k}" for k, v in counts.items() if v))
+        width = max((len(t.label) for t in shown), default=10)
+        for t in shown:
+            print(f"  {t.label:<{width}}  {t.status:<10}  {t.detail}".rstrip())
+        if shown:
+            print(f"replay one with: balance-harness replay {path} --trial {shown[0].label}")
+        return 0
+    if args.trial or args.fell:
+        raise LogError("--trial and --fell apply to a batch directory, not to a single log")
+    if not path.exists():
+        raise LogError(f"'{path}': no such file or directory")
+    replay(path, save=save, serve=args.serve)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Register the ``replay`` sub-command."""
+    p = sub.add_parser(
+        "replay",
+        help="show a trial's MCAP log in rerun (or write .rrd); list or pick trials of a batch directory",
+        description="Replay a trial log in the rerun viewer: robot, support polygon, capture points "
+        "(real, estimated), capture-point polytope, contact forces, hand target, and time series. "
+        "Given a batch directory, list its trials (fell/ok) or replay one with --trial.",
+    )
+    p.add_argument("path", help="a trial's .mcap file, or a batch directory")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--save", metavar="OUT.rrd", help="write a rerun .rrd file instead of showing")
+    mode.add_argument("--serve", action="store_true", help="serve a web viewer instead of spawning one")
+    p.add_argument(
+        "--trial", metavar="CELL_LABEL/CONTROLLER-TRIAL", help="batch directory: replay this trial"
+    )
+    p.add_argument("--fell", action="store_true", help="batch directory: list only the trials that fell")
+    p.set_defaults(func=cmd_replay)
+
+
+__all__ = [
+    "BatchTrial",
+    "ReplayStats",
+    "batch_trials",
+    "build_blueprint",
+    "cmd_replay",
+    "load_stl",
+    "log_to_rerun",
+    "register",
+    "replay",
+    "urdf_visuals",
+]

@@ -1,0 +1,276 @@
+"""``balance-harness replay``: MCAP → rerun (.rrd, headless), batch listing, truncated and bad files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from harness.cli import main
+from harness.mcap_log import read_trial
+from harness.replay import batch_trials, load_stl, urdf_visuals
+from models.nominal import nominal
+from tests.test_mcap_log import synthetic_trial, write_log
+
+N = 120
+
+
+@pytest.fixture(scope="module")
+def trial() -> dict[str, Any]:
+    return synthetic_trial(N, seed=5)
+
+
+@pytest.fixture(scope="module")
+def mcap(tmp_path_factory: pytest.TempPathFactory, trial: dict[str, Any]) -> Path:
+    p = tmp_path_factory.mktemp("replay") / "robust-7.mcap"
+    write_log(p, trial)
+    return p
+
+
+def _rrd_rows(path: Path) -> tuple[dict[str, int], dict[str, set[str]], list[Any]]:
+    """Temporal rows per entity path (leading '/' removed), static entities' components, and the chunks."""
+    reader = RrdReader(path)
+    rows: dict[str, int] = {}
+    static: dict[str, set[str]] = {}
+    chunks = list(reader.stream())
+    for c in chunks:
+        ep = c.entity_path.lstrip("/")
+        if c.is_static:
+            static.setdefault(ep, set()).update(c.to_record_batch().schema.names)
+        else:
+            assert "sim_time" in c.timeline_names
+            rows[ep] = rows.get(ep, 0) + c.num_rows
+    return rows, static, chunks
+
+
+def _column(chunks: list[Any], entity: str, component: str) -> list[Any]:
+    out: list[Any] = []
+    for c in chunks:
+        if c.entity_path.lstrip("/") == entity and not c.is_static:
+            rb = c.to_record_batch()
+            if component in rb.schema.names:
+                t = rb.column("sim_time").to_pylist()
+                vals = rb.column(component).to_pylist()
+                out += sorted(zip(t, vals, strict=True), key=lambda tv: tv[0])
+    return [v for _, v in sorted(out, key=lambda tv: tv[0])]
+
+
+def test_replay_to_rrd_has_every_entity_with_one_row_per_step(
+    mcap: Path, trial: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out.rrd"
+    assert main(["replay", str(mcap), "--save", str(out)]) == 0
+    assert "120 steps" in capsys.readouterr().out
+    reader = RrdReader(out)
+    assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
+    rows, static, chunks = _rrd_rows(out)
+    per_step = [
+        "world/robot/base_link",
+        "world/robot/left_sole_link",
+        "world/robot/arm_right_7_link",
+        "world/support_polygon",
+        "world/support_polygon/robust",
+        "world/capture_point/real",
+        "world/capture_point/estimated",
+        "world/capture_point/real/trail",
+        "world/capture_point/estimated/trail",
+        "world/capture_point/polytope",
+        "world/com/real",
+        "world/com/estimated",
+        "world/contact_forces",
+        "world/hand/position",
+        "world/hand/target",
+        "plots/cp_margin/real",
+        "plots/cp_margin/estimated",
+        "plots/com_error/x",
+        "plots/com_error/z",
+        "plots/hand_error",
+        "plots/qp/solve_time_ms",
+        "plots/qp/iterations",
+        "plots/qp/status",
+        "plots/qp/slack",
+    ] + [f"plots/tau/{j}" for j in nominal("talos").actuated_joints]
+    for ep in per_step:
+        assert rows.get(ep) == N, ep
+    bodies = [b for b in trial["body_names"] if b != "world"]
+    assert {f"world/robot/{b}" for b in bodies} <= set(rows)
+    # static: floor, view coordinates, link meshes (the feet, the torso) with the visual origin applied
+    assert "world/floor" in static and "world" in static
+    assert any(
+        "Mesh3D:vertex_positions" in c
+        for ep, c in static.items()
+        if ep.startswith("world/robot/leg_left_6_link/")
+    )
+    n_mesh = sum(
+        1 for ep, c in static.items() if ep.startswith("world/robot/") and "Mesh3D:vertex_positions" in c
+    )
+    assert n_mesh >= 30
+
+    # values: the base pose, the capture points, the polygon and the arrows of step k
+    j = trial["body_names"].index("base_link")
+    tr = np.array(_column(chunks, "world/robot/base_link", "Transform3D:translation"))[:, 0]
+    np.testing.assert_allclose(tr, np.stack([s["body_pos"][j] for s in trial["steps"]]), atol=1e-6)
+    qx = np.array(_column(chunks, "world/robot/base_link", "Transform3D:quaternion"))[:, 0]
+    wxyz = np.stack([s["body_quat_wxyz"][j] for s in trial["steps"]])
+    np.testing.assert_allclose(qx, np.column_stack([wxyz[:, 1:], wxyz[:, :1]]), atol=1e-6)
+    cpr = np.array(_column(chunks, "world/capture_point/real", "Points3D:positions"))[:, 0, :2]
+    np.testing.assert_allclose(cpr, np.stack([s["cp_real"] for s in trial["steps"]]), atol=1e-6)
+    strips = _column(chunks, "world/support_polygon", "LineStrips3D:strips")
+    assert len(strips[0][0]) == 5 and len(strips[-1][0]) == 7  # rectangle, hexagon (closed loops)
+    arrows = _column(chunks, "world/contact_forces", "Arrows3D:vectors")
+    f = trial["steps"][2]["out"].contact_forces
+    np.testing.assert_allclose(np.array(arrows[2]), f * 1e-3, atol=1e-6)
+    margin = np.array(_column(chunks, "plots/cp_margin/real", "Scalars:scalars"))[:, 0]
+    np.testing.assert_allclose(margin, read_trial(mcap).steps["cp_margin_real"])
+
+
+def test_truncated_log_replays_what_it_holds(
+    mcap: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = mcap.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.75)])
+    held = read_trial(cut).n_steps
+    assert 0 < held < N
+    out = tmp_path / "cut.rrd"
+    assert main(["replay", str(cut), "--save", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "truncated" in printed and f"{held} steps" in printed
+    rows, _, _ = _rrd_rows(out)
+    assert rows["world/robot/base_link"] == held and rows["world/capture_point/real"] == held
+
+
+def test_bad_files_exit_2_with_a_message(
+    tmp_path: Path, mcap: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    g = tmp_path / "garbage.mcap"
+    g.write_bytes(b"not an mcap file at all" * 100)
+    assert main(["replay", str(g), "--save", str(tmp_path / "g.rrd")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "not an MCAP file" in err and "Traceback" not in err
+    assert main(["replay", str(tmp_path / "nope.mcap")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    # a log killed before its first flush: metadata only, no step
+    head = tmp_path / "head.mcap"
+    data = mcap.read_bytes()
+    head.write_bytes(data[:2000])
+    assert main(["replay", str(head), "--save", str(tmp_path / "h.rrd")]) == 2
+    assert "no control step" in capsys.readouterr().err
+    assert main(["replay", str(mcap), "--fell"]) == 2
+    assert "batch directory" in capsys.readouterr().err
+
+
+def test_batch_directory_lists_and_replays(
+    trial: dict[str, Any], mcap: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    d = tmp_path / "batch"
+    (d / "m10_c20").mkdir(parents=True)
+    ok = d / "m10_c20" / "classic-0.mcap"
+    ok.write_bytes(mcap.read_bytes())
+    fell = d / "m10_c20" / "robust-0.mcap"
+    write_log(fell, trial, close=False).close({"fell": True, "fall_time_s": 0.2, "fall_reason": "com height"})
+    killed = d / "m10_c20" / "classic-1.mcap"
+    killed.write_bytes(mcap.read_bytes()[: len(mcap.read_bytes()) // 2])
+    rows = [
+        {
+            "cell": 0,
+            "trial": 2,
+            "controller": "classic",
+            "cell_label": "m10_c20",
+            "fell": True,
+            "status": "ok",
+        },
+        {
+            "cell": 0,
+            "trial": 0,
+            "controller": "classic",
+            "cell_label": "m10_c20",
+            "fell": False,
+            "status": "ok",
+        },
+    ]
+    (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows) + '{"trunc')
+    listed = {t.label: t.status for t in batch_trials(d)}
+    assert listed == {
+        "m10_c20/classic-0": "ok",
+        "m10_c20/robust-0": "fell",
+        "m10_c20/classic-1": "incomplete",
+        "m10_c20/classic-2": "fell",  # results.jsonl only (no log)
+    }
+    assert main(["replay", str(d)]) == 0
+    text = capsys.readouterr().out
+    assert "4 trials" in text and "m10_c20/robust-0" in text and "com height" in text
+    assert main(["replay", str(d), "--fell"]) == 0
+    text = capsys.readouterr().out
+    assert "m10_c20/robust-0" in text and "m10_c20/classic-0 " not in text
+    out = tmp_path / "one.rrd"
+    assert main(["replay", str(d), "--trial", "m10_c20/robust-0", "--save", str(out)]) == 0
+    assert _rrd_rows(out)[0]["world/capture_point/estimated"] == N
+    capsys.readouterr()
+    assert main(["replay", str(d), "--trial", "m10_c20/robust-9"]) == 2
+    assert "m10_c20/robust-0" in capsys.readouterr().err  # suggests existing trials
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["replay", str(empty)]) == 2
+
+
+def test_stl_reader_binary_and_ascii(tmp_path: Path) -> None:
+    tri = np.array(
+        [
+            [[0, 0, 0], [1, 0, 0], [0, 1, 0]],
+            [[0, 0, 0], [0, 1, 0], [0, 0, 1]],
+            [[0, 0, 0], [0, 0, 1], [1, 0, 0]],
+        ],
+        dtype=np.float32,
+    )
+    rec = np.zeros(3, dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
+    rec["v"] = tri
+    binary = tmp_path / "t.stl"
+    binary.write_bytes(b"solid but binary".ljust(80, b" ") + np.uint32(3).tobytes() + rec.tobytes())
+    lines = ["solid t"]
+    for t in tri:
+        lines += ["facet normal 0 0 0", "outer loop"] + [f"vertex {x} {y} {z}" for x, y, z in t]
+        lines += ["endloop", "endfacet"]
+    ascii_ = tmp_path / "a.stl"
+    ascii_.write_text("\n".join(lines + ["endsolid t"]))
+    for p in (binary, ascii_):
+        v, f = load_stl(str(p))
+        assert v.shape == (4, 3) and f.shape == (3, 3)  # shared vertices merged
+        np.testing.assert_array_equal(v[f], tri)
+
+
+def test_urdf_visuals_resolve_every_talos_mesh() -> None:
+    robot = nominal("talos").robot
+    vis = urdf_visuals(robot.urdf_path.read_text(), robot.mesh_path)
+    meshes = [v for v in vis if v.kind == "mesh"]
+    assert len(meshes) >= 30 and all(v.path is not None and v.path.is_file() for v in meshes)
+    assert {v.kind for v in vis} >= {"mesh", "box", "cylinder"}
+
+
+def test_real_short_trial_logs_and_replays(tmp_path: Path) -> None:
+    """The 500 Hz loop (harness.loop) writes the log through TrialRecorder; it reads and replays."""
+    pytest.importorskip("harness.loop")
+    from harness.mcap_log import TRIAL_KEYS
+    from harness.scenario import Scenario
+    from harness.trial import TrialSpec, run_trial
+
+    p = tmp_path / "m10_c20" / "classic-0.mcap"
+    spec = TrialSpec(Scenario(duration=0.6), "classic", 10.0, 20.0, seed=3, cell=0, trial=0, log_path=p)
+    row = run_trial(spec)
+    log = read_trial(p)
+    assert not log.truncated and log.n_steps == row["steps"] > 0
+    assert set(TRIAL_KEYS) <= set(log.trial) and log.trial["controller"] == "classic"
+    assert log.result is not None and log.result["fell"] == bool(row["fell"])
+    assert log.result["errors_hash"] == row["errors_hash"]
+    assert b"<mujoco" in log.attachments["true_robot.xml"]
+    np.testing.assert_allclose(log.t, np.arange(log.n_steps) * 0.002)
+    assert np.all(np.isfinite(log.steps["tau"])) and np.all(np.isfinite(log.body_pos))
+    # the real capture point is logged next to the estimate, and both lie in the support polygon here
+    assert np.all(log.steps["cp_margin_est"] > -0.01)
+    out = tmp_path / "real.rrd"
+    assert main(["replay", str(p), "--save", str(out)]) == 0
+    assert _rrd_rows(out)[0]["world/robot/base_link"] == log.n_steps
