@@ -330,37 +330,50 @@ def test_missing_trial_loop_is_a_clear_error(monkeypatch):
 # --- the real trial loop -------------------------------------------------------------------------------
 
 
-def _real_loop_missing():
+def _missing(*modules):
     import importlib.util
 
-    missing = [
-        m
-        for m in ("harness.loop", "controllers.tsid", "controllers.robust")
-        if not importlib.util.find_spec(m)
-    ]
-    return ", ".join(missing)
+    return ", ".join(m for m in modules if importlib.util.find_spec(m) is None)
 
 
-@pytest.mark.skipif(bool(_real_loop_missing()), reason=f"trial loop not there yet: {_real_loop_missing()}")
-def test_real_trial_loop_tiny_batch(tmp_path, monkeypatch, capsys):
+_LOOP = ("harness.loop", "harness.mcap_log", "controllers.tsid")
+
+
+@pytest.mark.parametrize(
+    "controllers",
+    [
+        pytest.param(
+            ["classic"],
+            marks=pytest.mark.skipif(bool(_missing(*_LOOP)), reason=f"not there yet: {_missing(*_LOOP)}"),
+        ),
+        pytest.param(
+            ["classic", "robust"],
+            marks=pytest.mark.skipif(
+                bool(_missing(*_LOOP, "controllers.robust")),
+                reason=f"not there yet: {_missing(*_LOOP, 'controllers.robust')}",
+            ),
+        ),
+    ],
+)
+def test_real_trial_loop_tiny_batch(tmp_path, monkeypatch, capsys, controllers):
     monkeypatch.delenv(batch.FAKE_TRIAL_ENV, raising=False)
     sp = tmp_path / "s.toml"
     sp.write_text(SCENARIO_TOML)
     out = tmp_path / "real"
     args = ["batch", str(sp), "--out", str(out), "--trials", "1", "--cells", "m20_c40", "--workers", "2"]
-    rc = main([*args, "--set", "duration=0.05"])
+    args += ["--set", "duration=0.05", "--set", f"controllers={json.dumps(controllers)}"]
+    rc = main(args)
     assert rc == 0, capsys.readouterr().err
     rows = rows_of(out)
-    assert sorted(keys_of(rows)) == [(3, 0, "classic"), (3, 0, "robust")]
-    a, b = rows
+    assert sorted(keys_of(rows)) == [(3, 0, c) for c in controllers]
     links = nominal("talos").links
     digest = InertialErrors.sample(links, 20.0, 40.0, trial_seed(7, 3, 0)).digest()
     for r in rows:
         assert r["status"] == "ok", r["error"]
         assert r["steps"] == 25 and r["errors_hash"] == digest  # the loop sampled the batch's robot
+        assert r["seed"] == trial_seed(7, 3, 0)
         assert Path(r["log_path"]).is_file() and Path(r["log_path"]).stat().st_size > 0
-    assert a["seed"] == b["seed"]
     # resuming a finished batch runs nothing
     capsys.readouterr()
-    assert main([*args, "--set", "duration=0.05"]) == 0
-    assert "2 already done, 0 run" in capsys.readouterr().out
+    assert main(args) == 0
+    assert f"{len(controllers)} already done, 0 run" in capsys.readouterr().out
