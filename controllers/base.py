@@ -17,7 +17,8 @@ class QPStatus(IntEnum):
     """Outcome of one control step's QP."""
 
     SOLVED = 0
-    #: the QP with hard capture-point rows failed; the relaxed QP (penalized slack on those rows) solved
+    #: the QP failed; the relaxed QP (penalized slacks on the capture-point rows and the joint-acceleration
+    #: bounds) solved
     RELAXED = 1
     #: every QP failed; the previous torques were held
     HELD = 2

@@ -46,7 +46,7 @@ class TaskConfig:
     )
     kp_reach: float = _f(10.0, "reaching proportional gain [1/s²]", 0.0, 1e5)
     kd_reach: float = _f(-1.0, "reaching derivative gain [1/s]; < 0 means 2·sqrt(kp_reach)", -1.0, 1e4)
-    kp_posture: float = _f(10.0, "posture proportional gain [1/s²]", 0.0, 1e5)
+    kp_posture: float = _f(100.0, "posture proportional gain [1/s²]", 0.0, 1e5)
     kd_posture: float = _f(-1.0, "posture derivative gain [1/s]; < 0 means 2·sqrt(kp_posture)", -1.0, 1e4)
     w_reach: float = _f(1.0, "reaching weight [-]", 0.0, 1e6)
     w_posture: float = _f(1e-2, "posture weight [-]", 0.0, 1e6)
@@ -75,7 +75,7 @@ class BalanceConfig:
         1e4, "weight of the capture-point slack in the relaxed fallback QP [-]", 0.0, 1e12
     )
     eps_abs: float = _f(1e-6, "proxsuite absolute tolerance [-]", 1e-12, 1e-2, lo_open=True)
-    max_iter: int = _f(1000, "proxsuite iteration limit [-]", 1, 100000)
+    max_iter: int = _f(100, "proxsuite iteration limit per solve attempt [-]", 1, 100000)
 
 
 @dataclass(frozen=True)
@@ -94,9 +94,6 @@ class FallConfig:
 
     com_height_ratio: float = _f(
         0.75, "fell: true CoM height below this fraction of its initial height [-]", 0.0, 1.0
-    )
-    base_tilt_deg: float = _f(
-        30.0, "fell: base z axis tilted from vertical by more than this [deg]", 0.0, 180.0
     )
     tip_tilt_deg: float = _f(
         2.0, "tipping starts: a sole tilted from flat by more than this [deg]", 0.0, 90.0

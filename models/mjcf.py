@@ -117,8 +117,8 @@ def build_spec(
     )
     floor.friction = [options.friction, 0.005, 0.0001]
     for side, link in zip(("left", "right"), robot.sole_links, strict=True):
-        xb, xf = robot.sole_x
-        yr, yl = robot.sole_y
+        xb, xf = robot.sim_sole_x or robot.sole_x
+        yr, yl = robot.sim_sole_y or robot.sole_y
         g = spec.body(link).add_geom(
             name=f"{side}_sole",
             type=mujoco.mjtGeom.mjGEOM_BOX,

@@ -13,7 +13,7 @@ from __future__ import annotations
 import functools
 import importlib.metadata
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +56,8 @@ class RobotDescription:
         hand_link: link used for the reaching task.
         sole_x: sole rectangle extent along the sole frame x axis, (back, front) [m].
         sole_y: sole rectangle extent along the sole frame y axis, (right, left) [m].
+        sim_sole_x: extent of the simulated sole box along x [m] (None: ``sole_x``); the true foot.
+        sim_sole_y: extent of the simulated sole box along y [m] (None: ``sole_y``).
         reference_posture: SRDF ``group_state`` used as initial and posture-task reference.
     """
 
@@ -68,8 +70,9 @@ class RobotDescription:
     hand_link: str
     sole_x: tuple[float, float]
     sole_y: tuple[float, float]
+    sim_sole_x: tuple[float, float] | None = None
+    sim_sole_y: tuple[float, float] | None = None
     reference_posture: str = "half_sitting"
-    extra: dict[str, str] = field(default_factory=dict)
 
     @property
     def share_dir(self) -> Path:
@@ -134,10 +137,13 @@ ROBOTS: dict[str, RobotDescription] = {
         root_link="base_link",
         sole_links=("left_sole_link", "right_sole_link"),
         hand_link="wrist_right_ft_tool_link",
-        # Flat part of the Talos foot (the collision mesh spans x in [-0.116, 0.105], y in ±0.067 m,
-        # with rounded edges); the rectangle below is the flat sole.
+        # The controllers' sole rectangle is the flat part of the Talos foot; the simulated foot is the
+        # bounding box of its collision mesh (ankle_X_collision.stl: x in [-0.1163, 0.1046],
+        # y in ±0.0672 m at z = -0.107 m), a few millimetres larger on every side.
         sole_x=(-0.11, 0.10),
         sole_y=(-0.062, 0.062),
+        sim_sole_x=(-0.1163, 0.1046),
+        sim_sole_y=(-0.0672, 0.0672),
     ),
 }
 

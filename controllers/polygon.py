@@ -1,0 +1,57 @@
+"""Support polygon: convex hull of the contact points as half-planes ``B x ≤ b``."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def convex_hull_2d(points: np.ndarray) -> np.ndarray:
+    """Convex hull of 2D points, counter-clockwise, no repeated or collinear vertices (monotone chain).
+
+    Args:
+        points: points [m].  # (n, 2)
+
+    Returns:
+        Hull vertices [m].  # (k, 2)
+    """
+    pts = np.unique(np.round(np.asarray(points, dtype=float), 12), axis=0)
+    if len(pts) <= 2:
+        return pts
+
+    def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+    lower: list[np.ndarray] = []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 1e-15:
+            lower.pop()
+        lower.append(p)
+    upper: list[np.ndarray] = []
+    for p in pts[::-1]:
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 1e-15:
+            upper.pop()
+        upper.append(p)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def halfplanes(hull: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Half-plane form of a counter-clockwise convex polygon: ``x ∈ S ⇔ B x ≤ b``.
+
+    Args:
+        hull: vertices, counter-clockwise [m].  # (k, 2)
+
+    Returns:
+        ``B`` unit outward normals (k, 2) and ``b`` offsets [m] (k,).
+    """
+    nxt = np.roll(hull, -1, axis=0)
+    edge = nxt - hull
+    normal = np.stack([edge[:, 1], -edge[:, 0]], axis=1)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    return normal, np.einsum("ij,ij->i", normal, hull)
+
+
+def support_polygon(points_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Support polygon of contact points: hull vertices (k, 2), ``B`` (k, 2), ``b`` (k,)."""
+    hull = convex_hull_2d(points_xy)
+    big_b, small_b = halfplanes(hull)
+    return hull, big_b, small_b

@@ -1,0 +1,463 @@
+r"""Task-space inverse dynamics with capture-point balance constraints (paper §2), solved with proxsuite.
+
+Decision variables ``x = (v̇, f̃)``: base + joint accelerations (nv) and the 3D world-frame forces of the
+4 sole corners of each foot (8 points, 24 numbers), scaled by :data:`FORCE_SCALE` (``f = FORCE_SCALE·f̃``)
+so that forces and accelerations have comparable magnitudes in the QP. The torques are eliminated as in the
+TSID library and recovered from the actuated rows of the dynamics, ``τ = M_a v̇ + h_a − J_{c,a}ᵀ f``.
+
+Equalities (paper eq. 1)
+  * floating-base rows of ``M v̇ + h = Sᵀτ + J_cᵀ f``  (6)
+  * rigid flat contacts for each sole, 6D (12): ``J_foot v̇ + J̇_foot v = −kp e − kd J_foot v``, with
+    ``e`` the sole's placement error from its initial placement (as the TSID library's contact task:
+    a rigid contact whose simulated counterpart drifted is pulled back instead of left to drift)
+
+Inequalities
+  * linearized friction cones (inner pyramid, μ/√2) and unilateral normal forces, 5 rows per point (1c)
+  * torque limits ``|τ| ≤ τ_max``  (1a)
+  * joint-acceleration bounds that keep positions and velocities inside their limits (1b, footnote 1,
+    viability bound of Del Prete 2018)
+  * capture-point inequalities (eq. 2) over the convex hull of the 8 corners, padded to 8 rows
+
+Costs (weighted, paper Table 1): right-hand position task (PD towards the target), joint posture (PD
+towards the initial posture), contact moments and tangential forces.
+
+Capture-point discretization: with ``Δt`` the preview horizon (the control period by default),
+``'paper'`` is the paper's first-order prediction ``ξ + Δt ξ̇``, which puts ``Δt/ω`` on ``c̈``;
+``'exact'`` is the TSID library's exact integration of a constant ``c̈`` over ``Δt``, which puts
+``Δt²/2 + Δt/ω`` on ``c̈``. The default is ``'paper'``, because this harness reproduces the paper; at
+``Δt = 2 ms`` and ``ω ≈ 3.3 rad/s`` the two coefficients differ by 0.3 %.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+import proxsuite
+
+from controllers.base import ControllerError, ControlOutput, QPStatus, RobotState
+from controllers.polygon import support_polygon
+from models.nominal import NominalModel
+
+GRAVITY = 9.81  # [m/s²]
+FORCE_SCALE = 100.0  # [N] per unit of the force variables
+MAX_POLY_ROWS = 8  # the hull of 8 corners has at most 8 edges
+INF = 1e20
+_SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+
+
+@dataclass(frozen=True)
+class TSIDConfig:
+    """Controller parameters (paper Table 1 defaults).
+
+    Attributes:
+        dt: control period [s].
+        target_offset: hand target minus the initial hand position, world frame [m].  # (3,)
+        kp_reach: reaching proportional gain [1/s²].
+        kd_reach: reaching derivative gain [1/s]; < 0: 2·sqrt(kp_reach).
+        kp_posture: posture proportional gain [1/s²].
+        kd_posture: posture derivative gain [1/s]; < 0: 2·sqrt(kp_posture).
+        w_reach: reaching weight.
+        w_posture: posture weight.
+        w_force: contact moment / tangential force weight.
+        mu: friction coefficient of the cones.
+        kp_contact: gain pulling each sole back to its initial placement [1/s²] (kd = 2·sqrt(kp)).
+        max_joint_acc: joint acceleration bound [rad/s²].
+        max_joint_vel: joint velocity bound [rad/s].
+        cp_discretization: ``'paper'`` or ``'exact'``.
+        cp_horizon: Δt of eq. (2) [s]; < 0: the control period.
+        slack_weight: weight of the capture-point slack in the fallback QP.
+        eps_abs: proxsuite absolute tolerance.
+        max_iter: proxsuite iteration limit.
+        regularization: weight of ``‖x‖²`` (conditioning).
+    """
+
+    dt: float = 0.002
+    target_offset: tuple[float, float, float] = (0.3, 0.0, 0.0)
+    kp_reach: float = 10.0
+    kd_reach: float = -1.0
+    kp_posture: float = 10.0
+    kd_posture: float = -1.0
+    w_reach: float = 1.0
+    w_posture: float = 1e-2
+    w_force: float = 1e-5
+    mu: float = 0.3
+    kp_contact: float = 10.0
+    max_joint_acc: float = 10.0
+    max_joint_vel: float = 9.14
+    cp_discretization: str = "paper"
+    cp_horizon: float = -1.0
+    slack_weight: float = 1e4
+    eps_abs: float = 1e-6
+    max_iter: int = 100
+    regularization: float = 1e-8
+
+
+@dataclass
+class _BalanceTerms:
+    """Capture-point quantities of one control step (nominal model)."""
+
+    com: np.ndarray  # (3,) [m]
+    com_vel: np.ndarray  # (3,) [m/s]
+    xi: np.ndarray  # (2,) capture point [m]
+    B: np.ndarray  # (ns, 2)
+    b: np.ndarray  # (ns,) [m]
+    ns: int
+    offset: np.ndarray  # (ns,) robust offsets [m]
+    polytope: np.ndarray  # (k, 2) capture-point polytope [m]
+
+
+def _skew(r: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+
+
+def joint_acceleration_bounds(
+    q: np.ndarray,
+    dq: np.ndarray,
+    q_min: np.ndarray,
+    q_max: np.ndarray,
+    v_max: np.ndarray,
+    a_max: float,
+    dt: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Acceleration bounds keeping joint positions and velocities inside their limits (Del Prete 2018).
+
+    The upper bound is the minimum of: ``a_max``; the velocity bound ``(v_max − q̇)/Δt``; the position bound
+    ``2(q_max − q − Δt q̇)/Δt²``; and the viability bound — after the step the joint must still be able to
+    stop before ``q_max`` decelerating at ``a_max``: ``(q̇ + Δt q̈)² ≤ 2 a_max (q_max − q − Δt q̇ − Δt² q̈/2)``,
+    whose larger root is ``(−(2q̇ + a_max Δt) + sqrt(a_max²Δt² + 4 a_max Δt q̇ + 8 a_max (q_max − q − Δt q̇)))
+    / (2Δt)``. The lower bound is symmetric. Where the bounds conflict (a state already beyond a limit),
+    the lower bound is lowered to the upper one so the QP stays feasible.
+
+    Args:
+        q: joint positions [rad].  # (na,)
+        dq: joint velocities [rad/s].  # (na,)
+        q_min: lower position limits [rad].  # (na,)
+        q_max: upper position limits [rad].  # (na,)
+        v_max: velocity limits [rad/s].  # (na,)
+        a_max: acceleration limit [rad/s²].
+        dt: control period [s].
+
+    Returns:
+        Lower and upper acceleration bounds [rad/s²].  # (na,), (na,)
+    """
+    ub = _upper_acceleration_bound(q, dq, q_max, v_max, a_max, dt)
+    lb = -_upper_acceleration_bound(-q, -dq, -q_min, v_max, a_max, dt)
+    return np.minimum(lb, ub), ub
+
+
+def _upper_acceleration_bound(
+    q: np.ndarray, dq: np.ndarray, q_max: np.ndarray, v_max: np.ndarray, a_max: float, dt: float
+) -> np.ndarray:
+    """Upper bound of :func:`joint_acceleration_bounds` [rad/s²] (the lower one: the mirrored joint's)."""
+    room = q_max - q - dt * dq  # [rad] left after coasting one step
+    ub = np.minimum(a_max, (v_max - dq) / dt)
+    ub = np.minimum(ub, 2.0 * room / (dt * dt))
+    disc = a_max * a_max * dt * dt + 4.0 * a_max * dt * dq + 8.0 * a_max * room
+    viable = (-(2.0 * dq + a_max * dt) + np.sqrt(np.maximum(disc, 0.0))) / (2.0 * dt)
+    return np.minimum(ub, np.where(disc >= 0.0, viable, -a_max))
+
+
+class TSIDController:
+    """The classic TSID controller with capture-point inequalities (paper §2).
+
+    Subclasses change only :meth:`_robust_offsets` (the robust controller adds, per polygon row,
+    ``max_U B_j F φ − B_j F φ̂``).
+
+    Args:
+        nominal: the nominal model.
+        config: controller parameters.
+    """
+
+    name = "classic"
+
+    def __init__(self, nominal: NominalModel, config: TSIDConfig) -> None:
+        if config.cp_discretization not in ("paper", "exact"):
+            raise ControllerError(f"cp_discretization={config.cp_discretization!r}: allowed 'paper', 'exact'")
+        self.nom = nominal
+        self.cfg = config
+        self.model = nominal.model
+        self.data = self.model.createData()
+        nv, na = nominal.nv, nominal.na
+        self.nv, self.na = nv, na
+        self.corners = nominal.robot.sole_corners()  # (4, 3) sole frame
+        self.nc = 2 * len(self.corners)
+        self.nf = 3 * self.nc
+        self.n = nv + self.nf
+        self.n_eq = 6 + 12
+        self.n_fric = 5 * self.nc
+        self.r_tau = self.n_fric
+        self.r_acc = self.r_tau + na
+        self.r_cp = self.r_acc + na
+        self.n_in = self.r_cp + MAX_POLY_ROWS
+        self.dt = config.dt
+        self.cp_dt = config.cp_horizon if config.cp_horizon > 0 else config.dt
+        self.kd_reach = config.kd_reach if config.kd_reach >= 0 else 2.0 * math.sqrt(config.kp_reach)
+        self.kd_contact = 2.0 * math.sqrt(config.kp_contact)
+        self.kd_posture = config.kd_posture if config.kd_posture >= 0 else 2.0 * math.sqrt(config.kp_posture)
+        lim = nominal.limits
+        self.q_min, self.q_max = lim.lower, lim.upper
+        self.v_max = np.minimum(lim.velocity, config.max_joint_vel)
+        self.tau_max = lim.effort
+
+        # QP data, allocated once and filled in place
+        self.H = np.zeros((self.n, self.n))
+        self.g = np.zeros(self.n)
+        self.A = np.zeros((self.n_eq, self.n))
+        self.b = np.zeros(self.n_eq)
+        self.C = np.zeros((self.n_in, self.n))
+        self.lo = np.full(self.n_in, -INF)
+        self.up = np.full(self.n_in, INF)
+        self.M = np.zeros((nv, nv))
+        self.Jc = np.zeros((3 * self.nc, nv))  # point Jacobians, world frame
+        self.Jfeet = np.zeros((12, nv))
+        self._tril = np.tril_indices(nv, -1)
+        self._zero_v = np.zeros(nv)
+        mu_ = config.mu / math.sqrt(2.0)
+        for k in range(self.nc):
+            c = nv + 3 * k
+            r = 5 * k
+            self.C[r + 0, c : c + 3] = [1.0, 0.0, -mu_]
+            self.C[r + 1, c : c + 3] = [-1.0, 0.0, -mu_]
+            self.C[r + 2, c : c + 3] = [0.0, 1.0, -mu_]
+            self.C[r + 3, c : c + 3] = [0.0, -1.0, -mu_]
+            self.C[r + 4, c : c + 3] = [0.0, 0.0, -1.0]
+            self.up[r : r + 5] = 0.0
+        for k in range(na):
+            self.C[self.r_acc + k, int(nominal.idx_v[k])] = 1.0
+
+        self.qp = self._new_qp(self.n, self.n_in)
+        # relaxed QP: x plus one free slack per capture-point row (8) and per joint-acceleration row (na)
+        nr = self.n + MAX_POLY_ROWS + na
+        self.Hr = np.zeros((nr, nr))
+        self.Hr[np.arange(self.n, nr), np.arange(self.n, nr)] = config.slack_weight
+        self.gr = np.zeros(nr)
+        self.Ar = np.zeros((self.n_eq, nr))
+        self.Cr = np.zeros((self.n_in, nr))
+        self.Cr[self.r_cp : self.r_cp + MAX_POLY_ROWS, self.n : self.n + MAX_POLY_ROWS] = -np.eye(
+            MAX_POLY_ROWS
+        )
+        self.Cr[self.r_acc : self.r_acc + na, self.n + MAX_POLY_ROWS :] = np.eye(na)
+        self.qp_relax = self._new_qp(nr, self.n_in)
+        self._qp_initialized = False
+        self._relax_initialized = False
+        self.tau_prev = np.zeros(na)
+        self.q_posture = nominal.q_ref[nominal.idx_q].copy()
+        self.target = np.zeros(3)
+        self.hand_frame = nominal.hand_frame
+        self.foot_ref = [pin.SE3.Identity(), pin.SE3.Identity()]
+        self.sole_frames = nominal.sole_frames
+
+    def _new_qp(self, n: int, n_in: int) -> proxsuite.proxqp.dense.QP:
+        qp = proxsuite.proxqp.dense.QP(n, self.n_eq, n_in)
+        qp.settings.eps_abs = self.cfg.eps_abs
+        qp.settings.eps_rel = 0.0
+        qp.settings.max_iter = self.cfg.max_iter
+        qp.settings.max_iter_in = 10
+        # proxsuite's default infeasibility thresholds (1e-4) flag these QPs infeasible after one or two
+        # iterations although they are feasible (measured: re-solved with 1e-12 they converge in ~10)
+        qp.settings.eps_primal_inf = 1e-12
+        qp.settings.eps_dual_inf = 1e-12
+        qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        qp.settings.verbose = False
+        return qp
+
+    # ------------------------------------------------------------------ interface
+    def reset(self, state: RobotState) -> None:
+        """Posture reference := ``state``'s joints; hand target := initial hand position + offset."""
+        pin.framesForwardKinematics(self.model, self.data, state.q)
+        self.q_posture = state.q[self.nom.idx_q].copy()
+        self.target = self.data.oMf[self.hand_frame].translation + np.asarray(self.cfg.target_offset)
+        self.tau_prev = pin.rnea(self.model, self.data, state.q, state.v, np.zeros(self.nv))[self.nom.idx_v]
+        self.foot_ref = [self.data.oMf[f].copy() for f in self.sole_frames]
+        self._qp_initialized = False
+        self._relax_initialized = False
+
+    def compute(self, t: float, state: RobotState) -> ControlOutput:
+        """One control step: Pinocchio terms, QP build, solve, torques (see module docstring)."""
+        q, v = state.q, state.v
+        cp = self._build(q, v)
+        t0 = time.perf_counter()
+        status, iters, slack, x = self._solve()
+        solve_time = time.perf_counter() - t0
+        nv = self.nv
+        if x is None:
+            tau = self.tau_prev.copy()
+            dv = np.zeros(nv)
+            f = np.zeros(self.nf)
+        else:
+            dv = x[:nv].copy()
+            f = FORCE_SCALE * x[nv : nv + self.nf]
+            ia = self.nom.idx_v
+            tau = self.M[ia] @ dv + self.h[ia] - self.Jc[:, ia].T @ f
+            self.tau_prev = tau
+        return ControlOutput(
+            tau=tau,
+            dv=dv,
+            contact_points=self.points.copy(),
+            contact_forces=f.reshape(self.nc, 3),
+            com=cp.com,
+            com_vel=cp.com_vel,
+            capture_point=cp.xi,
+            polygon_B=cp.B,
+            polygon_b=cp.b,
+            cp_rows_A=self.C[self.r_cp : self.r_cp + cp.ns, :nv].copy(),
+            cp_rows_u=self.up[self.r_cp : self.r_cp + cp.ns].copy(),
+            robust_offset=cp.offset,
+            hand_pos=self.hand_pos.copy(),
+            qp_status=status,
+            qp_iterations=iters,
+            qp_solve_time=solve_time,
+            slack=slack,
+            cp_polytope=cp.polytope,
+        )
+
+    # ------------------------------------------------------------------ QP construction
+    def _robust_offsets(self, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-row offset added to ``B c^{xy}`` (zero for the classic) and the CP polytope (displacements)."""
+        return np.zeros(len(B)), np.zeros((0, 2))
+
+    def _build(self, q: np.ndarray, v: np.ndarray) -> _BalanceTerms:
+        model, data, nv, cfg = self.model, self.data, self.nv, self.cfg
+        pin.computeAllTerms(model, data, q, v)
+        self.M[:] = data.M
+        self.M[self._tril] = self.M.T[self._tril]
+        self.h = data.nle.copy()
+        jcom_xy = data.Jcom[:2].copy()
+        pin.forwardKinematics(model, data, q, v, self._zero_v)
+        pin.updateFramePlacements(model, data)
+        pin.centerOfMass(model, data, pin.KinematicLevel.ACCELERATION, False)
+        com = data.com[0].copy()
+        com_vel = data.vcom[0].copy()
+        acom_drift = data.acom[0].copy()
+
+        # contacts: feet Jacobians (6D, LOCAL_WORLD_ALIGNED), corner points
+        points = np.empty((self.nc, 3))
+        for i, fid in enumerate(self.sole_frames):
+            jf = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
+            self.Jfeet[6 * i : 6 * i + 6] = jf
+            oMf = data.oMf[fid]
+            drift = pin.getFrameAcceleration(model, data, fid, pin.LOCAL_WORLD_ALIGNED).vector
+            # J v̇ = −J̇ v − kp e − kd J v: the sole is held at its initial placement (TSID's contact task)
+            err = np.concatenate(
+                [
+                    oMf.translation - self.foot_ref[i].translation,
+                    pin.log3(oMf.rotation @ self.foot_ref[i].rotation.T),
+                ]
+            )
+            self.A[6 + 6 * i : 12 + 6 * i, :nv] = jf
+            self.b[6 + 6 * i : 12 + 6 * i] = -drift - cfg.kp_contact * err - self.kd_contact * (jf @ v)
+            for k, corner in enumerate(self.corners):
+                r = oMf.rotation @ corner
+                j = 4 * i + k
+                points[j] = oMf.translation + r
+                self.Jc[3 * j : 3 * j + 3] = jf[:3] - _skew(r) @ jf[3:]
+        self.points = points
+        # base dynamics rows: M_u v̇ − J_c,uᵀ f = −h_u
+        self.A[:6, :nv] = self.M[:6]
+        self.A[:6, nv:] = -FORCE_SCALE * self.Jc[:, :6].T
+        self.b[:6] = -self.h[:6]
+
+        # torque limits
+        ia = self.nom.idx_v
+        rt = self.r_tau
+        self.C[rt : rt + self.na, :nv] = self.M[ia]
+        self.C[rt : rt + self.na, nv:] = -FORCE_SCALE * self.Jc[:, ia].T
+        self.lo[rt : rt + self.na] = -self.tau_max - self.h[ia]
+        self.up[rt : rt + self.na] = self.tau_max - self.h[ia]
+
+        # joint acceleration bounds
+        lb, ub = joint_acceleration_bounds(
+            q[self.nom.idx_q], v[ia], self.q_min, self.q_max, self.v_max, cfg.max_joint_acc, self.dt
+        )
+        self.lo[self.r_acc : self.r_acc + self.na] = lb
+        self.up[self.r_acc : self.r_acc + self.na] = ub
+
+        # capture-point inequalities, eq. (2)
+        z_floor = float(np.mean(points[:, 2]))
+        omega = math.sqrt(GRAVITY / max(com[2] - z_floor, 1e-3))
+        xi = com[:2] + com_vel[:2] / omega
+        dt = self.cp_dt
+        alpha = dt + 1.0 / omega
+        gamma = dt / omega if cfg.cp_discretization == "paper" else 0.5 * dt * dt + dt / omega
+        _, B, bb = support_polygon(points[:, :2])
+        ns = len(B)
+        offset, polytope = self._robust_offsets(B)
+        polytope = polytope + xi  # displacements → capture points around the estimate
+        rc = self.r_cp
+        self.C[rc : rc + MAX_POLY_ROWS] = 0.0
+        self.C[rc : rc + ns, :nv] = gamma * B @ jcom_xy
+        self.up[rc : rc + MAX_POLY_ROWS] = INF
+        self.up[rc : rc + ns] = bb - B @ (com[:2] + alpha * com_vel[:2] + gamma * acom_drift[:2]) - offset
+        self.lo[rc : rc + MAX_POLY_ROWS] = -INF
+
+        # costs
+        self.H[:] = 0.0
+        self.g[:] = 0.0
+        # reaching: ‖J_h v̇ + J̇_h v − ẍ_des‖²
+        jh = pin.getFrameJacobian(model, data, self.hand_frame, pin.LOCAL_WORLD_ALIGNED)[:3]
+        hand_drift = pin.getFrameClassicalAcceleration(
+            model, data, self.hand_frame, pin.LOCAL_WORLD_ALIGNED
+        ).linear
+        self.hand_pos = data.oMf[self.hand_frame].translation.copy()
+        hand_vel = jh @ v
+        a_des = cfg.kp_reach * (self.target - self.hand_pos) - self.kd_reach * hand_vel
+        self.H[:nv, :nv] += cfg.w_reach * jh.T @ jh
+        self.g[:nv] -= cfg.w_reach * jh.T @ (a_des - hand_drift)
+        # posture: ‖q̈_a − (kp (q* − q) − kd q̇)‖²
+        qa = q[self.nom.idx_q]
+        post = cfg.kp_posture * (self.q_posture - qa) - self.kd_posture * v[ia]
+        self.H[ia, ia] += cfg.w_posture
+        self.g[ia] -= cfg.w_posture * post
+        # contact tangential forces and moments about each sole origin
+        wsel = np.zeros((10, self.nf))
+        for i, fid in enumerate(self.sole_frames):
+            o = data.oMf[fid].translation
+            for k in range(4):
+                j = 4 * i + k
+                cols = slice(3 * j, 3 * j + 3)
+                wsel[5 * i : 5 * i + 2, cols] = np.eye(3)[:2]
+                wsel[5 * i + 2 : 5 * i + 5, cols] = _skew(points[j] - o)
+        wsel *= FORCE_SCALE
+        self.H[nv:, nv:] += cfg.w_force * wsel.T @ wsel
+        self.H[np.diag_indices(self.n)] += cfg.regularization
+        return _BalanceTerms(com, com_vel, xi, B, bb, ns, offset, polytope)
+
+    def _solve(self) -> tuple[QPStatus, int, float, np.ndarray | None]:
+        qp = self.qp
+        if not self._qp_initialized:
+            qp.init(self.H, self.g, self.A, self.b, self.C, self.lo, self.up)
+            self._qp_initialized = True
+        else:
+            qp.update(self.H, self.g, self.A, self.b, self.C, self.lo, self.up)
+        qp.solve()
+        iters = int(qp.results.info.iter)
+        if qp.results.info.status != _SOLVED:
+            # a warm start from a far-away previous solution can stall at max_iter: retry cold once
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+            qp.solve()
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            iters += int(qp.results.info.iter)
+        if qp.results.info.status == _SOLVED:
+            return QPStatus.SOLVED, iters, 0.0, qp.results.x
+        # fallback: capture-point rows and joint-acceleration bounds relaxed by penalized slacks
+        n = self.n
+        self.Hr[:n, :n] = self.H
+        self.gr[:n] = self.g
+        self.Ar[:, :n] = self.A
+        self.Cr[:, :n] = self.C
+        r = self.qp_relax
+        if not self._relax_initialized:
+            r.init(self.Hr, self.gr, self.Ar, self.b, self.Cr, self.lo, self.up)
+            self._relax_initialized = True
+        else:
+            r.update(self.Hr, self.gr, self.Ar, self.b, self.Cr, self.lo, self.up)
+        r.solve()
+        iters += int(r.results.info.iter)
+        if r.results.info.status == _SOLVED:
+            slack = float(np.max(r.results.x[n : n + MAX_POLY_ROWS], initial=0.0))
+            return QPStatus.RELAXED, iters, slack, r.results.x[:n]
+        return QPStatus.HELD, iters, 0.0, None

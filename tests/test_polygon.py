@@ -1,0 +1,25 @@
+import numpy as np
+
+from controllers.polygon import convex_hull_2d, support_polygon
+
+
+def test_hull_halfplanes_match_membership():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        pts = rng.normal(size=(12, 2))
+        hull, B, b = support_polygon(pts)
+        np.testing.assert_allclose(np.linalg.norm(B, axis=1), 1.0)
+        assert np.all(B @ pts.T <= b[:, None] + 1e-12)  # every point inside
+        # each hull vertex lies on two edges
+        on = np.isclose(B @ hull.T, b[:, None], atol=1e-12)
+        assert np.all(on.sum(axis=0) == 2)
+        # counter-clockwise
+        x, y = hull[:, 0], hull[:, 1]
+        assert 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0
+
+
+def test_two_feet_rectangle():
+    feet = np.array([[-0.1, 0.02], [0.1, 0.02], [0.1, 0.15], [-0.1, 0.15]])
+    pts = np.vstack([feet, feet * [1, -1]])
+    hull = convex_hull_2d(pts)
+    assert len(hull) == 4  # collinear corners dropped

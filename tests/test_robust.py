@@ -1,0 +1,121 @@
+"""Robust TSID: robust rows = classic rows tightened by eq. (6); they keep every vertex CP inside."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from controllers.base import QPStatus, RobotState
+from controllers.robust import RobustTSIDController
+from controllers.robust_bound import box_polytopes
+from controllers.tsid import TSIDController
+from harness.loop import make_controller, run_trial
+from harness.scenario import load
+from harness.trial import TrialSpec
+from models.inertial import InertialErrors, LinkError
+from models.nominal import build_nominal
+
+COM_MM = 20.0
+
+
+@pytest.fixture(scope="module")
+def active_state(nom):
+    """(q, v) of the robust controller at t = 1.0 s of the far reach, its robust rows active."""
+    sc = load("scenarios/reach_far.toml", ["duration=1.002"])
+
+    class Keep:
+        flush_every = 10**9
+        state = None
+
+        def record(self, t, q, v, out, *args):
+            Keep.state = (q.copy(), v.copy(), out)
+
+        def flush(self):
+            pass
+
+        def close(self, summary):
+            pass
+
+    r = run_trial(TrialSpec(sc, "robust", 0.0, COM_MM), recorder=Keep())
+    assert not r["fell"]
+    q, v, out = Keep.state
+    robust_margin = np.min(out.polygon_b - out.robust_offset - out.polygon_B @ out.capture_point)
+    assert abs(robust_margin) < 5e-4  # the robust rows are active there
+    return q, v, sc
+
+
+def test_robust_rows_are_classic_rows_minus_offsets(nom, active_state):
+    q, v, sc = active_state
+    classic = make_controller("classic", nom, sc, 0.0, COM_MM)
+    robust = make_controller("robust", nom, sc, 0.0, COM_MM)
+    for c in (classic, robust):
+        c.reset(RobotState(nom.q_ref.copy(), np.zeros(nom.nv)))
+    oc = classic.compute(0.0, RobotState(q, v))
+    orb = robust.compute(0.0, RobotState(q, v))
+    np.testing.assert_allclose(orb.cp_rows_A, oc.cp_rows_A, atol=1e-12)
+    np.testing.assert_allclose(orb.cp_rows_u, oc.cp_rows_u - orb.robust_offset, atol=1e-12)
+    assert np.all(orb.robust_offset > 0.0) and np.all(oc.robust_offset == 0.0)
+    assert len(orb.cp_polytope) >= 3
+    zero = make_controller("robust", nom, sc, 0.0, 0.0)
+    zero.reset(RobotState(nom.q_ref.copy(), np.zeros(nom.nv)))
+    np.testing.assert_allclose(zero.compute(0.0, RobotState(q, v)).robust_offset, 0.0, atol=1e-15)
+
+
+def _predicted_cp(nom_model, q, v, dv, dt):
+    """ξ + Δt ξ̇ of eq. (2) with the CoM position of ``nom_model`` and the nominal velocity terms."""
+    m, d = nom_model.model, nom_model.model.createData()
+    pin.forwardKinematics(m, d, q, v, np.zeros(nom_model.nv))
+    pin.framesForwardKinematics(m, d, q)
+    z = np.mean([d.oMf[f].translation[2] for f in nom_model.sole_frames])
+    c = pin.centerOfMass(m, d, q, v, dv)
+    return c, d.vcom[0], d.acom[0], z
+
+
+def test_every_vertex_capture_point_satisfies_the_polygon(nom, active_state):
+    """At an active robust row, the predicted CP of the worst vertex combination of each row, and of random
+    combinations, computed from perturbed Pinocchio models, satisfies B ξ ≤ b."""
+    q, v, sc = active_state
+    robust = make_controller("robust", nom, sc, 0.0, COM_MM)
+    assert isinstance(robust, RobustTSIDController) and isinstance(robust, TSIDController)
+    robust.reset(RobotState(nom.q_ref.copy(), np.zeros(nom.nv)))
+    out = robust.compute(0.0, RobotState(q, v))
+    assert out.qp_status == QPStatus.SOLVED
+    dt = sc.control_period
+    c_nom, cd, cdd, z = _predicted_cp(nom, q, v, out.dv, dt)
+    omega = np.sqrt(9.81 / (c_nom[2] - z))
+    tail = (dt + 1.0 / omega) * cd[:2] + (dt / omega) * cdd[:2]  # α ċ + (Δt/ω) c̈, nominal
+    B, b = out.polygon_B, out.polygon_b
+    assert np.max(B @ (c_nom[:2] + tail) - b) < -1e-3  # the nominal prediction is strictly inside
+
+    d = nom.data()
+    pin.framesForwardKinematics(nom.model, d, q)
+    polys = box_polytopes(nom, 0.0, COM_MM)
+    combos = []
+    for j in range(len(B)):  # the maximizing vertex of each link for row j
+        links = {}
+        for poly, fid in zip(polys, nom.link_frames, strict=True):
+            rot = d.oMf[int(fid)].rotation
+            vals = poly.vertices[:, 1:] @ rot.T @ np.r_[B[j], 0.0]
+            vert = poly.vertices[int(np.argmax(vals))]
+            li = nom.link_inertials[nom.links.index(poly.name)]
+            off = vert[1:] / vert[0] - li.com
+            links[poly.name] = LinkError(1.0, tuple(float(x) for x in off))
+        combos.append(InertialErrors(links))
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        combos.append(
+            InertialErrors(
+                {
+                    n: LinkError(1.0, tuple(float(x) for x in rng.choice([-1, 1], 3) * COM_MM / 1000))
+                    for n in nom.links
+                }
+            )
+        )
+    worst = -np.inf
+    for k, e in enumerate(combos):
+        pert = build_nominal(nom.robot, e)
+        c_p = pin.centerOfMass(pert.model, pert.model.createData(), q)
+        xi_next = c_p[:2] + tail
+        worst = max(worst, float(np.max(B @ xi_next - b)))
+        if k < len(B):  # the row's maximizing combination attains the robust offset exactly
+            assert B[k] @ (c_p[:2] - c_nom[:2]) == pytest.approx(out.robust_offset[k], abs=1e-9)
+    assert worst <= 1e-6, worst
