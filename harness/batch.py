@@ -339,8 +339,15 @@ def local_executor(jobs: Sequence[Job], trial_fn: TrialFn, workers: int) -> Iter
         pool.shutdown(wait=clean, cancel_futures=not clean)
 
 
-#: executors by ``--executor`` name (a Ray executor will be added here)
-EXECUTORS: dict[str, Executor] = {"local": local_executor}
+def _ray_executor(jobs: Sequence[Job], trial_fn: TrialFn, workers: int) -> Iterator[dict[str, Any]]:
+    """The Ray executor with its defaults (:mod:`harness.ray_executor`; ``ray`` imported only here)."""
+    from harness.ray_executor import ray_executor
+
+    return ray_executor(jobs, trial_fn, workers)
+
+
+#: executors by ``--executor`` name
+EXECUTORS: dict[str, Executor] = {"local": local_executor, "ray": _ray_executor}
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -665,6 +672,17 @@ def cmd_batch(args: argparse.Namespace) -> int:
     default_out = Path("logs") / (f"{scenario.name}-demo" if args.demo else scenario.name)
     out = Path(args.out) if args.out else default_out
     fn = resolve_trial_fn()
+    executor: str | Executor = args.executor
+    if args.executor == "ray":
+        from harness.ray_executor import RayExecutor
+
+        executor = RayExecutor(
+            address=args.address,
+            logs=args.ray_logs or "gather",
+            cluster_workers=args.address is not None and args.workers is None,
+        )
+    elif args.address is not None or args.ray_logs is not None:
+        raise UsageError("--address and --ray-logs need --executor ray")
     res = _batch_or_exit(
         scenario,
         out,
@@ -672,7 +690,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
         workers=args.workers,
         log=not args.no_log,
         trial_fn=fn,
-        executor=args.executor,
+        executor=executor,
     )
     if isinstance(res, int):
         return res
@@ -749,7 +767,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--set", action="append", metavar="KEY=VALUE", help="override a scenario field (repeatable)"
     )
-    p.add_argument("--executor", choices=sorted(EXECUTORS), default="local", help="where trials run")
+    p.add_argument(
+        "--executor",
+        choices=sorted(EXECUTORS),
+        default="local",
+        help="where trials run: local process pool (default) or Ray tasks (docs/ray.md)",
+    )
+    p.add_argument(
+        "--address",
+        metavar="ADDR",
+        help="with --executor ray: address of the Ray cluster to run on (default: start a local Ray "
+        "instance of --workers CPUs)",
+    )
+    p.add_argument(
+        "--ray-logs",
+        choices=("gather", "shared"),
+        help="with --executor ray: MCAP logs returned to this process and written here (gather, default) or "
+        "written by the workers into --out, which every node mounts at the same path (shared)",
+    )
     p.add_argument(
         "--demo",
         action="store_true",

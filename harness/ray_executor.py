@@ -1,0 +1,236 @@
+"""The Ray executor: the trials of a batch as Ray tasks, on a local Ray instance or on a Ray cluster.
+
+``balance-harness batch SCENARIO.toml --executor ray [--address ADDR] [--ray-logs {gather,shared}]``.
+See docs/ray.md.
+
+Design:
+
+- **One task per job.** Each job of the batch (:class:`harness.batch.Job`) is one Ray task running
+  :func:`harness.batch.run_job` (the same function the local pool runs), with ``num_cpus=1`` and
+  ``max_retries`` (default 3): a worker process killed mid-trial (crash, OOM killer, node lost) is
+  retried by Ray. A job whose retries are exhausted gets no row; the others go on, and at the end a
+  :class:`~harness.batch.BatchError` names the lost trials, which the next run of the same command (the
+  resume) runs again.
+- **Rows are written by the driver**, in completion order (``ray.wait``), by the caller
+  (:func:`harness.batch.run_batch`) exactly as for the local pool: same ``results.jsonl``, same resume.
+  At most ``2 × workers`` tasks are in flight.
+- **Logs.** ``gather`` (default): the task writes the MCAP log to a worker-local temporary directory and
+  returns its bytes; the driver writes them (atomically: temporary file + rename) to
+  ``DIR/<cell_label>/<controller>-<trial>.mcap`` before appending the row. Works on any cluster.
+  ``shared``: the batch directory is on a filesystem every node mounts at the same path; the task writes
+  the log there itself (absolute path), nothing travels through Ray.
+- **Same rows as the local pool.** The task runs the same :class:`~harness.trial.TrialSpec`; the row's
+  ``log_path`` is the driver's path, as the local pool writes it. Ray reuses its worker processes
+  across tasks, so per-process caches (``models.nominal.nominal``) are built once per worker.
+- ``ray`` is imported only when this executor runs: the base install works without it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from harness.batch import BatchError, Job, TrialFn, _base_row, _finish_row, run_job
+from harness.cli import UsageError
+
+#: the message of a missing ``ray`` package
+RAY_MISSING = "the Ray executor needs `pip install 'balance-harness[ray]'`"
+#: where an MCAP log goes in a ``--ray-logs`` mode
+LOG_MODES = ("gather", "shared")
+#: Ray retries of a task whose worker process died
+DEFAULT_MAX_RETRIES = 3
+
+
+def import_ray() -> Any:
+    """Import ``ray``.
+
+    Raises:
+        UsageError: ``ray`` is not installed (:data:`RAY_MISSING`).
+    """
+    try:
+        import ray
+    except ImportError as exc:
+        raise UsageError(RAY_MISSING) from exc
+    return ray
+
+
+def ray_task(trial_fn: TrialFn, job: Job, gather: bool) -> tuple[dict[str, Any], bytes | None]:
+    """Body of one Ray task: run the job; with ``gather``, write its log locally and return the bytes.
+
+    Args:
+        trial_fn: the trial function.
+        job: the job; in ``shared`` mode its log path is absolute (the same on every node).
+        gather: write the log to a worker-local temporary directory and return its content.
+
+    Returns:
+        (the job's row, the log's bytes or None: no log, or not gathered).
+    """
+    path = job.spec.log_path
+    if not gather or path is None:
+        return run_job(trial_fn, job), None
+    tmp = tempfile.mkdtemp(prefix="balance-harness-log-")
+    try:
+        local = Path(tmp) / path.name
+        row = run_job(trial_fn, dataclasses.replace(job, spec=dataclasses.replace(job.spec, log_path=local)))
+        data = local.read_bytes() if local.exists() else None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return row, data
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _describe(job: Job) -> str:
+    return f"{job.cell_label} trial {job.spec.trial} {job.spec.controller}"
+
+
+@dataclass(frozen=True)
+class RayExecutor:
+    """An :class:`harness.batch.Executor` running each job as a Ray task.
+
+    Attributes:
+        address: Ray cluster address (``ray.init(address=...)``); None: start a local Ray instance with
+            ``num_cpus=workers``, shut down at the end. If Ray is already initialized in this process it
+            is used as it is (and left running).
+        logs: ``"gather"`` (workers return the MCAP bytes, the driver writes them) or ``"shared"``
+            (workers write into the batch directory, which every node mounts at the same path).
+        max_retries: Ray retries of a task whose worker died.
+        cluster_workers: with ``address``, run as many tasks at once as the cluster has CPUs instead of
+            ``workers`` (the CLI sets it when ``--workers`` is not given).
+    """
+
+    address: str | None = None
+    logs: str = "gather"
+    max_retries: int = DEFAULT_MAX_RETRIES
+    cluster_workers: bool = False
+
+    def __post_init__(self) -> None:
+        """Check the options.
+
+        Raises:
+            UsageError: an unknown ``logs`` mode, a negative ``max_retries``, or ``ray`` not installed.
+        """
+        if self.logs not in LOG_MODES:
+            raise UsageError(f"--ray-logs {self.logs!r}: allowed: {', '.join(LOG_MODES)}")
+        if self.max_retries < 0:
+            raise UsageError(f"max_retries = {self.max_retries} is not allowed: must be >= 0")
+        import_ray()  # fail early, before the batch directory is touched
+
+    @contextlib.contextmanager
+    def _ray(self, ray: Any, workers: int) -> Iterator[None]:
+        """Ray initialized for the batch (and shut down after it, if this call started it)."""
+        if ray.is_initialized():
+            yield
+            return
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage reports sent anywhere
+        try:
+            if self.address is None:
+                ray.init(num_cpus=workers, include_dashboard=False, logging_level="WARNING")
+            else:
+                ray.init(address=self.address, logging_level="WARNING")
+        except ConnectionError as exc:
+            raise UsageError(f"--address {self.address}: cannot connect to a Ray cluster ({exc})") from exc
+        try:
+            yield
+        finally:
+            ray.shutdown()
+
+    def __call__(self, jobs: Sequence[Job], trial_fn: TrialFn, workers: int) -> Iterator[dict[str, Any]]:
+        """Run ``jobs`` as Ray tasks, yielding each row as its task finishes.
+
+        Raises:
+            UsageError: ``ray`` is not installed, or the cluster cannot be reached.
+            BatchError: at the end, if some jobs exhausted their retries (they have no row).
+        """
+        ray = import_ray()
+        return self._batch(ray, jobs, trial_fn, workers)
+
+    def _batch(
+        self, ray: Any, jobs: Sequence[Job], trial_fn: TrialFn, workers: int
+    ) -> Iterator[dict[str, Any]]:
+        if not jobs:
+            return
+        with self._ray(ray, workers):
+            yield from self._run(ray, jobs, trial_fn, workers)
+
+    def _run(
+        self, ray: Any, jobs: Sequence[Job], trial_fn: TrialFn, workers: int
+    ) -> Iterator[dict[str, Any]]:
+        if self.cluster_workers:
+            workers = max(1, min(len(jobs), int(ray.cluster_resources().get("CPU", workers))))
+        gather = self.logs == "gather"
+        task = ray.remote(num_cpus=1, max_retries=self.max_retries, retry_exceptions=False)(ray_task)
+        fn_ref = ray.put(trial_fn)
+        todo = iter(jobs)
+        inflight: dict[Any, Job] = {}
+        lost: list[tuple[Job, BaseException]] = []
+
+        def submit() -> None:
+            job = next(todo, None)
+            if job is None:
+                return
+            sent = job
+            if not gather and job.spec.log_path is not None:  # the same path on every node
+                sent = dataclasses.replace(
+                    job, spec=dataclasses.replace(job.spec, log_path=job.spec.log_path.absolute())
+                )
+            inflight[task.remote(fn_ref, sent, gather)] = job
+
+        clean = False
+        try:
+            for _ in range(2 * workers):
+                submit()
+            while inflight:
+                done, _ = ray.wait(list(inflight), num_returns=1)
+                for ref in done:
+                    job = inflight.pop(ref)
+                    try:
+                        row, data = ray.get(ref)
+                    except ray.exceptions.RayTaskError as exc:  # the task's code raised (not the trial)
+                        row, data = _finish_row(job, _base_row(job), "error", str(exc)), None
+                    except ray.exceptions.RayError as exc:  # worker or node died, retries exhausted
+                        lost.append((job, exc))
+                        submit()
+                        continue
+                    if job.spec.log_path is not None:
+                        if data is not None:
+                            _write_atomic(job.spec.log_path, data)
+                        row["log_path"] = str(job.spec.log_path)
+                    yield row
+                    submit()
+            clean = True
+        finally:
+            if not clean:
+                for ref in inflight:
+                    with contextlib.suppress(Exception):
+                        ray.cancel(ref, force=True)
+        if lost:
+            names = "; ".join(f"{_describe(j)} ({type(e).__name__})" for j, e in lost)
+            raise BatchError(
+                f"{len(lost)} trial(s) lost after {self.max_retries} Ray retries: {names}. "
+                "The rows written so far are kept: re-run the same command to resume."
+            )
+
+
+def ray_executor(jobs: Sequence[Job], trial_fn: TrialFn, workers: int) -> Iterator[dict[str, Any]]:
+    """:class:`RayExecutor` with its defaults (local Ray instance, logs gathered on the driver).
+
+    Raises:
+        UsageError: ``ray`` is not installed.
+    """
+    return RayExecutor()(jobs, trial_fn, workers)
