@@ -1,0 +1,345 @@
+"""``balance-harness bench``: how fast the 500 Hz path runs on this machine.
+
+Every per-tick number is measured on the states of a real closed-loop trial of the scenario (zero model
+error): the trial is run once per controller, its measured states are recorded, and then replayed, in
+order, into a fresh controller (reset at the trial's initial state, so that the QP warm starts behave
+as in the trial). Each quantity is reported as the median and the 90th percentile over the ticks [µs]:
+
+* ``classic_step_us`` / ``robust_step_us``: ``controller.compute(t, state)`` (state in → torques out);
+* ``robust_bound_us``: :meth:`controllers.robust_bound.RobustCoMBound.compute` alone, and
+  ``robust_link_placements_us``: :func:`controllers.robust_bound.link_placements` (its input);
+* ``qp_solve_us``: the time around the proxsuite solve (``ControlOutput.qp_solve_time``), robust
+  controller;
+* ``mj_substep_us``: one ``mujoco.mj_step`` of the true model from the recorded states;
+* ``reference_us``: a fixed workload, ``pin.computeAllTerms`` on the nominal model at the reference
+  posture, so that two machines compare as ratios (``robust_step_us / reference_us``).
+
+Whole trials (robust controller, ``--trial-duration``): ``trial_realtime_factor`` (simulated time / wall
+time, no log) and ``trial_realtime_factor_logged`` (with the MCAP log of ``TrialSpec.log_path``).
+
+The bench is a measurement, never a test: nothing here asserts a speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, replace
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harness.cli import UsageError
+
+DEFAULT_SCENARIO = "scenarios/reach_fast.toml"
+#: packages whose versions are part of the machine info
+PACKAGES = ("numpy", "pin", "proxsuite", "mujoco", "balance-harness")
+
+
+@dataclass
+class _Recorded:
+    """States of one closed-loop trial, in tick order."""
+
+    times: np.ndarray  # (n,) [s]
+    q: np.ndarray  # (n, nq)
+    v: np.ndarray  # (n, nv)
+    tau: np.ndarray  # (n, na) [N·m]
+    polygon_B: list[np.ndarray]  # n × (ns, 2)
+
+
+class _StateRecorder:
+    """A ``run_trial`` recorder keeping the measured states (nothing is written)."""
+
+    flush_every = 10**9
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.q: list[np.ndarray] = []
+        self.v: list[np.ndarray] = []
+        self.tau: list[np.ndarray] = []
+        self.B: list[np.ndarray] = []
+
+    def record(self, t: float, q: np.ndarray, v: np.ndarray, out: Any, *args: Any) -> None:
+        self.t.append(t)
+        self.q.append(q.copy())
+        self.v.append(v.copy())
+        self.tau.append(out.tau.copy())
+        self.B.append(out.polygon_B.copy())
+
+    def flush(self) -> None:
+        pass
+
+    def close(self, summary: dict[str, Any]) -> None:
+        pass
+
+    def result(self) -> _Recorded:
+        return _Recorded(np.array(self.t), np.array(self.q), np.array(self.v), np.array(self.tau), self.B)
+
+
+def _stats(samples_s: np.ndarray) -> dict[str, float]:
+    """Median and 90th percentile of durations given in seconds, in µs."""
+    us = np.asarray(samples_s, dtype=float) * 1e6
+    return {"median": float(np.median(us)), "p90": float(np.percentile(us, 90.0)), "n": int(us.size)}
+
+
+def _record_trial(scenario: Any, controller: str, ticks: int, duration: float) -> _Recorded:
+    """Run a zero-error closed-loop trial of ``duration`` [s] but at least ``ticks`` steps; keep its states.
+
+    Raises:
+        UsageError: the trial fell before ``ticks`` steps.
+    """
+    from harness.loop import run_trial
+    from harness.trial import TrialSpec
+
+    sc = replace(scenario, duration=max(duration, ticks * scenario.control_period))
+    rec = _StateRecorder()
+    run_trial(TrialSpec(sc, controller, 0.0, 0.0), recorder=rec)
+    r = rec.result()
+    if len(r.times) < ticks:
+        raise UsageError(f"the {controller} trial stopped after {len(r.times)} < {ticks} ticks (fell)")
+    return r
+
+
+def _time_controller(nom: Any, scenario: Any, controller: str, rec: _Recorded, ticks: int) -> dict[str, Any]:
+    """Replay the recorded states into a fresh controller; time ``compute`` (and its parts)."""
+    from controllers.base import RobotState
+    from controllers.robust import RobustTSIDController
+    from controllers.robust_bound import link_placements
+    from harness.loop import make_controller
+
+    ctrl = make_controller(controller, nom, scenario, 0.0, 0.0)
+    ctrl.reset(RobotState(rec.q[0].copy(), rec.v[0].copy()))
+    step = np.empty(ticks)
+    solve = np.empty(ticks)
+    q = np.empty(nom.nq)
+    v = np.empty(nom.nv)
+    state = RobotState(q, v)
+    pc = time.perf_counter
+    for k in range(ticks):
+        q[:] = rec.q[k]
+        v[:] = rec.v[k]
+        t0 = pc()
+        out = ctrl.compute(float(rec.times[k]), state)
+        step[k] = pc() - t0
+        solve[k] = out.qp_solve_time
+    res: dict[str, Any] = {"step": step, "solve": solve}
+    if isinstance(ctrl, RobustTSIDController):
+        import pinocchio as pin
+
+        data = nom.model.createData()
+        n = len(nom.links)
+        pos, rot = np.zeros((n, 3)), np.zeros((n, 3, 3))
+        bound_t = np.empty(ticks)
+        place_t = np.empty(ticks)
+        for k in range(ticks):
+            pin.framesForwardKinematics(nom.model, data, rec.q[k])
+            B = rec.polygon_B[k]
+            t0 = pc()
+            link_placements(nom, data, pos, rot)
+            t1 = pc()
+            ctrl.bound.compute(pos, rot, B)
+            t2 = pc()
+            place_t[k] = t1 - t0
+            bound_t[k] = t2 - t1
+        res["bound"] = bound_t
+        res["placements"] = place_t
+    return res
+
+
+def _time_mujoco(nom: Any, scenario: Any, rec: _Recorded, ticks: int) -> np.ndarray:
+    """One ``mj_step`` of the zero-error true model from each recorded state, with its torques [s]."""
+    import mujoco
+
+    from harness.loop import TrueRobot
+    from models.inertial import InertialErrors
+    from models.mjcf import SimOptions, build_true_model
+
+    true = build_true_model(
+        nom.robot,
+        InertialErrors.sample(nom.links, 0.0, 0.0, 0),
+        SimOptions(timestep=scenario.sim.timestep, friction=scenario.sim.friction),
+    )
+    sim = TrueRobot(true, nom)
+    out = np.empty(ticks)
+    pc = time.perf_counter
+    for k in range(ticks):
+        sim.set_state(rec.q[k], rec.v[k])
+        sim.bridge.torques_to_ctrl(rec.tau[k], sim.data.ctrl)
+        t0 = pc()
+        mujoco.mj_step(sim.model, sim.data)
+        out[k] = pc() - t0
+    return out
+
+
+def _time_reference(nom: Any, calls: int = 1000) -> np.ndarray:
+    """``pin.computeAllTerms`` at the reference posture, zero velocity, ``calls`` times [s]."""
+    import pinocchio as pin
+
+    data = nom.model.createData()
+    q = nom.q_ref.copy()
+    v = np.zeros(nom.nv)
+    for _ in range(50):  # warm-up
+        pin.computeAllTerms(nom.model, data, q, v)
+    out = np.empty(calls)
+    pc = time.perf_counter
+    for k in range(calls):
+        t0 = pc()
+        pin.computeAllTerms(nom.model, data, q, v)
+        out[k] = pc() - t0
+    return out
+
+
+def _trial_rtf(scenario: Any, duration: float, logged: bool) -> float:
+    """Real-time factor (simulated / wall time) of one whole zero-error robust trial."""
+    from harness.loop import run_trial
+    from harness.trial import TrialSpec
+
+    sc = replace(scenario, duration=duration)
+    with tempfile.TemporaryDirectory(prefix="bench-") as tmp:
+        log = Path(tmp) / "bench.mcap" if logged else None
+        t0 = time.perf_counter()
+        r = run_trial(TrialSpec(sc, "robust", 0.0, 0.0, log_path=log))
+        wall = time.perf_counter() - t0
+    simulated = r["steps"] * sc.control_period
+    return simulated / wall
+
+
+def machine_info() -> dict[str, Any]:
+    """CPU count, platform, Python, package versions and the proxsuite/BLAS variants in use."""
+    versions: dict[str, str | None] = {}
+    for p in PACKAGES:
+        try:
+            versions[p] = metadata.version(p)
+        except metadata.PackageNotFoundError:
+            versions[p] = None
+    info: dict[str, Any] = {
+        "cpu_count": os.cpu_count(),
+        "affinity_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "processor": platform.processor() or _cpu_model(),
+        "python": sys.version.split()[0],
+        "packages": versions,
+        "env": {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")},
+    }
+    try:
+        import proxsuite
+
+        info["proxsuite_module"] = proxsuite._submodule.__name__
+    except (ImportError, AttributeError):  # informational only
+        info["proxsuite_module"] = None
+    return info
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return ""
+
+
+def run_bench(scenario_path: str, ticks: int, trial_duration: float) -> dict[str, Any]:
+    """Measure everything (see the module docstring).
+
+    Args:
+        scenario_path: scenario TOML file.
+        ticks: number of control ticks timed per quantity, ``≥ 1``.
+        trial_duration: simulated duration of each whole timed trial [s].
+
+    Returns:
+        The bench report: per-tick quantities as ``{median, p90, n}`` [µs], real-time factors, machine
+        info.
+    """
+    from harness import scenario as sc_mod
+    from models.nominal import nominal
+
+    sc = sc_mod.load(scenario_path, [])
+    nom = nominal(sc.robot)
+    report: dict[str, Any] = {
+        "scenario": str(scenario_path),
+        "ticks": ticks,
+        "trial_duration_s": trial_duration,
+    }
+    rec_c = _record_trial(sc, "classic", ticks, trial_duration)
+    rec_r = _record_trial(sc, "robust", ticks, trial_duration)
+    classic = _time_controller(nom, sc, "classic", rec_c, ticks)
+    robust = _time_controller(nom, sc, "robust", rec_r, ticks)
+    report["classic_step_us"] = _stats(classic["step"])
+    report["robust_step_us"] = _stats(robust["step"])
+    report["robust_bound_us"] = _stats(robust["bound"])
+    report["robust_link_placements_us"] = _stats(robust["placements"])
+    report["qp_solve_us"] = _stats(robust["solve"])
+    report["classic_qp_solve_us"] = _stats(classic["solve"])
+    report["mj_substep_us"] = _stats(_time_mujoco(nom, sc, rec_r, ticks))
+    report["reference_us"] = _stats(_time_reference(nom))
+    report["trial_realtime_factor"] = _trial_rtf(sc, trial_duration, logged=False)
+    report["trial_realtime_factor_logged"] = _trial_rtf(sc, trial_duration, logged=True)
+    ref = report["reference_us"]["median"]
+    report["ratios_to_reference"] = {
+        k: report[k]["median"] / ref for k in ("classic_step_us", "robust_step_us", "robust_bound_us")
+    }
+    report["machine"] = machine_info()
+    return report
+
+
+def format_table(r: dict[str, Any]) -> str:
+    """A readable table of a bench report."""
+    lines = [f"bench: {r['scenario']}, {r['ticks']} ticks, machine {r['machine']['processor']!r}"]
+    lines.append(f"{'quantity':<28}{'median [µs]':>14}{'p90 [µs]':>12}{'/ reference':>13}")
+    ref = r["reference_us"]["median"]
+    for k in (
+        "classic_step_us",
+        "robust_step_us",
+        "robust_bound_us",
+        "robust_link_placements_us",
+        "qp_solve_us",
+        "classic_qp_solve_us",
+        "mj_substep_us",
+        "reference_us",
+    ):
+        s = r[k]
+        lines.append(f"{k:<28}{s['median']:>14.1f}{s['p90']:>12.1f}{s['median'] / ref:>13.2f}")
+    lines.append(
+        f"trial real-time factor ({r['trial_duration_s']:g} s, robust): "
+        f"{r['trial_realtime_factor']:.2f} without log, {r['trial_realtime_factor_logged']:.2f} with MCAP log"
+    )
+    return "\n".join(lines)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """Run the bench, print the table, optionally write the JSON."""
+    if args.ticks < 1:
+        raise UsageError(f"--ticks {args.ticks}: must be ≥ 1")
+    if not (args.trial_duration > 0 and math.isfinite(args.trial_duration)):
+        raise UsageError(f"--trial-duration {args.trial_duration}: must be > 0 [s]")
+    report = run_bench(args.scenario, args.ticks, args.trial_duration)
+    print(format_table(report))
+    if args.json:
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(report, indent=1) + "\n")
+        print(f"wrote {out}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Register ``bench``."""
+    p = sub.add_parser("bench", help="time the control step, its parts, MuJoCo and whole trials")
+    p.add_argument("--json", help="write the report as JSON to this file")
+    p.add_argument("--ticks", type=int, default=1000, help="control ticks timed per quantity")
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO, help="scenario TOML file")
+    p.add_argument(
+        "--trial-duration", type=float, default=5.0, help="simulated duration of each timed whole trial [s]"
+    )
+    p.set_defaults(func=cmd_bench)
