@@ -69,6 +69,7 @@ class TSIDConfig:
         max_joint_vel: joint velocity bound [rad/s].
         cp_discretization: ``'paper'`` or ``'exact'``.
         cp_horizon: Δt of eq. (2) [s]; < 0: the control period.
+        cp_margin: the capture-point rows use the support polygon shrunk by this distance [m].
         slack_weight: weight of the capture-point slack in the fallback QP.
         eps_abs: proxsuite absolute tolerance.
         max_iter: proxsuite iteration limit.
@@ -90,6 +91,7 @@ class TSIDConfig:
     max_joint_vel: float = 9.14
     cp_discretization: str = "paper"
     cp_horizon: float = -1.0
+    cp_margin: float = 0.0
     slack_weight: float = 1e4
     eps_abs: float = 1e-6
     max_iter: int = 100
@@ -391,7 +393,9 @@ class TSIDController:
         self.C[rc : rc + MAX_POLY_ROWS] = 0.0
         self.C[rc : rc + ns, :nv] = gamma * B @ jcom_xy
         self.up[rc : rc + MAX_POLY_ROWS] = INF
-        self.up[rc : rc + ns] = bb - B @ (com[:2] + alpha * com_vel[:2] + gamma * acom_drift[:2]) - offset
+        self.up[rc : rc + ns] = (
+            bb - cfg.cp_margin - B @ (com[:2] + alpha * com_vel[:2] + gamma * acom_drift[:2]) - offset
+        )
         self.lo[rc : rc + MAX_POLY_ROWS] = -INF
 
         # costs

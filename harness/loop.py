@@ -143,6 +143,7 @@ def make_controller(
         max_joint_vel=b.max_joint_vel,
         cp_discretization=b.cp_discretization,
         cp_horizon=b.cp_horizon,
+        cp_margin=b.cp_margin,
         slack_weight=b.slack_weight,
         eps_abs=b.eps_abs,
         max_iter=b.max_iter,

@@ -71,6 +71,12 @@ class BalanceConfig:
         choices=("paper", "exact"),
     )
     cp_horizon: float = _f(-1.0, "Δt of eq. (2) [s]; < 0 means the control period", -1.0, 1.0)
+    cp_margin: float = _f(
+        0.0,
+        "the capture-point rows use the support polygon shrunk by this distance [m] (both controllers)",
+        0.0,
+        0.1,
+    )
     slack_weight: float = _f(
         1e4, "weight of the capture-point slack in the relaxed fallback QP [-]", 0.0, 1e12
     )

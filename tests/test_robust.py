@@ -38,7 +38,9 @@ def active_state(nom):
     r = run_trial(TrialSpec(sc, "robust", 0.0, COM_MM), recorder=Keep())
     assert not r["fell"]
     q, v, out = Keep.state
-    robust_margin = np.min(out.polygon_b - out.robust_offset - out.polygon_B @ out.capture_point)
+    robust_margin = np.min(
+        out.polygon_b - sc.balance.cp_margin - out.robust_offset - out.polygon_B @ out.capture_point
+    )
     assert abs(robust_margin) < 5e-4  # the robust rows are active there
     return q, v, sc
 
@@ -83,7 +85,7 @@ def test_every_vertex_capture_point_satisfies_the_polygon(nom, active_state):
     c_nom, cd, cdd, z = _predicted_cp(nom, q, v, out.dv, dt)
     omega = np.sqrt(9.81 / (c_nom[2] - z))
     tail = (dt + 1.0 / omega) * cd[:2] + (dt / omega) * cdd[:2]  # α ċ + (Δt/ω) c̈, nominal
-    B, b = out.polygon_B, out.polygon_b
+    B, b = out.polygon_B, out.polygon_b - sc.balance.cp_margin
     assert np.max(B @ (c_nom[:2] + tail) - b) < -1e-3  # the nominal prediction is strictly inside
 
     d = nom.data()
@@ -119,3 +121,26 @@ def test_every_vertex_capture_point_satisfies_the_polygon(nom, active_state):
         if k < len(B):  # the row's maximizing combination attains the robust offset exactly
             assert B[k] @ (c_p[:2] - c_nom[:2]) == pytest.approx(out.robust_offset[k], abs=1e-9)
     assert worst <= 1e-6, worst
+
+
+@pytest.mark.parametrize("controller,falls", [("classic", True), ("robust", False)])
+def test_far_target_worst_forward_coms(nom, controller, falls):
+    """Paper Test 1 in miniature: every link's CoM at the corner of its 10 mm box farthest forward.
+    The classic controller, trusting the nominal CoM, rides the edge with the real capture point beyond
+    it and falls; the robust controller (told the 10 mm bound) keeps the real capture point inside."""
+    from tests.worst_case import forward_worst_errors
+
+    sc = load("scenarios/reach_far.toml", ["duration=3.0"])
+    e = forward_worst_errors(nom, 10.0)
+    r = run_trial(TrialSpec(sc, controller, 0.0, 10.0, errors=e))
+    assert r["fell"] is falls, r
+    if not falls:
+        assert r["max_cp_violation_real_mm"] == 0.0 and r["tip_time_s"] is None
+
+
+@pytest.mark.parametrize("controller", ["classic", "robust"])
+def test_far_target_zero_error_both_stand(controller):
+    sc = load("scenarios/reach_far.toml", ["duration=3.0"])
+    r = run_trial(TrialSpec(sc, controller, 0.0, 10.0, errors=InertialErrors.zero()))
+    assert not r["fell"] and r["tip_time_s"] is None
+    assert r["qp_failures"] == 0

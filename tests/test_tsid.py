@@ -130,7 +130,8 @@ def test_capture_point_constraint_active_far_target(reach_far):
     sc = load("scenarios/reach_far.toml", ["duration=1.4"])
     rec = _Margins()
     r = run_trial(TrialSpec(sc, "classic", 0.0, 0.0), recorder=rec)
-    m = np.array(rec.margin_est)
+    m = np.array(rec.margin_est) - sc.balance.cp_margin  # margin to the polygon the rows impose
+    assert sc.balance.cp_margin > 0.0
     assert not r["fell"]
     # inside up to 1 mm: eq. (2) bounds the one-step prediction of the nominal model, while the simulated
     # robot integrates held torques through soft contacts (measured overshoot: 0.54 mm)
