@@ -1,0 +1,268 @@
+"""The Ray executor on a local Ray instance: same results.jsonl as the local pool, retries, resume, CLI.
+
+``ray`` is a dev dependency: these tests run (never skip) in CI. Each ``run_batch`` with the Ray executor
+starts and stops its own local Ray instance (a few seconds each).
+"""
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import pytest
+import ray
+
+from harness import batch
+from harness.batch import BatchError, run_batch
+from harness.cli import UsageError, main
+from harness.ray_executor import RAY_MISSING, RayExecutor
+from harness.scenario import loads
+from harness.trial import trial_seed
+from models.inertial import InertialErrors
+from models.nominal import nominal
+from tests.fake_trial import fake_trial
+
+REPO = Path(__file__).resolve().parents[1]
+#: fields of a row that measure the wall clock, not the trial (they differ between any two runs)
+WALL_FIELDS = {"wall_time_s", "control_step_median_us"}
+#: Known nondeterminism of the trial loop itself, not of any executor: the same trial run twice as the
+#: first trial of a fresh process (local pool, `--workers 1`, even with OMP_NUM_THREADS=1, a fixed
+#: PYTHONHASHSEED or no ASLR) gives one of two results that differ in these fields only, by ~1e-8 relative
+#: (task_error_mm 296.5201932646127 vs 296.5201920569613) and ~2.5e-6 relative (max_base_tilt_deg), at
+#: duration 0.05 s. Until it is fixed, these (and only these) are compared to ``NONDET_REL_TOL``; every
+#: other field must be bit-identical. Remove them from here once the trial loop is deterministic.
+NONDETERMINISTIC_FIELDS = {"task_error_mm", "max_base_tilt_deg"}
+NONDET_REL_TOL = 1e-5
+
+SCENARIO_TOML = """\
+name = "fake"
+duration = 1.0
+[uncertainty]
+mass_error_pct = [10.0, 20.0]
+com_error_mm = [10.0, 40.0]
+trials = 3
+seed = 7
+"""
+
+KILL_ENV = "RAY_TEST_KILL"  # comma-separated cell:trial:controller keys whose first attempt dies
+KILL_DIR_ENV = "RAY_TEST_KILL_DIR"  # marker files: one per key that has already died once
+
+
+def killer_trial(spec):
+    """``fake_trial``, but the first attempt of each key in ``$RAY_TEST_KILL`` kills its worker process."""
+    key = f"{spec.cell}:{spec.trial}:{spec.controller}"
+    if key in os.environ.get(KILL_ENV, "").split(","):
+        marker = Path(os.environ[KILL_DIR_ENV]) / key.replace(":", "-")
+        if not marker.exists():
+            marker.touch()
+            os._exit(17)  # the worker dies mid-trial, as if killed: no row, no exception
+    return fake_trial(spec)
+
+
+def scen(*overrides):
+    return loads(SCENARIO_TOML, list(overrides))
+
+
+def rows_of(d):
+    return [json.loads(line) for line in (Path(d) / "results.jsonl").read_text().splitlines() if line.strip()]
+
+
+def key(r):
+    return r["cell"], r["trial"], r["controller"]
+
+
+def by_key(rows):
+    out = {}
+    for r in rows:
+        assert key(r) not in out, f"{key(r)} recorded twice"
+        out[key(r)] = r
+    return out
+
+
+def all_keys(s):
+    return {
+        (c, k, ctrl)
+        for c in range(len(s.cells))
+        for k in range(s.uncertainty.trials)
+        for ctrl in s.controllers
+    }
+
+
+def deterministic(row):
+    return {k: v for k, v in row.items() if k not in WALL_FIELDS}
+
+
+def calls_of(path):
+    return [
+        tuple(int(x) if x.isdigit() else x for x in ln.split()) for ln in Path(path).read_text().splitlines()
+    ]
+
+
+@pytest.fixture(autouse=True)
+def clean_env(monkeypatch):
+    for k in ("FAKE_TRIAL_SLEEP", "FAKE_TRIAL_CALLS", "FAKE_TRIAL_FAIL", KILL_ENV, KILL_DIR_ENV):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.delenv(batch.FAKE_TRIAL_ENV, raising=False)
+    yield monkeypatch
+    if ray.is_initialized():  # a failed test must not hand its Ray instance to the next one
+        ray.shutdown()
+
+
+# --- same rows as the local pool -----------------------------------------------------------------------
+
+
+def test_fake_batch_same_results_as_local_pool_at_1_and_2_workers(tmp_path, monkeypatch):
+    monkeypatch.setenv("FAKE_TRIAL_SLEEP", "0.01")  # trials overlap: completion order is not job order
+    s = scen()
+    kw = dict(trial_fn=fake_trial, log=False, progress=False)
+    run_batch(s, tmp_path / "local", workers=2, executor="local", **kw)
+    local = rows_of(tmp_path / "local")
+    assert set(by_key(local)) == all_keys(s)
+    for w in (1, 2):
+        res = run_batch(s, tmp_path / f"ray{w}", workers=w, executor="ray", **kw)
+        assert (res.total, res.ran, res.errors) == (24, 24, 0)
+        rows = rows_of(tmp_path / f"ray{w}")
+        # the fake's wall_time_s is a constant: the whole rows are identical, as lines too
+        assert sorted(json.dumps(r, sort_keys=True) for r in rows) == sorted(
+            json.dumps(r, sort_keys=True) for r in local
+        )
+        assert (tmp_path / f"ray{w}" / "scenario.toml").read_text() == s.to_toml()
+
+
+def test_real_trial_batch_same_results_as_local_pool(tmp_path, capsys):
+    """A small real batch (two cells' worth of paired trials, 25 control steps, logs on) on the local pool,
+    on Ray with 1 worker (logs gathered on the driver) and on Ray with 2 workers (shared filesystem): the
+    rows are identical but for the wall-clock fields, and every log is a readable MCAP file."""
+    from harness.mcap_log import read_trial
+
+    sp = tmp_path / "s.toml"
+    sp.write_text(SCENARIO_TOML)
+    base = ["batch", str(sp), "--trials", "2", "--cells", "0,3", "--set", "duration=0.05"]
+    runs = {
+        "local": ["--workers", "2"],
+        "ray1": ["--workers", "1", "--executor", "ray"],
+        "ray2": ["--workers", "2", "--executor", "ray", "--ray-logs", "shared"],
+    }
+    rows = {}
+    for name, extra in runs.items():
+        rc = main([*base, "--out", str(tmp_path / name), *extra])
+        assert rc == 0, capsys.readouterr().err
+        rows[name] = by_key(rows_of(tmp_path / name))
+    s = scen("uncertainty.trials=2")
+    expect = {(c, k, ctrl) for c in (0, 3) for k in range(2) for ctrl in s.controllers}
+    links = nominal("talos").links
+    for name, rs in rows.items():
+        assert set(rs) == expect, name
+        for (c, k, ctrl), r in rs.items():
+            assert r["status"] == "ok", r["error"]
+            assert r["steps"] == 25
+            assert r["seed"] == trial_seed(7, c, k)
+            assert r["errors_hash"] == InertialErrors.sample(links, *s.cells[c], r["seed"]).digest()
+            log = tmp_path / name / r["cell_label"] / f"{ctrl}-{k}.mcap"
+            assert r["log_path"] == str(log)
+            assert log.is_file() and not log.with_name(log.name + ".part").exists()
+            tl = read_trial(log)
+            assert not tl.truncated and len(next(iter(tl.steps.values()))) == 25
+    for name in ("ray1", "ray2"):
+        for k, r in rows[name].items():
+            want, got = rows["local"][k], r
+            assert set(want) == set(got)
+            assert Path(want["log_path"]).relative_to(tmp_path / "local") == Path(
+                got["log_path"]
+            ).relative_to(tmp_path / name)
+            exact = set(want) - WALL_FIELDS - NONDETERMINISTIC_FIELDS - {"log_path"}
+            diff = {f: (want[f], got[f]) for f in exact if want[f] != got[f]}
+            assert not diff, f"{name} {k}: fields differing from the local pool: {diff}"
+            for f in NONDETERMINISTIC_FIELDS:
+                assert got[f] == pytest.approx(want[f], rel=NONDET_REL_TOL), (name, k, f)
+
+
+# --- killed workers: Ray's retries, then the resume ------------------------------------------------------
+
+
+def test_worker_killed_mid_batch_is_retried_by_ray(tmp_path, monkeypatch):
+    monkeypatch.setenv("FAKE_TRIAL_SLEEP", "0.02")
+    monkeypatch.setenv("FAKE_TRIAL_CALLS", str(tmp_path / "calls"))
+    monkeypatch.setenv(KILL_ENV, "1:0:robust,2:2:classic")
+    monkeypatch.setenv(KILL_DIR_ENV, str(tmp_path))
+    s = scen()
+    res = run_batch(
+        s, tmp_path / "b", workers=2, log=False, trial_fn=killer_trial, executor="ray", progress=False
+    )
+    assert (res.total, res.ran, res.errors) == (24, 24, 0)
+    assert (tmp_path / "1-0-robust").exists() and (tmp_path / "2-2-classic").exists()  # they did die
+    rows = by_key(rows_of(tmp_path / "b"))  # exactly one row per key
+    assert set(rows) == all_keys(s)
+    assert all(r["status"] == "ok" for r in rows.values())
+    # every key ran to completion exactly once (the killed attempts died before the fake's call log)
+    assert sorted(calls_of(tmp_path / "calls")) == sorted(all_keys(s))
+    # the same rows as a batch where nothing died
+    run_batch(
+        s, tmp_path / "ref", workers=2, log=False, trial_fn=fake_trial, executor="local", progress=False
+    )
+    assert rows == by_key(rows_of(tmp_path / "ref"))
+
+
+def test_trial_lost_after_retries_is_run_by_the_resume(tmp_path, monkeypatch):
+    monkeypatch.setenv("FAKE_TRIAL_CALLS", str(tmp_path / "calls1"))
+    monkeypatch.setenv(KILL_ENV, "0:1:classic")
+    monkeypatch.setenv(KILL_DIR_ENV, str(tmp_path))
+    s = scen()
+    out = tmp_path / "b"
+    ex = RayExecutor(max_retries=0)  # no retry: the killed trial is lost
+    kw = dict(workers=2, log=False, trial_fn=killer_trial, progress=False)
+    with pytest.raises(BatchError, match=r"1 trial\(s\) lost after 0 Ray retries: m10_c10 trial 1 classic"):
+        run_batch(s, out, executor=ex, **kw)
+    before = rows_of(out)
+    assert set(by_key(before)) == all_keys(s) - {(0, 1, "classic")}  # every other trial went on
+    # the resume (CLI, Ray again) runs exactly the lost trial
+    monkeypatch.setenv("FAKE_TRIAL_CALLS", str(tmp_path / "calls2"))
+    monkeypatch.setenv(batch.FAKE_TRIAL_ENV, "tests.test_ray_executor:killer_trial")
+    sp = tmp_path / "s.toml"
+    sp.write_text(SCENARIO_TOML)
+    rc = main(["batch", str(sp), "--out", str(out), "--executor", "ray", "--workers", "2", "--no-log"])
+    assert rc == 0
+    after = rows_of(out)
+    assert after[: len(before)] == before
+    assert set(by_key(after)) == all_keys(s)  # exactly one row per key
+    assert calls_of(tmp_path / "calls2") == [(0, 1, "classic")]
+
+
+# --- command line --------------------------------------------------------------------------------------
+
+
+def test_cli_without_ray_installed_is_a_clear_error(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(batch.FAKE_TRIAL_ENV, "tests.fake_trial:fake_trial")
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray fails
+    sp = tmp_path / "s.toml"
+    sp.write_text(SCENARIO_TOML)
+    out = tmp_path / "b"
+    assert main(["batch", str(sp), "--out", str(out), "--executor", "ray"]) == 2
+    assert capsys.readouterr().err.strip() == f"error: {RAY_MISSING}"
+    assert RAY_MISSING == "the Ray executor needs `pip install 'balance-harness[ray]'`"
+    assert not out.exists()  # refused before anything was written
+    with pytest.raises(UsageError, match="balance-harness\\[ray\\]"):
+        run_batch(scen(), out, trial_fn=fake_trial, executor="ray", progress=False)
+
+
+@pytest.mark.parametrize(
+    "args,msg",
+    [
+        (["--address", "127.0.0.1:6379"], "--address and --ray-logs need --executor ray"),
+        (["--ray-logs", "shared"], "--address and --ray-logs need --executor ray"),
+    ],
+)
+def test_cli_ray_options_need_the_ray_executor(tmp_path, monkeypatch, capsys, args, msg):
+    monkeypatch.setenv(batch.FAKE_TRIAL_ENV, "tests.fake_trial:fake_trial")
+    sp = tmp_path / "s.toml"
+    sp.write_text(SCENARIO_TOML)
+    assert main(["batch", str(sp), "--out", str(tmp_path / "b"), *args]) == 2
+    assert msg in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
+
+
+def test_ray_executor_options_are_checked():
+    with pytest.raises(UsageError, match="--ray-logs 'nfs': allowed: gather, shared"):
+        RayExecutor(logs="nfs")
+    with pytest.raises(UsageError, match="max_retries = -1 is not allowed"):
+        RayExecutor(max_retries=-1)
