@@ -217,7 +217,27 @@ class TSIDController:
         self.Jc = np.zeros((3 * self.nc, nv))  # point Jacobians, world frame
         self.Jfeet = np.zeros((12, nv))
         self._tril = np.tril_indices(nv, -1)
+        self._diag = np.diag_indices(self.n)
+        self._skew_buf = np.zeros((3, 3))
         self._zero_v = np.zeros(nv)
+        # force-cost selection ``wsel`` (10, nf), already scaled by FORCE_SCALE: per sole, the tangential
+        # rows (constant) and the moment rows ``[r_j]×`` of its corners, refilled every tick in place
+        self._wsel = np.zeros((10, self.nf))
+        self._wsel_r = np.zeros((2, 4, 3))  # corner minus sole origin [m]
+        rows, cols = [], []
+        for i in range(2):
+            for k in range(4):
+                c = 3 * (4 * i + k)
+                self._wsel[5 * i, c] = self._wsel[5 * i + 1, c + 1] = FORCE_SCALE
+                rows.append([5 * i + 2, 5 * i + 2, 5 * i + 3, 5 * i + 3, 5 * i + 4, 5 * i + 4])
+                cols.append([c + 1, c + 2, c, c + 2, c, c + 1])
+        # ``[r]× = [[0, −r_z, r_y], [r_z, 0, −r_x], [−r_y, r_x, 0]]``: the six off-diagonal entries, as
+        # (component of r, sign) in the order of ``rows``/``cols`` above
+        self._wsel_rows = np.array(rows).ravel()
+        self._wsel_cols = np.array(cols).ravel()
+        self._wsel_comp = np.array([2, 1, 2, 0, 1, 0])
+        self._wsel_scale = FORCE_SCALE * np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
+        self._wsel_vals = np.zeros((8, 6))
         mu_ = config.mu / math.sqrt(2.0)
         for k in range(self.nc):
             c = nv + 3 * k
@@ -352,11 +372,14 @@ class TSIDController:
             )
             self.A[6 + 6 * i : 12 + 6 * i, :nv] = jf
             self.b[6 + 6 * i : 12 + 6 * i] = -drift - cfg.kp_contact * err - self.kd_contact * (jf @ v)
+            rot, pos, jv, jw, S = oMf.rotation, oMf.translation, jf[:3], jf[3:], self._skew_buf
             for k, corner in enumerate(self.corners):
-                r = oMf.rotation @ corner
+                r = rot @ corner
                 j = 4 * i + k
-                points[j] = oMf.translation + r
-                self.Jc[3 * j : 3 * j + 3] = jf[:3] - _skew(r) @ jf[3:]
+                np.add(pos, r, out=points[j])
+                # [r]× in place (the same entries as _skew(r))
+                S[0, 1], S[0, 2], S[1, 0], S[1, 2], S[2, 0], S[2, 1] = -r[2], r[1], r[2], -r[0], -r[1], r[0]
+                np.subtract(jv, S @ jw, out=self.Jc[3 * j : 3 * j + 3])
         self.points = points
         # base dynamics rows: M_u v̇ − J_c,uᵀ f = −h_u
         self.A[:6, :nv] = self.M[:6]
@@ -417,17 +440,15 @@ class TSIDController:
         self.H[ia, ia] += cfg.w_posture
         self.g[ia] -= cfg.w_posture * post
         # contact tangential forces and moments about each sole origin
-        wsel = np.zeros((10, self.nf))
+        wsel, r = self._wsel, self._wsel_r
         for i, fid in enumerate(self.sole_frames):
-            o = data.oMf[fid].translation
-            for k in range(4):
-                j = 4 * i + k
-                cols = slice(3 * j, 3 * j + 3)
-                wsel[5 * i : 5 * i + 2, cols] = np.eye(3)[:2]
-                wsel[5 * i + 2 : 5 * i + 5, cols] = _skew(points[j] - o)
-        wsel *= FORCE_SCALE
+            np.subtract(points[4 * i : 4 * i + 4], data.oMf[fid].translation, out=r[i])
+        vals = self._wsel_vals
+        np.take(r.reshape(8, 3), self._wsel_comp, axis=1, out=vals)
+        vals *= self._wsel_scale  # ±FORCE_SCALE: the same products as scaling [r]× (negation is exact)
+        wsel[self._wsel_rows, self._wsel_cols] = vals.ravel()
         self.H[nv:, nv:] += cfg.w_force * wsel.T @ wsel
-        self.H[np.diag_indices(self.n)] += cfg.regularization
+        self.H[self._diag] += cfg.regularization
         return _BalanceTerms(com, com_vel, xi, B, bb, ns, offset, polytope)
 
     def _solve(self) -> tuple[QPStatus, int, float, np.ndarray | None]:
