@@ -31,6 +31,7 @@ import contextlib
 import dataclasses
 import os
 import shutil
+import socket
 import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -46,6 +47,8 @@ RAY_MISSING = "the Ray executor needs `pip install 'balance-harness[ray]'`"
 LOG_MODES = ("gather", "shared")
 #: Ray retries of a task whose worker process died
 DEFAULT_MAX_RETRIES = 3
+#: seconds to wait for a TCP connection to ``--address HOST:PORT`` before giving up
+CONNECT_TIMEOUT_S = 5.0
 
 
 def import_ray() -> Any:
@@ -59,6 +62,27 @@ def import_ray() -> Any:
     except ImportError as exc:
         raise UsageError(RAY_MISSING) from exc
     return ray
+
+
+def check_address(address: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
+    """Fail fast on a ``HOST:PORT`` address nothing listens on (``ray.init`` would retry for minutes).
+
+    Other forms (``auto``, ``ray://...``, ``local``) are left to ``ray.init``.
+
+    Raises:
+        UsageError: no TCP connection to ``HOST:PORT`` within ``timeout`` seconds.
+    """
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or "/" in address or not port.isdigit():
+        return
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise UsageError(
+            f"--address {address}: cannot reach a Ray cluster there ({exc}); start one with "
+            "`ray start --head --port=PORT` (docs/ray.md)"
+        ) from exc
 
 
 def ray_task(trial_fn: TrialFn, job: Job, gather: bool) -> tuple[dict[str, Any], bytes | None]:
@@ -123,13 +147,16 @@ class RayExecutor:
         """Check the options.
 
         Raises:
-            UsageError: an unknown ``logs`` mode, a negative ``max_retries``, or ``ray`` not installed.
+            UsageError: an unknown ``logs`` mode, a negative ``max_retries``, ``ray`` not installed, or
+                nothing listening at a ``HOST:PORT`` address.
         """
         if self.logs not in LOG_MODES:
             raise UsageError(f"--ray-logs {self.logs!r}: allowed: {', '.join(LOG_MODES)}")
         if self.max_retries < 0:
             raise UsageError(f"max_retries = {self.max_retries} is not allowed: must be >= 0")
         import_ray()  # fail early, before the batch directory is touched
+        if self.address is not None:
+            check_address(self.address)
 
     @contextlib.contextmanager
     def _ray(self, ray: Any, workers: int) -> Iterator[None]:
@@ -140,7 +167,12 @@ class RayExecutor:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage reports sent anywhere
         try:
             if self.address is None:
-                ray.init(num_cpus=workers, include_dashboard=False, logging_level="WARNING")
+                ray.init(
+                    num_cpus=workers,
+                    include_dashboard=False,
+                    logging_level="WARNING",
+                    _node_ip_address="127.0.0.1",  # a private instance: loopback only
+                )
             else:
                 ray.init(address=self.address, logging_level="WARNING")
         except ConnectionError as exc:

@@ -266,3 +266,67 @@ def test_ray_executor_options_are_checked():
         RayExecutor(logs="nfs")
     with pytest.raises(UsageError, match="max_retries = -1 is not allowed"):
         RayExecutor(max_retries=-1)
+
+
+# --- a cluster given by --address ----------------------------------------------------------------------
+
+
+def test_cli_on_a_cluster_by_address_with_shared_logs(tmp_path, capsys):
+    """A Ray 'cluster' started here (loopback); the batch runs in another process with --address, its
+    workers writing the logs into the batch directory (--ray-logs shared), as many at once as the
+    cluster has CPUs (no --workers). Same rows as the local pool."""
+    import subprocess
+
+    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", logging_level="WARNING")
+    address = ray.get_runtime_context().gcs_address
+    sp = tmp_path / "s.toml"
+    sp.write_text(SCENARIO_TOML)
+    base = ["batch", str(sp), "--trials", "1", "--cells", "3", "--set", "duration=0.05"]
+    env = {k: v for k, v in os.environ.items() if k != batch.FAKE_TRIAL_ENV}
+    env["PYTHONPATH"] = str(REPO)
+    env["RAY_USAGE_STATS_ENABLED"] = "0"
+    cmd = [sys.executable, "-m", "harness", *base, "--out", str(tmp_path / "c"), "--executor", "ray"]
+    r = subprocess.run(
+        [*cmd, "--address", address, "--ray-logs", "shared"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "2 trials (0 already done, 2 run, 0 errors)" in r.stdout
+    assert main([*base, "--out", str(tmp_path / "l"), "--workers", "2"]) == 0, capsys.readouterr().err
+    cluster, local = by_key(rows_of(tmp_path / "c")), by_key(rows_of(tmp_path / "l"))
+    assert set(cluster) == set(local) == {(3, 0, "classic"), (3, 0, "robust")}
+    for k, r in cluster.items():
+        assert r["status"] == "ok", r["error"]
+        assert Path(r["log_path"]).is_file()  # written by the worker (absolute path of the same directory)
+        assert Path(r["log_path"]).relative_to(tmp_path / "c") == Path(local[k]["log_path"]).relative_to(
+            tmp_path / "l"
+        )
+        exact = set(r) - WALL_FIELDS - NONDETERMINISTIC_FIELDS - {"log_path"}
+        assert {f: r[f] for f in exact} == {f: local[k][f] for f in exact}
+        for f in NONDETERMINISTIC_FIELDS:
+            assert r[f] == pytest.approx(local[k][f], rel=NONDET_REL_TOL)
+    # resuming on the cluster runs nothing
+    r = subprocess.run([*cmd, "--address", address], env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "2 already done, 0 run" in r.stdout
+
+
+def test_cli_unreachable_address_is_a_clear_error(tmp_path, monkeypatch, capsys):
+    import socket
+
+    monkeypatch.setenv(batch.FAKE_TRIAL_ENV, "tests.fake_trial:fake_trial")
+    with socket.socket() as s:  # a loopback port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sp = tmp_path / "s.toml"
+    sp.write_text(SCENARIO_TOML)
+    out = tmp_path / "b"
+    assert (
+        main(["batch", str(sp), "--out", str(out), "--executor", "ray", "--address", f"127.0.0.1:{port}"])
+        == 2
+    )
+    assert f"error: --address 127.0.0.1:{port}: cannot reach a Ray cluster there" in capsys.readouterr().err
+    assert not out.exists()
