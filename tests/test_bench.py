@@ -34,3 +34,39 @@ def test_bench_writes_every_key(tmp_path, capsys):
 def test_bench_rejects_bad_ticks(capsys):
     assert main(["bench", "--ticks", "0"]) == 2
     assert "--ticks 0" in capsys.readouterr().err
+
+
+# Pins proxsuite's SSE build (its AVX2/AVX-512 builds give results that depend on the alignment of
+# proxsuite's own heap buffers; docs/performance.md) and runs seed 5, then seed 6, then seed 5 again.
+_BACK_TO_BACK = r"""
+import json, sys, types
+fake = types.ModuleType("proxsuite.instructionset")
+fake.has_AVX512F = fake.has_AVX2 = lambda: False
+sys.modules["proxsuite.instructionset"] = fake
+import proxsuite
+from harness.loop import run_trial
+from harness.scenario import load
+from harness.trial import TrialSpec
+sc = load("scenarios/reach_fast.toml", ["duration=0.05"])
+rows = [run_trial(TrialSpec(sc, c, 10.0, 20.0, seed=s)) for c, s in
+        (("robust", 5), ("classic", 6), ("robust", 5), ("robust", 6), ("classic", 5), ("robust", 5))]
+drop = ("wall_time_s", "control_step_median_us")
+print(json.dumps({"module": proxsuite._submodule.__name__,
+                  "rows": [{k: v for k, v in r.items() if k not in drop} for r in rows]}))
+"""
+
+
+def test_identical_trials_back_to_back_are_bit_identical_with_proxsuite_sse():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run(
+        [sys.executable, "-c", _BACK_TO_BACK], cwd=root, capture_output=True, text=True, check=True
+    ).stdout
+    r = json.loads(out.splitlines()[-1])
+    assert r["module"] == "proxsuite.proxsuite_pywrap"
+    rows = r["rows"]
+    assert rows[0] == rows[2] == rows[5]  # robust seed 5, with other trials in between: same bits
+    assert rows[1]["seed"] == 6 and rows[1] != rows[0]
