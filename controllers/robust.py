@@ -29,6 +29,9 @@ class RobustTSIDController(TSIDController):
     """
 
     name = "robust"
+    #: compute the capture-point polytope (for logs and replay only; ~120 µs a tick). The trial loop turns
+    #: it off when the trial is not logged.
+    draw_polytope = True
 
     def __init__(
         self,
@@ -52,5 +55,7 @@ class RobustTSIDController(TSIDController):
         """Per-row robust offset [m] (eq. 6) and the capture-point polytope around the estimated CP."""
         link_placements(self.nom, self.data, self._link_pos, self._link_rot)
         max_val, nominal_val = self.bound.compute(self._link_pos, self._link_rot, B)
+        if not self.draw_polytope:
+            return max_val - nominal_val, np.zeros((0, 2))
         polytope = self.bound.cp_polytope(np.zeros(2), self._link_pos, self._link_rot, n_dirs=16, B=B)
         return max_val - nominal_val, polytope

@@ -33,13 +33,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
-import proxsuite
 
 from controllers.base import ControllerError, ControlOutput, QPStatus, RobotState
 from controllers.polygon import support_polygon
+from controllers.qp_backend import proxsuite
 from models.nominal import NominalModel
 
 GRAVITY = 9.81  # [m/s²]
@@ -273,7 +274,7 @@ class TSIDController:
         self.foot_ref = [pin.SE3.Identity(), pin.SE3.Identity()]
         self.sole_frames = nominal.sole_frames
 
-    def _new_qp(self, n: int, n_in: int) -> proxsuite.proxqp.dense.QP:
+    def _new_qp(self, n: int, n_in: int) -> Any:
         qp = proxsuite.proxqp.dense.QP(n, self.n_eq, n_in)
         qp.settings.eps_abs = self.cfg.eps_abs
         qp.settings.eps_rel = 0.0

@@ -201,6 +201,8 @@ def run_trial(spec: TrialSpec, true_model: TrueModel | None = None, recorder: An
     if recorder is None and spec.log_path is not None:
         recorder = _make_recorder(spec, sim, nom, errors, n_steps)
     flush_every = int(getattr(recorder, "flush_every", 250)) if recorder is not None else 0
+    if hasattr(ctrl, "draw_polytope"):
+        ctrl.draw_polytope = recorder is not None  # drawing only: skip it when nothing is logged
 
     tq0 = sim.update_true_quantities()
     com_z0 = float(tq0.com[2])

@@ -55,6 +55,7 @@ def test_run_bad_input_is_named(capsys):
 
 def test_run_from_log_reproduces_the_result_line(tmp_path, capsys):
     out = tmp_path / "t"
+    # large errors: QP fallbacks make the trial chaotic, so any numerical non-determinism would show
     args = [
         "run",
         "scenarios/reach_fast.toml",
@@ -78,7 +79,8 @@ def test_run_from_log_reproduces_the_result_line(tmp_path, capsys):
     assert log.is_file()
     assert main(["run", "--from-log", str(log), "--json"]) == 0
     again = json.loads(capsys.readouterr().out)
-    skip = {"wall_time_s", "control_step_median_us"}
+    assert first["qp_relaxed"] + first["qp_failures"] > 0
+    skip = ("wall_time_s", "control_step_median_us")
     assert {k: v for k, v in first.items() if k not in skip} == {
         k: v for k, v in again.items() if k not in skip
     }
