@@ -267,6 +267,7 @@ class TSIDController:
         self.qp_relax = self._new_qp(nr, self.n_in)
         self._qp_initialized = False
         self._relax_initialized = False
+        self._last_failed = False
         self.tau_prev = np.zeros(na)
         self.q_posture = nominal.q_ref[nominal.idx_q].copy()
         self.target = np.zeros(3)
@@ -298,6 +299,7 @@ class TSIDController:
         self.foot_ref = [self.data.oMf[f].copy() for f in self.sole_frames]
         self._qp_initialized = False
         self._relax_initialized = False
+        self._last_failed = False
 
     def compute(self, t: float, state: RobotState) -> ControlOutput:
         """One control step: Pinocchio terms, QP build, solve, torques (see module docstring)."""
@@ -461,13 +463,16 @@ class TSIDController:
             qp.update(self.H, self.g, self.A, self.b, self.C, self.lo, self.up)
         qp.solve()
         iters = int(qp.results.info.iter)
-        if qp.results.info.status != _SOLVED:
+        if qp.results.info.status != _SOLVED and not self._last_failed:
             # a warm start from a far-away previous solution can stall at max_iter: retry cold once
+            # (not while the failure persists from the previous step: then it is infeasibility, and the
+            # cold retry only costs time)
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
             qp.solve()
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             iters += int(qp.results.info.iter)
-        if qp.results.info.status == _SOLVED:
+        self._last_failed = qp.results.info.status != _SOLVED
+        if not self._last_failed:
             return QPStatus.SOLVED, iters, 0.0, qp.results.x
         # fallback: capture-point rows and joint-acceleration bounds relaxed by penalized slacks
         n = self.n
