@@ -50,6 +50,7 @@ from harness.mcap_log import (
     read_metadata,
     read_trial,
 )
+from models.inertial import rpy_to_matrix
 
 TIMELINE = "sim_time"
 APP_ID = "balance-harness"
@@ -105,19 +106,6 @@ def _floats(text: str | None, n: int, default: float) -> list[float]:
     return vals if len(vals) == n else [default] * n
 
 
-def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
-    """URDF roll-pitch-yaw to a rotation matrix ``Rz(y) Ry(p) Rx(r)``."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
-
-
 def urdf_visuals(urdf_text: str, resolve: Any) -> list[Visual]:
     """The ``<visual>`` elements of a URDF.
 
@@ -130,7 +118,7 @@ def urdf_visuals(urdf_text: str, resolve: Any) -> list[Visual]:
         name = link.get("name", "")
         for vis in link.findall("visual"):
             org = vis.find("origin")
-            rot = rpy_matrix(_floats(org.get("rpy") if org is not None else None, 3, 0.0))
+            rot = rpy_to_matrix(_floats(org.get("rpy") if org is not None else None, 3, 0.0))
             tr = np.array(_floats(org.get("xyz") if org is not None else None, 3, 0.0))
             geom = vis.find("geometry")
             if geom is None or len(geom) == 0:

@@ -45,8 +45,8 @@ class LinkInertial:
     inertia: np.ndarray
 
 
-def _rpy_to_matrix(rpy: Iterable[float]) -> np.ndarray:
-    """URDF roll-pitch-yaw (fixed axes x, y, z) to a rotation matrix."""
+def rpy_to_matrix(rpy: Iterable[float]) -> np.ndarray:
+    """URDF roll-pitch-yaw (fixed axes x, y, z) to a rotation matrix ``Rz(y) Ry(p) Rx(r)``."""
     r, p, y = rpy
     cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
     return np.array(
@@ -91,7 +91,7 @@ def parse_urdf_inertials(urdf_text: str) -> dict[str, LinkInertial]:
                 [c["ixz"], c["iyz"], c["izz"]],
             ]
         )
-        out[name] = LinkInertial(mass, np.array(xyz), _rpy_to_matrix(rpy), inertia)
+        out[name] = LinkInertial(mass, np.array(xyz), rpy_to_matrix(rpy), inertia)
     return out
 
 
