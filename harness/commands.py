@@ -103,8 +103,25 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plot_cp(args: argparse.Namespace) -> int:
+    """Draw one trial's real and estimated capture points over the support polygon."""
+    from harness.mcap_log import read_trial
+    from harness.report import plot_capture_points
+
+    log = read_trial(Path(args.log))
+    out = Path(args.out) if args.out else Path(args.log).with_suffix(".cp.png")
+    plot_capture_points(log, out)
+    print(f"wrote {out}" + (" (log truncated)" if log.truncated else ""))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
-    """Register ``run``."""
+    """Register ``run`` and ``plot-cp``."""
+    p = sub.add_parser("plot-cp", help="plot a trial's real and estimated capture points over the polygon")
+    p.add_argument("log", help="trial .mcap log")
+    p.add_argument("--out", help="output PNG (default: beside the log)")
+    p.set_defaults(func=cmd_plot_cp)
+
     p = sub.add_parser("run", help="run one trial and print its result line")
     p.add_argument("scenario", nargs="?", help="scenario TOML file")
     p.add_argument("--controller", choices=("classic", "robust"), default=None, help="default: classic")

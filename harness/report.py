@@ -733,3 +733,54 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.set_defaults(func=cmd_report)
+
+
+def plot_capture_points(log: Any, path: str | Path, title: str = "") -> None:
+    """One trial's real and estimated capture points over the support polygon (the paper's Fig. 1, top view).
+
+    Args:
+        log: a :class:`harness.mcap_log.TrialLog`.
+        path: output PNG.
+        title: figure title (default: the log's file name).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from harness.mcap_log import halfplane_polygon
+
+    st = log.steps
+    cp_est, cp_real = np.asarray(st["cp_est"]), np.asarray(st["cp_real"])
+    normals, offsets = np.asarray(st["polygon_normals"]), np.asarray(st["polygon_offsets"])
+    fig, ax = plt.subplots(figsize=(6.4, 5.2))
+    last = len(cp_est) - 1
+    styles: list[tuple[int, dict[str, Any]]] = [
+        (0, {"color": "0.6", "ls": "--", "label": "support polygon (start)"}),
+        (last, {"color": "k", "ls": "-", "label": "support polygon (end)"}),
+    ]
+    for k, style in styles:
+        rows = ~np.isnan(offsets[k])
+        poly = halfplane_polygon(normals[k][rows], offsets[k][rows])
+        if len(poly):
+            closed = np.vstack([poly, poly[:1]])
+            ax.plot(closed[:, 0], closed[:, 1], **style)
+    if "cp_polytope" in st and np.isfinite(np.asarray(st["cp_polytope"])[last]).any():
+        pt = np.asarray(st["cp_polytope"])[last]
+        pt = pt[np.isfinite(pt[:, 0])]
+        if len(pt) >= 3:
+            ax.fill(pt[:, 0], pt[:, 1], color="tab:green", alpha=0.25, label="capture-point polytope (end)")
+    ax.plot(cp_est[:, 0], cp_est[:, 1], color="tab:blue", lw=1.2, label="estimated capture point")
+    ax.plot(cp_real[:, 0], cp_real[:, 1], color="tab:red", lw=1.2, label="real capture point")
+    ax.plot(*cp_real[-1], "o", color="tab:red")
+    ax.plot(*cp_est[-1], "o", color="tab:blue")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title or Path(str(getattr(log, "path", "trial"))).name)
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -108,3 +108,13 @@ def test_errors_file_beyond_bounds_warns(tmp_path, capsys, recwarn):
     )
     assert rc == 0
     assert any("mis-specified" in str(w.message) for w in recwarn.list)
+
+
+def test_plot_cp_from_a_trial_log(tmp_path, capsys):
+    out = tmp_path / "t"
+    assert main(["run", "scenarios/reach_far.toml", "--controller", "robust", "--mass-error", "10",
+                 "--com-error", "10", "--set", "duration=0.2", "--out", str(out)]) == 0  # fmt: skip
+    png = tmp_path / "cp.png"
+    assert main(["plot-cp", str(out / "robust-0.mcap"), "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    assert main(["plot-cp", str(tmp_path / "missing.mcap")]) == 2
