@@ -67,7 +67,8 @@ def _predicted_cp(nom_model, q, v, dv, dt):
     m, d = nom_model.model, nom_model.model.createData()
     pin.forwardKinematics(m, d, q, v, np.zeros(nom_model.nv))
     pin.framesForwardKinematics(m, d, q)
-    z = np.mean([d.oMf[f].translation[2] for f in nom_model.sole_frames])
+    corners = nom_model.robot.sole_corners()
+    z = np.mean([(d.oMf[f].act(c))[2] for f in nom_model.sole_frames for c in corners])  # floor height
     c = pin.centerOfMass(m, d, q, v, dv)
     return c, d.vcom[0], d.acom[0], z
 
