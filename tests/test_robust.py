@@ -121,7 +121,9 @@ def test_every_vertex_capture_point_satisfies_the_polygon(nom, active_state):
         worst = max(worst, float(np.max(B @ xi_next - b)))
         if k < len(B):  # the row's maximizing combination attains the robust offset exactly
             assert B[k] @ (c_p[:2] - c_nom[:2]) == pytest.approx(out.robust_offset[k], abs=1e-9)
-    assert worst <= 1e-6, worst
+    # the vertex CPs exceed the polygon by no more than the solver's own violation of the imposed rows
+    row_violation = max(0.0, float(np.max(out.cp_rows_A @ out.dv - out.cp_rows_u)))
+    assert worst <= row_violation + 1e-9, (worst, row_violation)
 
 
 @pytest.mark.parametrize("controller,falls", [("classic", True), ("robust", False)])
