@@ -34,15 +34,7 @@ WALL_FIELDS = {"wall_time_s", "control_step_median_us"}
 NONDETERMINISTIC_FIELDS = {"task_error_mm", "max_base_tilt_deg"}
 NONDET_REL_TOL = 1e-5
 
-SCENARIO_TOML = """\
-name = "fake"
-duration = 1.0
-[uncertainty]
-mass_error_pct = [10.0, 20.0]
-com_error_mm = [10.0, 40.0]
-trials = 3
-seed = 7
-"""
+from tests.test_batch import SCENARIO_TOML  # noqa: E402  (the same fake scenario)
 
 KILL_ENV = "RAY_TEST_KILL"  # comma-separated cell:trial:controller keys whose first attempt dies
 KILL_DIR_ENV = "RAY_TEST_KILL_DIR"  # marker files: one per key that has already died once
