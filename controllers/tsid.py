@@ -48,6 +48,8 @@ FORCE_SCALE = 100.0  # [N] per unit of the force variables
 MAX_POLY_ROWS = 8  # the hull of 8 corners has at most 8 edges
 INF = 1e20
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+#: proxsuite infeasibility thresholds of the hard QP (see ``_new_qp``)
+_EPS_INF = 1e-12
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,8 @@ class TSIDConfig:
         slack_weight: weight of the capture-point slack in the fallback QP.
         eps_abs: proxsuite absolute tolerance.
         max_iter: proxsuite iteration limit.
+        max_iter_failing: iteration limit of the hard QP while the previous step failed.
+        eps_inf_failing: proxsuite infeasibility thresholds of the hard QP while the previous step failed.
         regularization: weight of ``‖x‖²`` (conditioning).
     """
 
@@ -96,6 +100,8 @@ class TSIDConfig:
     slack_weight: float = 1e4
     eps_abs: float = 1e-6
     max_iter: int = 100
+    max_iter_failing: int = 20
+    eps_inf_failing: float = 1e-4
     regularization: float = 1e-8
 
 
@@ -268,6 +274,12 @@ class TSIDController:
         self._qp_initialized = False
         self._relax_initialized = False
         self._last_failed = False
+        # the applied relaxed solution (primal, equality and inequality duals): warm start of the hard QP
+        # on the next step while the failure persists
+        self._x_relaxed = np.zeros(self.n)
+        self._y_relaxed = np.zeros(self.n_eq)
+        self._z_relaxed = np.zeros(self.n_in)
+        self._have_relaxed = False
         self.tau_prev = np.zeros(na)
         self.q_posture = nominal.q_ref[nominal.idx_q].copy()
         self.target = np.zeros(3)
@@ -283,8 +295,8 @@ class TSIDController:
         qp.settings.max_iter_in = 10
         # proxsuite's default infeasibility thresholds (1e-4) flag these QPs infeasible after one or two
         # iterations although they are feasible (measured: re-solved with 1e-12 they converge in ~10)
-        qp.settings.eps_primal_inf = 1e-12
-        qp.settings.eps_dual_inf = 1e-12
+        qp.settings.eps_primal_inf = _EPS_INF
+        qp.settings.eps_dual_inf = _EPS_INF
         qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         qp.settings.verbose = False
         return qp
@@ -300,6 +312,7 @@ class TSIDController:
         self._qp_initialized = False
         self._relax_initialized = False
         self._last_failed = False
+        self._have_relaxed = False
 
     def compute(self, t: float, state: RobotState) -> ControlOutput:
         """One control step: Pinocchio terms, QP build, solve, torques (see module docstring)."""
@@ -455,15 +468,37 @@ class TSIDController:
         return _BalanceTerms(com, com_vel, xi, B, bb, ns, offset, polytope)
 
     def _solve(self) -> tuple[QPStatus, int, float, np.ndarray | None]:
-        qp = self.qp
+        """Solve the hard QP; when it fails, the relaxed QP; when that fails too, nothing (hold).
+
+        While a failure persists from the previous step (the hard QP was infeasible, e.g. robust rows wider
+        than the polygon, or a robot already tipping), the hard QP is first tried with a budget: warm
+        started from the applied relaxed solution, ``max_iter_failing`` iterations and proxsuite's own
+        infeasibility thresholds ``eps_inf_failing`` (its defaults). Without that budget an infeasible hard
+        QP runs to ``max_iter`` (≈ 1000 inner iterations, ≈ 80 ms) every step, because the thresholds used
+        otherwise (1e-12) are set low enough never to flag a feasible QP (at 1e-4 proxsuite flags about half
+        of the feasible warm-started QPs of a standing trial as infeasible). A feasible QP misjudged in
+        failure mode costs one more relaxed step, and the next step tries the hard QP again.
+        """
+        qp, cfg = self.qp, self.cfg
+        failing = self._last_failed
         if not self._qp_initialized:
             qp.init(self.H, self.g, self.A, self.b, self.C, self.lo, self.up)
             self._qp_initialized = True
         else:
             qp.update(self.H, self.g, self.A, self.b, self.C, self.lo, self.up)
-        qp.solve()
+        if failing and self._have_relaxed:
+            st = qp.settings
+            st.max_iter = cfg.max_iter_failing
+            st.eps_primal_inf = st.eps_dual_inf = cfg.eps_inf_failing
+            st.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+            qp.solve(self._x_relaxed, self._y_relaxed, self._z_relaxed)
+            st.max_iter = cfg.max_iter
+            st.eps_primal_inf = st.eps_dual_inf = _EPS_INF
+            st.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        else:
+            qp.solve()
         iters = int(qp.results.info.iter)
-        if qp.results.info.status != _SOLVED and not self._last_failed:
+        if qp.results.info.status != _SOLVED and not failing:
             # a warm start from a far-away previous solution can stall at max_iter: retry cold once
             # (not while the failure persists from the previous step: then it is infeasibility, and the
             # cold retry only costs time)
@@ -473,6 +508,7 @@ class TSIDController:
             iters += int(qp.results.info.iter)
         self._last_failed = qp.results.info.status != _SOLVED
         if not self._last_failed:
+            self._have_relaxed = False
             return QPStatus.SOLVED, iters, 0.0, qp.results.x
         # fallback: capture-point rows and joint-acceleration bounds relaxed by penalized slacks
         n = self.n
@@ -489,6 +525,12 @@ class TSIDController:
         r.solve()
         iters += int(r.results.info.iter)
         if r.results.info.status == _SOLVED:
-            slack = float(np.max(r.results.x[n : n + MAX_POLY_ROWS], initial=0.0))
-            return QPStatus.RELAXED, iters, slack, r.results.x[:n]
+            res = r.results
+            self._x_relaxed[:] = res.x[:n]
+            self._y_relaxed[:] = res.y
+            self._z_relaxed[:] = res.z
+            self._have_relaxed = True
+            slack = float(np.max(res.x[n : n + MAX_POLY_ROWS], initial=0.0))
+            return QPStatus.RELAXED, iters, slack, res.x[:n]
+        self._have_relaxed = False
         return QPStatus.HELD, iters, 0.0, None
