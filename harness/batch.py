@@ -23,7 +23,7 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -259,6 +259,43 @@ class Executor(Protocol):
         ...
 
 
+class InflightWindow:
+    """At most ``size`` jobs in flight, submitted in order, topped up as each one finishes.
+
+    The bounded submit/wait loop shared by the executors: ``submit(job)`` returns a handle (a future, a Ray
+    object reference); :meth:`completed` yields ``(handle, job)`` in completion order, submitting the next
+    job after the caller has handled each finished one.
+
+    Args:
+        jobs: the jobs, in submission order.
+        submit: starts one job and returns its handle.
+        size: the most jobs in flight.
+    """
+
+    def __init__(self, jobs: Sequence[Job], submit: Callable[[Job], Any], size: int) -> None:
+        self._todo = iter(jobs)
+        self._submit = submit
+        self._size = max(1, size)
+        #: handle → job of the jobs in flight
+        self.inflight: dict[Any, Job] = {}
+
+    def _top_up(self) -> None:
+        while len(self.inflight) < self._size:
+            job = next(self._todo, None)
+            if job is None:
+                return
+            self.inflight[self._submit(job)] = job
+
+    def completed(self, wait: Callable[[list[Any]], Iterable[Any]]) -> Iterator[tuple[Any, Job]]:
+        """Yield ``(handle, job)`` as jobs finish; ``wait(handles)`` blocks until some are done."""
+        self._top_up()
+        while self.inflight:
+            for handle in wait(list(self.inflight)):
+                job = self.inflight.pop(handle)
+                yield handle, job
+                self._top_up()
+
+
 def serial_executor(jobs: Sequence[Job], trial_fn: TrialFn, workers: int = 1) -> Iterator[dict[str, Any]]:
     """Run the jobs one by one in this process (debugging, tests)."""
     for job in jobs:
@@ -303,37 +340,28 @@ def local_executor(jobs: Sequence[Job], trial_fn: TrialFn, workers: int) -> Iter
         initializer=_worker_init,
         initargs=(os.getpid(), warm),
     )
-    todo = iter(jobs)
-    inflight: dict[cf.Future[dict[str, Any]], Job] = {}
+    window = InflightWindow(jobs, lambda job: pool.submit(run_job, trial_fn, job), 2 * workers)
 
-    def submit() -> None:
-        job = next(todo, None)
-        if job is not None:
-            inflight[pool.submit(run_job, trial_fn, job)] = job
+    def first_completed(futures: list[Any]) -> Iterable[Any]:
+        return cf.wait(futures, return_when=cf.FIRST_COMPLETED)[0]
 
     clean = False
     try:
-        for _ in range(2 * workers):
-            submit()
-        while inflight:
-            done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
-            for fut in done:
-                job = inflight.pop(fut)
-                try:
-                    row = fut.result()
-                except cf.process.BrokenProcessPool as exc:
-                    names = ", ".join(
-                        f"{j.cell_label} trial {j.spec.trial} {j.spec.controller}"
-                        for j in [job, *inflight.values()]
-                    )
-                    raise BatchError(
-                        f"a worker process died ({exc}); trials not recorded: {names}. "
-                        "The rows written so far are kept: re-run the same command to resume."
-                    ) from exc
-                except Exception:  # e.g. the result could not be sent back
-                    row = _finish_row(job, _base_row(job), "error", traceback.format_exc())
-                yield row
-                submit()
+        for fut, job in window.completed(first_completed):
+            try:
+                row = fut.result()
+            except cf.process.BrokenProcessPool as exc:
+                names = ", ".join(
+                    f"{j.cell_label} trial {j.spec.trial} {j.spec.controller}"
+                    for j in [job, *window.inflight.values()]
+                )
+                raise BatchError(
+                    f"a worker process died ({exc}); trials not recorded: {names}. "
+                    "The rows written so far are kept: re-run the same command to resume."
+                ) from exc
+            except Exception:  # e.g. the result could not be sent back
+                row = _finish_row(job, _base_row(job), "error", traceback.format_exc())
+            yield row
         clean = True
     finally:
         pool.shutdown(wait=clean, cancel_futures=not clean)

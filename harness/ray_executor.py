@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from harness.batch import BatchError, Job, TrialFn, _base_row, _finish_row, run_job
+from harness.batch import BatchError, InflightWindow, Job, TrialFn, _base_row, _finish_row, run_job
 from harness.cli import UsageError
 
 #: the message of a missing ``ray`` package
@@ -208,47 +208,39 @@ class RayExecutor:
         gather = self.logs == "gather"
         task = ray.remote(num_cpus=1, max_retries=self.max_retries, retry_exceptions=False)(ray_task)
         fn_ref = ray.put(trial_fn)
-        todo = iter(jobs)
-        inflight: dict[Any, Job] = {}
         lost: list[tuple[Job, BaseException]] = []
 
-        def submit() -> None:
-            job = next(todo, None)
-            if job is None:
-                return
+        def submit(job: Job) -> Any:
             sent = job
             if not gather and job.spec.log_path is not None:  # the same path on every node
                 sent = dataclasses.replace(
                     job, spec=dataclasses.replace(job.spec, log_path=job.spec.log_path.absolute())
                 )
-            inflight[task.remote(fn_ref, sent, gather)] = job
+            return task.remote(fn_ref, sent, gather)
 
+        def one_done(refs: list[Any]) -> list[Any]:
+            return list(ray.wait(refs, num_returns=1)[0])
+
+        window = InflightWindow(jobs, submit, 2 * workers)
         clean = False
         try:
-            for _ in range(2 * workers):
-                submit()
-            while inflight:
-                done, _ = ray.wait(list(inflight), num_returns=1)
-                for ref in done:
-                    job = inflight.pop(ref)
-                    try:
-                        row, data = ray.get(ref)
-                    except ray.exceptions.RayTaskError as exc:  # the task's code raised (not the trial)
-                        row, data = _finish_row(job, _base_row(job), "error", str(exc)), None
-                    except ray.exceptions.RayError as exc:  # worker or node died, retries exhausted
-                        lost.append((job, exc))
-                        submit()
-                        continue
-                    if job.spec.log_path is not None:
-                        if data is not None:
-                            _write_atomic(job.spec.log_path, data)
-                        row["log_path"] = str(job.spec.log_path)
-                    yield row
-                    submit()
+            for ref, job in window.completed(one_done):
+                try:
+                    row, data = ray.get(ref)
+                except ray.exceptions.RayTaskError as exc:  # the task's code raised (not the trial)
+                    row, data = _finish_row(job, _base_row(job), "error", str(exc)), None
+                except ray.exceptions.RayError as exc:  # worker or node died, retries exhausted
+                    lost.append((job, exc))
+                    continue
+                if job.spec.log_path is not None:
+                    if data is not None:
+                        _write_atomic(job.spec.log_path, data)
+                    row["log_path"] = str(job.spec.log_path)
+                yield row
             clean = True
         finally:
             if not clean:
-                for ref in inflight:
+                for ref in window.inflight:
                     with contextlib.suppress(Exception):
                         ray.cancel(ref, force=True)
         if lost:

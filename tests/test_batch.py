@@ -377,3 +377,27 @@ def test_real_trial_loop_tiny_batch(tmp_path, monkeypatch, capsys, controllers):
     capsys.readouterr()
     assert main(args) == 0
     assert f"{len(controllers)} already done, 0 run" in capsys.readouterr().out
+
+
+def test_inflight_window_bounds_the_jobs_in_flight_and_yields_each_once():
+    """Shared submit/wait loop: never more than ``size`` in flight, every job yielded once, top-up after."""
+    import random
+
+    rng = random.Random(3)
+    jobs = list(range(23))
+    started: list[int] = []
+    window = batch.InflightWindow(jobs, lambda j: (started.append(j), f"h{j}")[1], 4)  # type: ignore[arg-type]
+    seen, peak = [], 0
+
+    def wait(handles):
+        nonlocal peak
+        peak = max(peak, len(handles))
+        return rng.sample(handles, rng.randint(1, len(handles)))  # any subset may finish, any order
+
+    for handle, job in window.completed(wait):
+        assert handle == f"h{job}"
+        assert job not in window.inflight.values()
+        seen.append(job)
+    assert sorted(seen) == jobs and len(seen) == len(jobs)
+    assert started == jobs  # submitted in order
+    assert peak == 4 and not window.inflight
