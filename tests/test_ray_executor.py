@@ -25,14 +25,8 @@ from tests.fake_trial import fake_trial
 REPO = Path(__file__).resolve().parents[1]
 #: fields of a row that measure the wall clock, not the trial (they differ between any two runs)
 WALL_FIELDS = {"wall_time_s", "control_step_median_us"}
-#: Known nondeterminism of the trial loop itself, not of any executor: the same trial run twice as the
-#: first trial of a fresh process (local pool, `--workers 1`, even with OMP_NUM_THREADS=1, a fixed
-#: PYTHONHASHSEED or no ASLR) gives one of two results that differ in these fields only, by ~1e-8 relative
-#: (task_error_mm 296.5201932646127 vs 296.5201920569613) and ~2.5e-6 relative (max_base_tilt_deg), at
-#: duration 0.05 s. Until it is fixed, these (and only these) are compared to ``NONDET_REL_TOL``; every
-#: other field must be bit-identical. Remove them from here once the trial loop is deterministic.
-NONDETERMINISTIC_FIELDS = {"task_error_mm", "max_base_tilt_deg"}
-NONDET_REL_TOL = 1e-5
+# Every other field must be bit-identical across executors and worker counts: proxsuite is pinned to its
+# deterministic SSE build (controllers/qp_backend.py), which removed the 1e-8..1e-6 differences once seen.
 
 from tests.test_batch import SCENARIO_TOML  # noqa: E402  (the same fake scenario)
 
@@ -162,11 +156,9 @@ def test_real_trial_batch_same_results_as_local_pool(tmp_path, capsys):
             assert Path(want["log_path"]).relative_to(tmp_path / "local") == Path(
                 got["log_path"]
             ).relative_to(tmp_path / name)
-            exact = set(want) - WALL_FIELDS - NONDETERMINISTIC_FIELDS - {"log_path"}
+            exact = set(want) - WALL_FIELDS - {"log_path"}
             diff = {f: (want[f], got[f]) for f in exact if want[f] != got[f]}
             assert not diff, f"{name} {k}: fields differing from the local pool: {diff}"
-            for f in NONDETERMINISTIC_FIELDS:
-                assert got[f] == pytest.approx(want[f], rel=NONDET_REL_TOL), (name, k, f)
 
 
 # --- killed workers: Ray's retries, then the resume ------------------------------------------------------
@@ -296,10 +288,8 @@ def test_cli_on_a_cluster_by_address_with_shared_logs(tmp_path, capsys):
         assert Path(r["log_path"]).relative_to(tmp_path / "c") == Path(local[k]["log_path"]).relative_to(
             tmp_path / "l"
         )
-        exact = set(r) - WALL_FIELDS - NONDETERMINISTIC_FIELDS - {"log_path"}
+        exact = set(r) - WALL_FIELDS - {"log_path"}
         assert {f: r[f] for f in exact} == {f: local[k][f] for f in exact}
-        for f in NONDETERMINISTIC_FIELDS:
-            assert r[f] == pytest.approx(local[k][f], rel=NONDET_REL_TOL)
     # resuming on the cluster runs nothing
     r = subprocess.run([*cmd, "--address", address], env=env, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
