@@ -492,27 +492,18 @@ def _log_visuals(log: TrialLog, rec: Any) -> int:
                 vertex_normals=_cached_normals(str(vis.path), vis.rotation.tobytes(), tuple(vis.scale)),
                 albedo_factor=_LINK,
             )
-        elif vis.kind == "box":
-            arch = rr.Boxes3D(
-                half_sizes=[np.asarray(vis.size) / 2],
-                centers=[vis.translation],
-                quaternions=[rr.Quaternion(xyzw=q)],
-                colors=[_LINK],
-                fill_mode="solid",
-            )
-        elif vis.kind == "cylinder":
-            arch = rr.Cylinders3D(
-                lengths=[vis.size[1]],
-                radii=[vis.size[0]],
-                centers=[vis.translation],
-                quaternions=[rr.Quaternion(xyzw=q)],
-                colors=[_LINK],
-                fill_mode="solid",
-            )
-        elif vis.kind == "sphere":
-            arch = rr.Ellipsoids3D(
-                half_sizes=[[vis.size[0]] * 3], centers=[vis.translation], colors=[_LINK], fill_mode="solid"
-            )
+        elif vis.kind in ("box", "cylinder", "sphere"):
+            placed: dict[str, Any] = {"centers": [vis.translation], "colors": [_LINK], "fill_mode": "solid"}
+            if vis.kind == "box":
+                arch = rr.Boxes3D(
+                    half_sizes=[np.asarray(vis.size) / 2], quaternions=[rr.Quaternion(xyzw=q)], **placed
+                )
+            elif vis.kind == "cylinder":
+                arch = rr.Cylinders3D(
+                    lengths=[vis.size[1]], radii=[vis.size[0]], quaternions=[rr.Quaternion(xyzw=q)], **placed
+                )
+            else:
+                arch = rr.Ellipsoids3D(half_sizes=[[vis.size[0]] * 3], **placed)
         else:
             continue
         rec.log(path, arch, static=True)
