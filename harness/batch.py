@@ -746,7 +746,13 @@ def reproduce_markdown(out: Path, parts: Sequence[tuple[PaperTable, Scenario, re
         md.append(f"\n## {table.test}: {table.caption} — `{table.scenario}` vs paper Table {table.number}\n")
         md.append(f"{rep.n_rows} trial rows in `{rep.directory}`; scenario `{scenario.name}`.\n")
         md.append(report.tables_markdown(rep.summaries, table))
-        md.append(f"\nPlots: `{table.scenario}/fall_rates.png`, `{table.scenario}/task_error.png`.\n")
+        if rep.shift_markdown:
+            md.append(rep.shift_markdown)
+        md.append(
+            f"\nPlots: `{table.scenario}/fall_rates.png`, `{table.scenario}/task_error.png`"
+            + (f", `{table.scenario}/falls_vs_com_shift.png`" if rep.shift_bins else "")
+            + ".\n"
+        )
     md.append("\n" + report.DEFINITIONS)
     return "\n".join(md)
 

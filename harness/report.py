@@ -1,11 +1,13 @@
 """Batch reports: read ``results.jsonl``, tabulate per cell and controller, plot.
 
 ``balance-harness report DIR`` prints and writes ``DIR/summary.md``, ``DIR/summary.csv``,
-``DIR/fall_rates.png`` and ``DIR/task_error.png``. The first Markdown table has the layout of the
-paper's Tables 2-3 (Falls [%], Task Time [s], Task Error [mm] per controller and cell); the second has
-what the paper lacks: the number of trials, a 95 % Wilson score interval on each fall rate, the paired
-comparison of the first two controllers (trials where one fell and the other did not, with an exact
-McNemar p-value), QP fallbacks and trial errors. See docs/batches.md for every definition.
+``DIR/fall_rates.png``, ``DIR/task_error.png`` and ``DIR/falls_vs_com_shift.png``. The first Markdown
+table has the layout of the paper's Tables 2-3 (Falls [%], Task Time [s], Task Error [mm] per controller
+and cell); the second has what the paper lacks: the number of trials, a 95 % Wilson score interval on
+each fall rate, the paired comparison of the first two controllers (trials where one fell and the other
+did not, with an exact McNemar p-value), QP fallbacks and trial errors. A third table pools the cells by
+the true robot's whole-body CoM shift (re-derived from each row's seed and bounds). See docs/batches.md
+for every definition.
 """
 
 from __future__ import annotations
@@ -601,6 +603,141 @@ def plot_task_error(summaries: Sequence[CellSummary], path: str | Path, title: s
 
 
 # ---------------------------------------------------------------------------------------------------------
+# falls against the true robot's CoM shift (not in the paper)
+
+#: bin edges of the true-minus-nominal CoM shift along x at the reference posture [mm]
+SHIFT_EDGES_MM = (-math.inf, -5.0, -2.5, 0.0, 2.5, 5.0, 10.0, math.inf)
+
+
+@dataclass
+class ShiftBin:
+    """Trials whose true CoM lies ``lo ≤ Δc_x < hi`` [mm] from the nominal one, and their falls."""
+
+    lo: float
+    hi: float
+    n: dict[str, int] = field(default_factory=dict)
+    falls: dict[str, int] = field(default_factory=dict)
+
+
+def com_shifts_mm(rows: Iterable[dict[str, Any]], robot: str) -> tuple[dict[tuple[int, int, str], Any], int]:
+    """True-minus-nominal CoM at the reference posture of each ok row's true robot [mm], ``(3,)`` each.
+
+    The errors are re-derived from the row's seed and bounds (as the batch samples them) and checked
+    against the row's ``errors_hash``; rows whose errors cannot be re-derived are counted, not used.
+
+    Returns:
+        ``{row key: shift}`` and the number of rows skipped.
+    """
+    import numpy as np
+
+    from models.inertial import InertialErrors
+    from models.nominal import com_shift, nominal
+
+    nom = nominal(robot)
+    out: dict[tuple[int, int, str], Any] = {}
+    cache: dict[tuple[int, float, float], tuple[str, Any]] = {}
+    skipped = 0
+    for r in rows:
+        if r.get("status") != "ok":
+            continue
+        try:
+            key = (int(r["seed"]), float(r["mass_error_pct"]), float(r["com_error_mm"]))
+        except (KeyError, TypeError, ValueError):
+            skipped += 1
+            continue
+        if key not in cache:
+            e = InertialErrors.sample(nom.links, key[1], key[2], key[0])
+            cache[key] = (e.digest(), 1000.0 * np.asarray(com_shift(nom, e)))
+        digest, shift = cache[key]
+        if r.get("errors_hash") != digest:
+            skipped += 1
+            continue
+        out[row_key(r)] = shift
+    return out, skipped
+
+
+def shift_bins(
+    rows: Iterable[dict[str, Any]], shifts: dict[tuple[int, int, str], Any], controllers: Sequence[str]
+) -> list[ShiftBin]:
+    """Pool the rows of every cell into bins of ``Δc_x`` (:data:`SHIFT_EDGES_MM`), per controller."""
+    bins = [ShiftBin(a, b) for a, b in zip(SHIFT_EDGES_MM[:-1], SHIFT_EDGES_MM[1:], strict=True)]
+    for r in rows:
+        k = row_key(r) if r.get("status") == "ok" else None
+        if k is None or k not in shifts or r["controller"] not in controllers:
+            continue
+        dx = float(shifts[k][0])
+        b = next(b for b in bins if b.lo <= dx < b.hi)
+        c = r["controller"]
+        b.n[c] = b.n.get(c, 0) + 1
+        b.falls[c] = b.falls.get(c, 0) + int(bool(r.get("fell")))
+    return [b for b in bins if b.n]
+
+
+def _bin_label(b: ShiftBin) -> str:
+    if math.isinf(b.lo):
+        return f"< {b.hi:g}"
+    if math.isinf(b.hi):
+        return f"≥ {b.lo:g}"
+    return f"{b.lo:g} to {b.hi:g}"
+
+
+def shift_markdown(bins: Sequence[ShiftBin], controllers: Sequence[str], skipped: int) -> str:
+    """The falls-against-CoM-shift table (all cells pooled)."""
+    header = ["true − nominal CoM x [mm]"] + [f"{c} falls/n (95% CI [%])" for c in controllers]
+    body = []
+    for b in bins:
+        cells = [_bin_label(b)]
+        for c in controllers:
+            n, k = b.n.get(c, 0), b.falls.get(c, 0)
+            lo, hi = wilson_interval(k, n)
+            cells.append(f"{k}/{n} ({100 * lo:.0f}–{100 * hi:.0f})" if n else "–")
+        body.append(cells)
+    note = (
+        "\nFalls against the true robot's whole-body CoM shift along x (forward), at the reference posture, "
+        "all cells pooled: the CoM error the controllers actually face, whatever the per-link bounds."
+    )
+    if skipped:
+        note += f" {skipped} rows were left out (their errors could not be re-derived from seed and bounds)."
+    return note + "\n\n" + _md_table(header, body)
+
+
+def plot_falls_vs_shift(
+    bins: Sequence[ShiftBin], controllers: Sequence[str], path: str | Path, title: str = ""
+) -> None:
+    """Fall rate per bin of the true CoM shift along x, per controller, with 95 % Wilson intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(5.0, 0.9 * len(bins) + 2), 3.8))
+    width = 0.8 / max(1, len(controllers))
+    for j, c in enumerate(controllers):
+        xs, ys, lo, hi = [], [], [], []
+        for i, b in enumerate(bins):
+            n, k = b.n.get(c, 0), b.falls.get(c, 0)
+            if n == 0:
+                continue
+            a, z = wilson_interval(k, n)
+            p = 100.0 * k / n
+            xs.append(i + (j - (len(controllers) - 1) / 2) * width)
+            ys.append(p)
+            lo.append(p - 100.0 * a)
+            hi.append(100.0 * z - p)
+        ax.bar(xs, ys, width, yerr=[lo, hi], capsize=3, label=c)
+    ax.set_xticks(range(len(bins)))
+    ax.set_xticklabels([_bin_label(b) for b in bins])
+    ax.set_xlabel("true − nominal whole-body CoM, x [mm] (reference posture)")
+    ax.set_ylabel("falls [%] (95 % Wilson interval)")
+    ax.set_ylim(0, 100)
+    ax.set_title(title or "Fall rate against the true CoM shift")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------------------
 # the report
 
 
@@ -616,6 +753,8 @@ class Report:
         csv: the content of ``summary.csv``.
         n_rows: result rows read.
         dropped_tail: a truncated last line was ignored.
+        shift_bins: falls per bin of the true CoM shift (empty without a stored scenario).
+        shift_markdown: their table ("" without a stored scenario).
     """
 
     directory: Path
@@ -625,20 +764,22 @@ class Report:
     csv: str
     n_rows: int
     dropped_tail: bool
+    shift_bins: list[ShiftBin] = field(default_factory=list)
+    shift_markdown: str = ""
 
 
-def _scenario_info(directory: Path) -> tuple[str, list[str] | None]:
-    """The stored scenario's name and controllers (the directory name and None without one)."""
+def _scenario_info(directory: Path) -> tuple[str, list[str] | None, str | None]:
+    """The stored scenario's name, controllers and robot (the directory name, None, None without one)."""
     p = directory / SCENARIO_FILE
     if p.exists():
         from harness.scenario import ScenarioError, loads
 
         try:
             s = loads(p.read_text())
-            return s.name, list(s.controllers)
+            return s.name, list(s.controllers), s.robot
         except ScenarioError:
             pass
-    return directory.name, None
+    return directory.name, None, None
 
 
 def tables_markdown(summaries: Sequence[CellSummary], paper: PaperTable | None = None) -> str:
@@ -680,16 +821,29 @@ def build_report(directory: str | Path, paper: PaperTable | None = None) -> Repo
     rf = read_results(path)
     if not rf.rows:
         raise ResultsError(f"'{path}' has no result rows yet")
-    title, controllers = _scenario_info(d)
+    title, controllers, robot = _scenario_info(d)
     summaries = summarize(rf.rows, controllers)
+    bins: list[ShiftBin] = []
+    shift_md = ""
+    if robot is not None:
+        ctrls = _controllers(summaries)
+        shifts, skipped = com_shifts_mm(rf.rows, robot)
+        bins = shift_bins(rf.rows, shifts, ctrls)
+        if bins:
+            shift_md = shift_markdown(bins, ctrls, skipped)
     n_err = sum(1 for r in rf.rows if r["status"] == "error")
     md = [f"# {title}\n", f'{len(rf.rows)} trial rows from `{path}` ({n_err} with status "error").\n']
     if rf.dropped_tail:
         md.append("A truncated last line (batch interrupted mid-write) was ignored.\n")
     md.append(tables_markdown(summaries, paper))
+    if shift_md:
+        md.append(shift_md)
     md.append("\n" + DEFINITIONS)
     md.append("\n![fall rates](fall_rates.png)\n\n![task error](task_error.png)\n")
-    return Report(d, title, summaries, "\n".join(md), summary_csv(summaries), len(rf.rows), rf.dropped_tail)
+    if shift_md:
+        md.append("![falls against the true CoM shift](falls_vs_com_shift.png)\n")
+    text, table = "\n".join(md), summary_csv(summaries)
+    return Report(d, title, summaries, text, table, len(rf.rows), rf.dropped_tail, bins, shift_md)
 
 
 def write_report(directory: str | Path, paper: PaperTable | None = None, plots: bool = True) -> Report:
@@ -700,6 +854,13 @@ def write_report(directory: str | Path, paper: PaperTable | None = None, plots: 
     if plots:
         plot_fall_rates(rep.summaries, rep.directory / "fall_rates.png", f"{rep.title}: fall rate")
         plot_task_error(rep.summaries, rep.directory / "task_error.png", f"{rep.title}: task error")
+        if rep.shift_bins:
+            plot_falls_vs_shift(
+                rep.shift_bins,
+                _controllers(rep.summaries),
+                rep.directory / "falls_vs_com_shift.png",
+                f"{rep.title}: falls against the true CoM shift",
+            )
     return rep
 
 
@@ -716,7 +877,10 @@ def cmd_report(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from exc
     print(f"# {rep.title}\n")
     print(tables_markdown(rep.summaries, paper))
-    written = ["summary.md", "summary.csv"] + ([] if args.no_plots else ["fall_rates.png", "task_error.png"])
+    if rep.shift_markdown:
+        print(rep.shift_markdown)
+    plots = ["fall_rates.png", "task_error.png"] + (["falls_vs_com_shift.png"] if rep.shift_bins else [])
+    written = ["summary.md", "summary.csv"] + ([] if args.no_plots else plots)
     print(f"wrote {', '.join(str(rep.directory / w) for w in written)}")
     return 0
 

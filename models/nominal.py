@@ -158,3 +158,36 @@ def _reference_configuration(robot: RobotDescription, model: pin.Model, lf: int,
 def nominal(robot_name: str = "talos") -> NominalModel:
     """The nominal model of a registered robot, cached per process."""
     return build_nominal(get_robot(robot_name))
+
+
+def com_shift(nom: NominalModel, errors: InertialErrors, q: np.ndarray | None = None) -> np.ndarray:
+    """True minus nominal whole-body CoM at configuration ``q`` [m], from the errors alone.
+
+    ``c_true = (m c_nom + Σ_i (m'_i x'_i − m_i x_i)) / (m + Σ_i (m'_i − m_i))`` over the perturbed
+    moving links ``i``, with ``x_i`` the world position of link ``i``'s CoM (nominal ``m_i, c_i``; true
+    ``m'_i = mass_scale·m_i``, ``c'_i = c_i + com_offset``), at the placements of ``q``.
+
+    Args:
+        nom: the nominal model.
+        errors: the true robot's errors.
+        q: configuration (Pinocchio); None: the reference posture.  # (nq,)
+
+    Returns:
+        The CoM shift [m].  # (3,)
+    """
+    q = nom.q_ref if q is None else q
+    data = nom.model.createData()
+    c0 = pin.centerOfMass(nom.model, data, q).copy()
+    pin.framesForwardKinematics(nom.model, data, q)
+    mass = float(data.mass[0])
+    moment = mass * c0
+    total = mass
+    for name, fid, li in zip(nom.links, nom.link_frames.tolist(), nom.link_inertials, strict=True):
+        e = errors.links.get(name)
+        if e is None:
+            continue
+        oMf = data.oMf[fid]
+        m_true = li.mass * e.mass_scale
+        moment += m_true * oMf.act(li.com + np.asarray(e.com_offset)) - li.mass * oMf.act(li.com)
+        total += m_true - li.mass
+    return moment / total - c0

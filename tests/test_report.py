@@ -250,3 +250,40 @@ def test_reproduce_without_scenario_files(tmp_path, monkeypatch, capsys):
 
 def test_default_scenarios_dir_is_the_repository_one():
     assert batch.SCENARIOS_DIR == Path(__file__).resolve().parents[1] / "scenarios"
+
+
+def test_falls_against_com_shift_recomputed_with_independent_models(batch_dir):
+    """The pooled CoM-shift table: each row's true CoM from a perturbed Pinocchio model built in the test."""
+    import numpy as np
+    import pinocchio as pin
+
+    from models.inertial import InertialErrors
+    from models.nominal import build_nominal, nominal
+
+    rep = report.write_report(batch_dir)
+    rows = [json.loads(line) for line in (batch_dir / "results.jsonl").read_text().splitlines()]
+    nom = nominal("talos")
+    c0 = pin.centerOfMass(nom.model, nom.model.createData(), nom.q_ref).copy()
+    want: dict[tuple[float, float, str], list[int]] = {}
+    edges = report.SHIFT_EDGES_MM
+    shift_of_seed: dict[int, float] = {}
+    for r in rows:
+        if r["status"] != "ok":
+            continue
+        if r["seed"] not in shift_of_seed:
+            e = InertialErrors.sample(nom.links, r["mass_error_pct"], r["com_error_mm"], r["seed"])
+            assert e.digest() == r["errors_hash"]
+            true = build_nominal(nom.robot, e)
+            c = pin.centerOfMass(true.model, true.model.createData(), nom.q_ref)
+            shift_of_seed[r["seed"]] = 1000.0 * float(c[0] - c0[0])
+        dx = shift_of_seed[r["seed"]]
+        i = next(i for i in range(len(edges) - 1) if edges[i] <= dx < edges[i + 1])
+        n_falls = want.setdefault((edges[i], edges[i + 1], r["controller"]), [0, 0])
+        n_falls[0] += 1
+        n_falls[1] += int(r["fell"])
+    got = {(b.lo, b.hi, c): [b.n[c], b.falls[c]] for b in rep.shift_bins for c in b.n}
+    assert got == want
+    assert sum(n for n, _ in want.values()) == sum(r["status"] == "ok" for r in rows)
+    assert len(rep.shift_bins) >= 3 and np.isfinite(list(shift_of_seed.values())).all()
+    assert "Falls against the true robot's whole-body CoM shift" in (batch_dir / "summary.md").read_text()
+    assert (batch_dir / "falls_vs_com_shift.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
