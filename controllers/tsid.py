@@ -30,8 +30,10 @@ Capture-point discretization: with ``Δt`` the preview horizon (the control peri
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -280,6 +282,7 @@ class TSIDController:
         self._y_relaxed = np.zeros(self.n_eq)
         self._z_relaxed = np.zeros(self.n_in)
         self._have_relaxed = False
+        self._relax_failed = False
         self.tau_prev = np.zeros(na)
         self.q_posture = nominal.q_ref[nominal.idx_q].copy()
         self.target = np.zeros(3)
@@ -313,6 +316,7 @@ class TSIDController:
         self._relax_initialized = False
         self._last_failed = False
         self._have_relaxed = False
+        self._relax_failed = False
 
     def compute(self, t: float, state: RobotState) -> ControlOutput:
         """One control step: Pinocchio terms, QP build, solve, torques (see module docstring)."""
@@ -471,30 +475,29 @@ class TSIDController:
         """Solve the hard QP; when it fails, the relaxed QP; when that fails too, nothing (hold).
 
         While a failure persists from the previous step (the hard QP was infeasible, e.g. robust rows wider
-        than the polygon, or a robot already tipping), the hard QP is first tried with a budget: warm
-        started from the applied relaxed solution, ``max_iter_failing`` iterations and proxsuite's own
-        infeasibility thresholds ``eps_inf_failing`` (its defaults). Without that budget an infeasible hard
-        QP runs to ``max_iter`` (≈ 1000 inner iterations, ≈ 80 ms) every step, because the thresholds used
-        otherwise (1e-12) are set low enough never to flag a feasible QP (at 1e-4 proxsuite flags about half
-        of the feasible warm-started QPs of a standing trial as infeasible). A feasible QP misjudged in
-        failure mode costs one more relaxed step, and the next step tries the hard QP again.
+        than the polygon, or a robot already tipping), the hard QP is first tried on a budget:
+        ``max_iter_failing`` iterations and proxsuite's own infeasibility thresholds ``eps_inf_failing``
+        (its defaults), warm started from the applied relaxed solution when there is one. The relaxed QP
+        gets the same budget while its own failure persists (it is infeasible when the torque limits or
+        the friction cones cannot be met). Without that budget an infeasible QP runs to ``max_iter``
+        (≈ 1000 inner iterations, ≈ 80 ms) every step, because the thresholds used otherwise (1e-12) are
+        set low enough never to flag a feasible QP (at 1e-4 proxsuite flags about half of the feasible
+        warm-started QPs of a standing trial as infeasible). A feasible QP misjudged in failure mode costs
+        one more relaxed (or held) step, and the next step tries again.
         """
-        qp, cfg = self.qp, self.cfg
+        qp = self.qp
         failing = self._last_failed
         if not self._qp_initialized:
             qp.init(self.H, self.g, self.A, self.b, self.C, self.lo, self.up)
             self._qp_initialized = True
         else:
             qp.update(self.H, self.g, self.A, self.b, self.C, self.lo, self.up)
-        if failing and self._have_relaxed:
-            st = qp.settings
-            st.max_iter = cfg.max_iter_failing
-            st.eps_primal_inf = st.eps_dual_inf = cfg.eps_inf_failing
-            st.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
-            qp.solve(self._x_relaxed, self._y_relaxed, self._z_relaxed)
-            st.max_iter = cfg.max_iter
-            st.eps_primal_inf = st.eps_dual_inf = _EPS_INF
-            st.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        if failing:
+            with self._budget(qp, warm=self._have_relaxed):
+                if self._have_relaxed:
+                    qp.solve(self._x_relaxed, self._y_relaxed, self._z_relaxed)
+                else:
+                    qp.solve()
         else:
             qp.solve()
         iters = int(qp.results.info.iter)
@@ -508,7 +511,7 @@ class TSIDController:
             iters += int(qp.results.info.iter)
         self._last_failed = qp.results.info.status != _SOLVED
         if not self._last_failed:
-            self._have_relaxed = False
+            self._have_relaxed = self._relax_failed = False
             return QPStatus.SOLVED, iters, 0.0, qp.results.x
         # fallback: capture-point rows and joint-acceleration bounds relaxed by penalized slacks
         n = self.n
@@ -522,9 +525,14 @@ class TSIDController:
             self._relax_initialized = True
         else:
             r.update(self.Hr, self.gr, self.Ar, self.b, self.Cr, self.lo, self.up)
-        r.solve()
+        if self._relax_failed:
+            with self._budget(r, warm=False):
+                r.solve()
+        else:
+            r.solve()
         iters += int(r.results.info.iter)
-        if r.results.info.status == _SOLVED:
+        self._relax_failed = r.results.info.status != _SOLVED
+        if not self._relax_failed:
             res = r.results
             self._x_relaxed[:] = res.x[:n]
             self._y_relaxed[:] = res.y
@@ -534,3 +542,18 @@ class TSIDController:
             return QPStatus.RELAXED, iters, slack, res.x[:n]
         self._have_relaxed = False
         return QPStatus.HELD, iters, 0.0, None
+
+    @contextlib.contextmanager
+    def _budget(self, qp: Any, warm: bool) -> Iterator[None]:
+        """Failure-mode settings of ``qp`` for one solve (``warm``: a warm start passed to ``solve``)."""
+        st, cfg = qp.settings, self.cfg
+        st.max_iter = cfg.max_iter_failing
+        st.eps_primal_inf = st.eps_dual_inf = cfg.eps_inf_failing
+        if warm:
+            st.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+        try:
+            yield
+        finally:
+            st.max_iter = cfg.max_iter
+            st.eps_primal_inf = st.eps_dual_inf = _EPS_INF
+            st.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT

@@ -153,36 +153,41 @@ def test_fall_is_detected(nom):
 
 
 def test_failure_mode_gives_up_only_on_infeasible_qps(reach_far, monkeypatch):
-    """While a failure persists the hard QP gets a small budget; a QP it gives up on is really infeasible.
+    """While a failure persists the QPs get a small budget; a QP given up on is really infeasible.
 
-    The robust rows at 40 mm of CoM error are wider than the support polygon from the first step
-    (measured: 2411 of 2500 steps relaxed), so the trial soon stays in failure mode. Every step it gives up on
-    is re-solved cold by an independent proxsuite QP with the normal settings and 10× the iterations
-    (measured: 310 given up at 0.8 s, none of them feasible).
+    A classic trial at 10 % / 40 mm that tips at 0.22 s and then stays in failure mode, with hard QPs given
+    up on (relaxed steps) and relaxed QPs given up on too (held steps). Each given-up QP (the first 30 of
+    each kind) is re-solved cold by an independent proxsuite QP with the normal settings and 10× the
+    iterations (measured on the whole 0.8 s: 270 hard and 198 relaxed QPs given up, none feasible).
     """
     from controllers.qp_backend import proxsuite
 
-    checked: list[tuple[QPStatus, bool]] = []
+    def feasible(c, H, g, A, C):
+        ref = proxsuite.proxqp.dense.QP(H.shape[0], c.n_eq, c.n_in)
+        ref.settings.eps_abs, ref.settings.eps_rel = c.cfg.eps_abs, 0.0
+        ref.settings.max_iter, ref.settings.max_iter_in = 10 * c.cfg.max_iter, 10
+        ref.settings.eps_primal_inf = ref.settings.eps_dual_inf = 1e-12
+        ref.init(H, g, A, c.b, C, c.lo, c.up)
+        ref.solve()
+        return ref.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+
+    hard: list[bool] = []
+    relaxed: list[bool] = []
     solve = TSIDController._solve
 
     def checking_solve(self):
-        failing = self._last_failed
+        failing, relax_failing = self._last_failed, self._relax_failed
         result = solve(self)
-        if failing and result[0] != QPStatus.SOLVED:
-            ref = proxsuite.proxqp.dense.QP(self.n, self.n_eq, self.n_in)
-            ref.settings.eps_abs, ref.settings.eps_rel = self.cfg.eps_abs, 0.0
-            ref.settings.max_iter, ref.settings.max_iter_in = 10 * self.cfg.max_iter, 10
-            ref.settings.eps_primal_inf = ref.settings.eps_dual_inf = 1e-12
-            ref.init(self.H, self.g, self.A, self.b, self.C, self.lo, self.up)
-            ref.solve()
-            solved = ref.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
-            checked.append((result[0], solved))
+        if failing and result[0] != QPStatus.SOLVED and len(hard) < 30:
+            hard.append(feasible(self, self.H, self.g, self.A, self.C))
+        if relax_failing and result[0] == QPStatus.HELD and len(relaxed) < 30:
+            relaxed.append(feasible(self, self.Hr, self.gr, self.Ar, self.Cr))
         return result
 
     monkeypatch.setattr(TSIDController, "_solve", checking_solve)
-    sc = load("scenarios/reach_far.toml", ["duration=0.8"])
-    r = run_trial(TrialSpec(sc, "robust", 10.0, 40.0, seed=3717479251382518946))
-    assert r["qp_relaxed"] > 100
-    assert len(checked) > 100  # the failure mode was exercised
-    misjudged = sum(solved for _, solved in checked)
-    assert misjudged <= 0.02 * len(checked), f"{misjudged} of {len(checked)} given-up QPs were feasible"
+    sc = load("scenarios/reach_far.toml", ["duration=0.6"])
+    r = run_trial(TrialSpec(sc, "classic", 10.0, 40.0, seed=8438868033596192154))
+    assert r["qp_relaxed"] > 30 and r["qp_failures"] > 30
+    assert len(hard) == 30 and len(relaxed) == 30  # both budgets were exercised
+    assert not any(hard), f"{sum(hard)} of {len(hard)} given-up hard QPs were feasible"
+    assert not any(relaxed), f"{sum(relaxed)} of {len(relaxed)} given-up relaxed QPs were feasible"
