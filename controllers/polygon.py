@@ -2,22 +2,17 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
-def convex_hull_2d(points: np.ndarray) -> np.ndarray:
-    """Convex hull of 2D points, counter-clockwise, no repeated or collinear vertices (monotone chain).
-
-    Args:
-        points: points [m].  # (n, 2)
-
-    Returns:
-        Hull vertices [m].  # (k, 2)
-    """
+def _hull_tuples(points: np.ndarray) -> list[tuple[float, ...]]:
+    """Monotone-chain hull on plain Python floats, counter-clockwise (see :func:`convex_hull_2d`)."""
     # plain Python floats: for a handful of points this is ~5x faster than numpy element access
     pts = sorted(set(map(tuple, np.asarray(points, dtype=float).tolist())))
     if len(pts) <= 2:
-        return np.array(pts, dtype=float).reshape(-1, 2)
+        return pts
 
     def cross(o: tuple[float, ...], a: tuple[float, ...], b: tuple[float, ...]) -> float:
         return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
@@ -32,7 +27,19 @@ def convex_hull_2d(points: np.ndarray) -> np.ndarray:
         while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 1e-15:
             upper.pop()
         upper.append(p)
-    return np.array(lower[:-1] + upper[:-1])
+    return lower[:-1] + upper[:-1]
+
+
+def convex_hull_2d(points: np.ndarray) -> np.ndarray:
+    """Convex hull of 2D points, counter-clockwise, no repeated or collinear vertices (monotone chain).
+
+    Args:
+        points: points [m].  # (n, 2)
+
+    Returns:
+        Hull vertices [m].  # (k, 2)
+    """
+    return np.array(_hull_tuples(points), dtype=float).reshape(-1, 2)
 
 
 def halfplanes(hull: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -52,7 +59,25 @@ def halfplanes(hull: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def support_polygon(points_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Support polygon of contact points: hull vertices (k, 2), ``B`` (k, 2), ``b`` (k,)."""
-    hull = convex_hull_2d(points_xy)
-    big_b, small_b = halfplanes(hull)
-    return hull, big_b, small_b
+    """Support polygon of contact points: hull vertices (k, 2), ``B`` (k, 2), ``b`` (k,).
+
+    The same numbers as ``halfplanes(convex_hull_2d(points_xy))``, bit for bit (the same IEEE operations
+    in the same order, on Python floats instead of numpy arrays: a 500 Hz call, ~3x faster).
+    """
+    hull = _hull_tuples(points_xy)
+    k = len(hull)
+    if k < 3:
+        h = np.array(hull, dtype=float).reshape(-1, 2)
+        big_b, small_b = halfplanes(h)
+        return h, big_b, small_b
+    rows: list[tuple[float, float]] = []
+    offs: list[float] = []
+    for i in range(k):
+        x0, y0 = hull[i]
+        x1, y1 = hull[i + 1 - k]  # the next vertex, cyclically
+        nx, ny = y1 - y0, -(x1 - x0)
+        norm = math.sqrt(nx * nx + ny * ny)
+        nx, ny = nx / norm, ny / norm
+        rows.append((nx, ny))
+        offs.append(nx * x0 + ny * y0)
+    return np.array(hull), np.array(rows), np.array(offs)

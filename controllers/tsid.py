@@ -393,8 +393,9 @@ class TSIDController:
                 r = rot @ corner
                 j = 4 * i + k
                 np.add(pos, r, out=points[j])
-                # [r]× in place (the same entries as _skew(r))
-                S[0, 1], S[0, 2], S[1, 0], S[1, 2], S[2, 0], S[2, 1] = -r[2], r[1], r[2], -r[0], -r[1], r[0]
+                # [r]× in place (the same entries as _skew(r)), from Python floats
+                rx, ry, rz = r.tolist()
+                S[0, 1], S[0, 2], S[1, 0], S[1, 2], S[2, 0], S[2, 1] = -rz, ry, rz, -rx, -ry, rx
                 np.subtract(jv, S @ jw, out=self.Jc[3 * j : 3 * j + 3])
         self.points = points
         # base dynamics rows: M_u v̇ − J_c,uᵀ f = −h_u
