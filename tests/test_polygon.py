@@ -23,3 +23,22 @@ def test_two_feet_rectangle():
     pts = np.vstack([feet, feet * [1, -1]])
     hull = convex_hull_2d(pts)
     assert len(hull) == 4  # collinear corners dropped
+
+
+def test_support_polygon_is_bit_identical_to_the_numpy_halfplanes():
+    """The 500 Hz Python-float path gives exactly ``halfplanes(convex_hull_2d(·))`` (the numpy form)."""
+    from controllers.polygon import halfplanes
+
+    rng = np.random.default_rng(7)
+    sole = np.array([[-0.11, -0.062], [0.10, -0.062], [0.10, 0.062], [-0.11, 0.062]])
+    for k in range(3000):
+        if k % 3 == 0:
+            pts = rng.normal(size=(8, 2)) * 0.1
+        elif k % 3 == 1:  # two soles, slightly moved, as in a trial
+            pts = np.vstack([sole + [0.0, 0.1], sole - [0.0, 0.1]]) + rng.normal(size=(8, 2)) * 1e-4
+        else:
+            pts = np.round(rng.normal(size=(int(rng.integers(3, 9)), 2)), 1)  # repeats and collinear points
+        hull, B, b = support_polygon(pts)
+        h0 = convex_hull_2d(pts)
+        B0, b0 = halfplanes(h0)
+        assert np.array_equal(hull, h0) and np.array_equal(B, B0) and np.array_equal(b, b0), pts
