@@ -158,7 +158,7 @@ def test_failure_mode_gives_up_only_on_infeasible_qps(reach_far, monkeypatch):
     A classic trial at 10 % / 40 mm that tips at 0.22 s and then stays in failure mode, with hard QPs given
     up on (relaxed steps) and relaxed QPs given up on too (held steps). Each given-up QP (the first 30 of
     each kind) is re-solved cold by an independent proxsuite QP with the normal settings and 10× the
-    iterations (measured on the whole 0.8 s: 270 hard and 198 relaxed QPs given up, none feasible).
+    iterations (measured on the whole 0.8 s: 269 hard and 198 relaxed QPs given up, none feasible).
     """
     from controllers.qp_backend import proxsuite
 
