@@ -78,8 +78,8 @@ class TSIDConfig:
         slack_weight: weight of the capture-point slack in the fallback QP.
         eps_abs: proxsuite absolute tolerance.
         max_iter: proxsuite iteration limit.
-        max_iter_failing: iteration limit of the hard QP while the previous step failed.
-        eps_inf_failing: proxsuite infeasibility thresholds of the hard QP while the previous step failed.
+        max_iter_failing: iteration limit of a QP (hard or relaxed) while its failure persists.
+        eps_inf_failing: proxsuite infeasibility thresholds of a QP while its failure persists.
         regularization: weight of ``‖x‖²`` (conditioning).
     """
 
