@@ -15,7 +15,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/balance-harness batch scenarios/reach_fast.toml --demo --workers 2
+	$(BIN)/balance-harness batch scenarios/reach_far.toml --demo --cells m10_c20 --trials 5 --workers 2
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
