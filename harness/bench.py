@@ -5,7 +5,9 @@ error): the trial is run once per controller, its measured states are recorded, 
 order, into a fresh controller (reset at the trial's initial state, so that the QP warm starts behave
 as in the trial). Each quantity is reported as the median and the 90th percentile over the ticks [µs]:
 
-* ``classic_step_us`` / ``robust_step_us``: ``controller.compute(t, state)`` (state in → torques out);
+* ``classic_step_us`` / ``robust_step_us``: ``controller.compute(t, state)`` (state in → torques out),
+  as in an unlogged batch trial; ``robust_step_logged_us``: the same with the capture-point polytope
+  computed for the log;
 * ``robust_bound_us``: :meth:`controllers.robust_bound.RobustCoMBound.compute` alone, and
   ``robust_link_placements_us``: :func:`controllers.robust_bound.link_placements` (its input);
 * ``qp_solve_us``: the time around the proxsuite solve (``ControlOutput.qp_solve_time``), robust
@@ -108,14 +110,22 @@ def _record_trial(scenario: Any, controller: str, ticks: int, duration: float) -
     return r
 
 
-def _time_controller(nom: Any, scenario: Any, controller: str, rec: _Recorded, ticks: int) -> dict[str, Any]:
-    """Replay the recorded states into a fresh controller; time ``compute`` (and its parts)."""
+def _time_controller(
+    nom: Any, scenario: Any, controller: str, rec: _Recorded, ticks: int, draw_polytope: bool = False
+) -> dict[str, Any]:
+    """Replay the recorded states into a fresh controller; time ``compute`` (and its parts).
+
+    ``draw_polytope``: the robust controller also computes the capture-point polytope, as in a logged
+    trial (off, as in an unlogged batch trial, by default).
+    """
     from controllers.base import RobotState
     from controllers.robust import RobustTSIDController
     from controllers.robust_bound import link_placements
     from harness.loop import make_controller
 
     ctrl = make_controller(controller, nom, scenario, 0.0, 0.0)
+    if isinstance(ctrl, RobustTSIDController):
+        ctrl.draw_polytope = draw_polytope
     ctrl.reset(RobotState(rec.q[0].copy(), rec.v[0].copy()))
     step = np.empty(ticks)
     solve = np.empty(ticks)
@@ -277,6 +287,8 @@ def run_bench(scenario_path: str, ticks: int, trial_duration: float) -> dict[str
     robust = _time_controller(nom, sc, "robust", rec_r, ticks)
     report["classic_step_us"] = _stats(classic["step"])
     report["robust_step_us"] = _stats(robust["step"])
+    logged = _time_controller(nom, sc, "robust", rec_r, ticks, draw_polytope=True)
+    report["robust_step_logged_us"] = _stats(logged["step"])
     report["robust_bound_us"] = _stats(robust["bound"])
     report["robust_link_placements_us"] = _stats(robust["placements"])
     report["qp_solve_us"] = _stats(robust["solve"])
@@ -301,6 +313,7 @@ def format_table(r: dict[str, Any]) -> str:
     for k in (
         "classic_step_us",
         "robust_step_us",
+        "robust_step_logged_us",
         "robust_bound_us",
         "robust_link_placements_us",
         "qp_solve_us",
