@@ -240,11 +240,11 @@ def machine_info() -> dict[str, Any]:
         "packages": versions,
         "env": {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")},
     }
-    try:
-        import proxsuite
+    try:  # through qp_backend, which pins the SSE build before proxsuite is first imported
+        from controllers.qp_backend import build_name
 
-        info["proxsuite_module"] = proxsuite._submodule.__name__
-    except (ImportError, AttributeError):  # informational only
+        info["proxsuite_module"] = build_name()
+    except ImportError:  # informational only
         info["proxsuite_module"] = None
     return info
 

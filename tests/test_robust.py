@@ -70,7 +70,9 @@ def _predicted_cp(nom_model, q, v, dv, dt):
     corners = nom_model.robot.sole_corners()
     z = np.mean([(d.oMf[f].act(c))[2] for f in nom_model.sole_frames for c in corners])  # floor height
     c = pin.centerOfMass(m, d, q, v, dv)
-    return c, d.vcom[0], d.acom[0], z
+    # copies: the arrays are views into ``d``, which is freed when this function returns (reading them
+    # afterwards read freed memory, and made this test fail at random)
+    return c.copy(), d.vcom[0].copy(), d.acom[0].copy(), z
 
 
 def test_every_vertex_capture_point_satisfies_the_polygon(nom, active_state):
