@@ -537,8 +537,13 @@ def errors_markdown(summaries: Sequence[CellSummary], limit: int = 20) -> str:
 # plots
 
 
-def plot_fall_rates(summaries: Sequence[CellSummary], path: str | Path, title: str = "") -> None:
-    """Bar chart of the fall rate per cell and controller with 95 % Wilson intervals."""
+def plot_fall_rates(
+    summaries: Sequence[CellSummary], path: str | Path, title: str = "", paper: PaperTable | None = None
+) -> None:
+    """Bar chart of the fall rate per cell and controller with 95 % Wilson intervals.
+
+    With ``paper``, the paper's fall rate of each cell and controller is drawn as a black marker on its bar.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -559,6 +564,15 @@ def plot_fall_rates(summaries: Sequence[CellSummary], path: str | Path, title: s
             lo.append(st.fall_pct - a)
             hi.append(b - st.fall_pct)
         ax.bar(xs, ys, width, yerr=[lo, hi], capsize=3, label=c)
+        if paper is not None:
+            px, py = [], []
+            for i, s in enumerate(summaries):
+                prow = paper.row(s.mass_error_pct, s.com_error_mm)
+                if prow is not None and c in prow.results:
+                    px.append(i + (j - (len(ctrls) - 1) / 2) * width)
+                    py.append(prow.results[c].falls_pct)
+            label = "paper (HRP-2)" if j == 0 else None
+            ax.plot(px, py, "k_", markersize=14, markeredgewidth=2.5, label=label)
     ax.set_xticks(range(len(summaries)))
     ax.set_xticklabels([f"{s.mass_error_pct:g} %\n{s.com_error_mm:g} mm" for s in summaries])
     ax.set_xlabel("max mass error / max CoM error")
@@ -852,7 +866,10 @@ def write_report(directory: str | Path, paper: PaperTable | None = None, plots: 
     (rep.directory / "summary.md").write_text(rep.markdown)
     (rep.directory / "summary.csv").write_text(rep.csv)
     if plots:
-        plot_fall_rates(rep.summaries, rep.directory / "fall_rates.png", f"{rep.title}: fall rate")
+        paper_note = f" (black: paper's Table {paper.number}, HRP-2)" if paper is not None else ""
+        plot_fall_rates(
+            rep.summaries, rep.directory / "fall_rates.png", f"{rep.title}: fall rate{paper_note}", paper
+        )
         plot_task_error(rep.summaries, rep.directory / "task_error.png", f"{rep.title}: task error")
         if rep.shift_bins:
             plot_falls_vs_shift(
