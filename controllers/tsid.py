@@ -30,10 +30,8 @@ Capture-point discretization: with ``Δt`` the preview horizon (the control peri
 
 from __future__ import annotations
 
-import contextlib
 import math
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -273,16 +271,15 @@ class TSIDController:
         )
         self.Cr[self.r_acc : self.r_acc + na, self.n + MAX_POLY_ROWS :] = np.eye(na)
         self.qp_relax = self._new_qp(nr, self.n_in)
+        self._qp_data = (self.H, self.g, self.A, self.b, self.C, self.lo, self.up)
+        self._relax_data = (self.Hr, self.gr, self.Ar, self.b, self.Cr, self.lo, self.up)
         self._qp_initialized = False
         self._relax_initialized = False
-        self._last_failed = False
+        #: outcome of the previous step: the failure mode of :meth:`_solve` while it is not SOLVED
+        self._last_status = QPStatus.SOLVED
         # the applied relaxed solution (primal, equality and inequality duals): warm start of the hard QP
         # on the next step while the failure persists
-        self._x_relaxed = np.zeros(self.n)
-        self._y_relaxed = np.zeros(self.n_eq)
-        self._z_relaxed = np.zeros(self.n_in)
-        self._have_relaxed = False
-        self._relax_failed = False
+        self._relaxed_xyz = (np.zeros(self.n), np.zeros(self.n_eq), np.zeros(self.n_in))
         self.tau_prev = np.zeros(na)
         self.q_posture = nominal.q_ref[nominal.idx_q].copy()
         self.target = np.zeros(3)
@@ -314,9 +311,7 @@ class TSIDController:
         self.foot_ref = [self.data.oMf[f].copy() for f in self.sole_frames]
         self._qp_initialized = False
         self._relax_initialized = False
-        self._last_failed = False
-        self._have_relaxed = False
-        self._relax_failed = False
+        self._last_status = QPStatus.SOLVED
 
     def compute(self, t: float, state: RobotState) -> ControlOutput:
         """One control step: Pinocchio terms, QP build, solve, torques (see module docstring)."""
@@ -486,21 +481,11 @@ class TSIDController:
         warm-started QPs of a standing trial as infeasible). A feasible QP misjudged in failure mode costs
         one more relaxed (or held) step, and the next step tries again.
         """
-        qp = self.qp
-        failing = self._last_failed
-        if not self._qp_initialized:
-            qp.init(self.H, self.g, self.A, self.b, self.C, self.lo, self.up)
-            self._qp_initialized = True
-        else:
-            qp.update(self.H, self.g, self.A, self.b, self.C, self.lo, self.up)
-        if failing:
-            with self._budget(qp, warm=self._have_relaxed):
-                if self._have_relaxed:
-                    qp.solve(self._x_relaxed, self._y_relaxed, self._z_relaxed)
-                else:
-                    qp.solve()
-        else:
-            qp.solve()
+        qp, last = self.qp, self._last_status
+        failing = last != QPStatus.SOLVED
+        warm = self._relaxed_xyz if last == QPStatus.RELAXED else None
+        self._run(qp, self._qp_data, self._qp_initialized, budget=failing, warm=warm)
+        self._qp_initialized = True
         iters = int(qp.results.info.iter)
         if qp.results.info.status != _SOLVED and not failing:
             # a warm start from a far-away previous solution can stall at max_iter: retry cold once
@@ -510,9 +495,8 @@ class TSIDController:
             qp.solve()
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             iters += int(qp.results.info.iter)
-        self._last_failed = qp.results.info.status != _SOLVED
-        if not self._last_failed:
-            self._have_relaxed = self._relax_failed = False
+        if qp.results.info.status == _SOLVED:
+            self._last_status = QPStatus.SOLVED
             return QPStatus.SOLVED, iters, 0.0, qp.results.x
         # fallback: capture-point rows and joint-acceleration bounds relaxed by penalized slacks
         n = self.n
@@ -521,39 +505,54 @@ class TSIDController:
         self.Ar[:, :n] = self.A
         self.Cr[:, :n] = self.C
         r = self.qp_relax
-        if not self._relax_initialized:
-            r.init(self.Hr, self.gr, self.Ar, self.b, self.Cr, self.lo, self.up)
-            self._relax_initialized = True
-        else:
-            r.update(self.Hr, self.gr, self.Ar, self.b, self.Cr, self.lo, self.up)
-        if self._relax_failed:
-            with self._budget(r, warm=False):
-                r.solve()
-        else:
-            r.solve()
+        self._run(r, self._relax_data, self._relax_initialized, budget=last == QPStatus.HELD)
+        self._relax_initialized = True
         iters += int(r.results.info.iter)
-        self._relax_failed = r.results.info.status != _SOLVED
-        if not self._relax_failed:
+        if r.results.info.status == _SOLVED:
             res = r.results
-            self._x_relaxed[:] = res.x[:n]
-            self._y_relaxed[:] = res.y
-            self._z_relaxed[:] = res.z
-            self._have_relaxed = True
+            x, y, z = self._relaxed_xyz
+            x[:] = res.x[:n]
+            y[:] = res.y
+            z[:] = res.z
+            self._last_status = QPStatus.RELAXED
             slack = float(np.max(res.x[n : n + MAX_POLY_ROWS], initial=0.0))
             return QPStatus.RELAXED, iters, slack, res.x[:n]
-        self._have_relaxed = False
+        self._last_status = QPStatus.HELD
         return QPStatus.HELD, iters, 0.0, None
 
-    @contextlib.contextmanager
-    def _budget(self, qp: Any, warm: bool) -> Iterator[None]:
-        """Failure-mode settings of ``qp`` for one solve (``warm``: a warm start passed to ``solve``)."""
+    def _run(
+        self,
+        qp: Any,
+        data: tuple[np.ndarray, ...],
+        initialized: bool,
+        budget: bool,
+        warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> None:
+        """Load ``data`` (init the first time, update after) and solve ``qp``.
+
+        Args:
+            qp: the proxsuite QP.
+            data: ``(H, g, A, b, C, lo, up)``.
+            initialized: ``qp`` was initialized before.
+            budget: solve with the failure-mode settings (``max_iter_failing``, ``eps_inf_failing``).
+            warm: with ``budget``, an explicit warm start ``(x, y, z)``; None: the previous result.
+        """
+        if initialized:
+            qp.update(*data)
+        else:
+            qp.init(*data)
+        if not budget:
+            qp.solve()
+            return
         st, cfg = qp.settings, self.cfg
         st.max_iter = cfg.max_iter_failing
         st.eps_primal_inf = st.eps_dual_inf = cfg.eps_inf_failing
-        if warm:
-            st.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
         try:
-            yield
+            if warm is None:
+                qp.solve()
+            else:
+                st.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+                qp.solve(*warm)
         finally:
             st.max_iter = cfg.max_iter
             st.eps_primal_inf = st.eps_dual_inf = _EPS_INF

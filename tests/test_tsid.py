@@ -176,7 +176,8 @@ def test_failure_mode_gives_up_only_on_infeasible_qps(reach_far, monkeypatch):
     solve = TSIDController._solve
 
     def checking_solve(self):
-        failing, relax_failing = self._last_failed, self._relax_failed
+        failing = self._last_status != QPStatus.SOLVED
+        relax_failing = self._last_status == QPStatus.HELD
         result = solve(self)
         if failing and result[0] != QPStatus.SOLVED and len(hard) < 30:
             hard.append(feasible(self, self.H, self.g, self.A, self.C))
