@@ -17,7 +17,7 @@ import csv
 import io
 import json
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -537,6 +537,68 @@ def errors_markdown(summaries: Sequence[CellSummary], limit: int = 20) -> str:
 # plots
 
 
+def _plot_fall_bars(
+    path: str | Path,
+    labels: Sequence[str],
+    controllers: Sequence[str],
+    counts: Callable[[int, str], tuple[int, int] | None],
+    xlabel: str,
+    title: str,
+    slot: float = 1.2,
+    marker: Callable[[int, str], float | None] | None = None,
+) -> None:
+    """Grouped bars of fall rates [%] with 95 % Wilson intervals: one group per label, one bar per controller.
+
+    Args:
+        path: the PNG to write.
+        labels: x tick labels, one per group.
+        controllers: bar order within a group.
+        counts: ``(falls, n)`` of group ``i`` and a controller; None (or ``n = 0``): no bar.
+        xlabel: x axis label.
+        title: plot title.
+        slot: figure width per group [in].
+        marker: a reference rate [%] drawn as a black marker on the bar (e.g. the paper's); None: none.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(5.0, slot * len(labels) + 2), 3.8))
+    width = 0.8 / max(1, len(controllers))
+    for j, c in enumerate(controllers):
+        offset = (j - (len(controllers) - 1) / 2) * width
+        xs, ys, lo, hi, mx, my = [], [], [], [], [], []
+        for i in range(len(labels)):
+            kn = counts(i, c)
+            if kn is not None and kn[1] > 0:
+                k, n = kn
+                a, z = wilson_interval(k, n)
+                p = 100.0 * k / n
+                xs.append(i + offset)
+                ys.append(p)
+                lo.append(p - 100.0 * a)
+                hi.append(100.0 * z - p)
+            ref = marker(i, c) if marker is not None else None
+            if ref is not None:
+                mx.append(i + offset)
+                my.append(ref)
+        ax.bar(xs, ys, width, yerr=[lo, hi], capsize=3, label=c)
+        if marker is not None:
+            label = "paper (HRP-2)" if j == 0 else None
+            ax.plot(mx, my, "k_", markersize=14, markeredgewidth=2.5, label=label)
+    ax.set_xticks(range(len(labels)))
+    ax.set_xticklabels(labels)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("falls [%] (95 % Wilson interval)")
+    ax.set_ylim(0, 100)
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot_fall_rates(
     summaries: Sequence[CellSummary], path: str | Path, title: str = "", paper: PaperTable | None = None
 ) -> None:
@@ -544,45 +606,25 @@ def plot_fall_rates(
 
     With ``paper``, the paper's fall rate of each cell and controller is drawn as a black marker on its bar.
     """
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    def counts(i: int, c: str) -> tuple[int, int] | None:
+        st = summaries[i].stats.get(c)
+        return None if st is None else (st.falls, st.n)
 
-    ctrls = _controllers(summaries)
-    fig, ax = plt.subplots(figsize=(max(5.0, 1.2 * len(summaries) + 2), 3.8))
-    width = 0.8 / max(1, len(ctrls))
-    for j, c in enumerate(ctrls):
-        xs, ys, lo, hi = [], [], [], []
-        for i, s in enumerate(summaries):
-            st = s.stats.get(c)
-            if st is None or st.n == 0:
-                continue
-            a, b = st.fall_ci_pct
-            xs.append(i + (j - (len(ctrls) - 1) / 2) * width)
-            ys.append(st.fall_pct)
-            lo.append(st.fall_pct - a)
-            hi.append(b - st.fall_pct)
-        ax.bar(xs, ys, width, yerr=[lo, hi], capsize=3, label=c)
-        if paper is not None:
-            px, py = [], []
-            for i, s in enumerate(summaries):
-                prow = paper.row(s.mass_error_pct, s.com_error_mm)
-                if prow is not None and c in prow.results:
-                    px.append(i + (j - (len(ctrls) - 1) / 2) * width)
-                    py.append(prow.results[c].falls_pct)
-            label = "paper (HRP-2)" if j == 0 else None
-            ax.plot(px, py, "k_", markersize=14, markeredgewidth=2.5, label=label)
-    ax.set_xticks(range(len(summaries)))
-    ax.set_xticklabels([f"{s.mass_error_pct:g} %\n{s.com_error_mm:g} mm" for s in summaries])
-    ax.set_xlabel("max mass error / max CoM error")
-    ax.set_ylabel("falls [%] (95 % Wilson interval)")
-    ax.set_ylim(0, 100)
-    ax.set_title(title or "Fall rate")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    def paper_rate(i: int, c: str) -> float | None:
+        s = summaries[i]
+        prow = paper.row(s.mass_error_pct, s.com_error_mm) if paper is not None else None
+        return prow.results[c].falls_pct if prow is not None and c in prow.results else None
+
+    _plot_fall_bars(
+        path,
+        [f"{s.mass_error_pct:g} %\n{s.com_error_mm:g} mm" for s in summaries],
+        _controllers(summaries),
+        counts,
+        "max mass error / max CoM error",
+        title or "Fall rate",
+        marker=paper_rate if paper is not None else None,
+    )
 
 
 def plot_task_error(summaries: Sequence[CellSummary], path: str | Path, title: str = "") -> None:
@@ -719,36 +761,15 @@ def plot_falls_vs_shift(
     bins: Sequence[ShiftBin], controllers: Sequence[str], path: str | Path, title: str = ""
 ) -> None:
     """Fall rate per bin of the true CoM shift along x, per controller, with 95 % Wilson intervals."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(max(5.0, 0.9 * len(bins) + 2), 3.8))
-    width = 0.8 / max(1, len(controllers))
-    for j, c in enumerate(controllers):
-        xs, ys, lo, hi = [], [], [], []
-        for i, b in enumerate(bins):
-            n, k = b.n.get(c, 0), b.falls.get(c, 0)
-            if n == 0:
-                continue
-            a, z = wilson_interval(k, n)
-            p = 100.0 * k / n
-            xs.append(i + (j - (len(controllers) - 1) / 2) * width)
-            ys.append(p)
-            lo.append(p - 100.0 * a)
-            hi.append(100.0 * z - p)
-        ax.bar(xs, ys, width, yerr=[lo, hi], capsize=3, label=c)
-    ax.set_xticks(range(len(bins)))
-    ax.set_xticklabels([_bin_label(b) for b in bins])
-    ax.set_xlabel("true − nominal whole-body CoM, x [mm] (reference posture)")
-    ax.set_ylabel("falls [%] (95 % Wilson interval)")
-    ax.set_ylim(0, 100)
-    ax.set_title(title or "Fall rate against the true CoM shift")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _plot_fall_bars(
+        path,
+        [_bin_label(b) for b in bins],
+        controllers,
+        lambda i, c: (bins[i].falls.get(c, 0), bins[i].n.get(c, 0)),
+        "true − nominal whole-body CoM, x [mm] (reference posture)",
+        title or "Fall rate against the true CoM shift",
+        slot=0.9,
+    )
 
 
 # ---------------------------------------------------------------------------------------------------------
