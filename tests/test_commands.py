@@ -24,20 +24,6 @@ def test_run_json_fields(capsys):
     )
     assert rc == 0
     row = json.loads(capsys.readouterr().out)
-    for k in (
-        "controller",
-        "seed",
-        "mass_error_pct",
-        "com_error_mm",
-        "fell",
-        "fall_time_s",
-        "task_time_s",
-        "task_error_mm",
-        "qp_failures",
-        "steps",
-        "wall_time_s",
-    ):
-        assert k in row
     assert set(RESULT_FIELDS) <= set(row)
     assert row["controller"] == "robust" and row["steps"] == 50 and row["seed"] == 3
 
