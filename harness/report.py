@@ -675,26 +675,27 @@ class ShiftBin:
     falls: dict[str, int] = field(default_factory=dict)
 
 
-def com_shifts_mm(rows: Iterable[dict[str, Any]], robot: str) -> tuple[dict[tuple[int, int, str], Any], int]:
-    """True-minus-nominal CoM at the reference posture of each ok row's true robot [mm], ``(3,)`` each.
+def shift_bins(
+    rows: Iterable[dict[str, Any]], robot: str, controllers: Sequence[str]
+) -> tuple[list[ShiftBin], int]:
+    """Pool the ok rows of every cell into bins of the true robot's CoM shift ``Δc_x``, per controller.
 
-    The errors are re-derived from the row's seed and bounds (as the batch samples them) and checked
-    against the row's ``errors_hash``; rows whose errors cannot be re-derived are counted, not used.
+    ``Δc`` is the true-minus-nominal whole-body CoM at the reference posture (``models.nominal.com_shift``)
+    [mm]. The errors are re-derived from the row's seed and bounds (as the batch samples them) and
+    checked against the row's ``errors_hash``; rows whose errors cannot be re-derived are counted, not used.
 
     Returns:
-        ``{row key: shift}`` and the number of rows skipped.
+        The non-empty bins of :data:`SHIFT_EDGES_MM`, and the number of rows left out.
     """
-    import numpy as np
-
     from models.inertial import InertialErrors
     from models.nominal import com_shift, nominal
 
     nom = nominal(robot)
-    out: dict[tuple[int, int, str], Any] = {}
-    cache: dict[tuple[int, float, float], tuple[str, Any]] = {}
+    bins = [ShiftBin(a, b) for a, b in zip(SHIFT_EDGES_MM[:-1], SHIFT_EDGES_MM[1:], strict=True)]
+    cache: dict[tuple[int, float, float], tuple[str, float]] = {}  # both controllers share a true robot
     skipped = 0
     for r in rows:
-        if r.get("status") != "ok":
+        if r.get("status") != "ok" or r.get("controller") not in controllers:
             continue
         try:
             key = (int(r["seed"]), float(r["mass_error_pct"]), float(r["com_error_mm"]))
@@ -703,30 +704,16 @@ def com_shifts_mm(rows: Iterable[dict[str, Any]], robot: str) -> tuple[dict[tupl
             continue
         if key not in cache:
             e = InertialErrors.sample(nom.links, key[1], key[2], key[0])
-            cache[key] = (e.digest(), 1000.0 * np.asarray(com_shift(nom, e)))
-        digest, shift = cache[key]
+            cache[key] = (e.digest(), 1000.0 * float(com_shift(nom, e)[0]))
+        digest, dx = cache[key]
         if r.get("errors_hash") != digest:
             skipped += 1
             continue
-        out[row_key(r)] = shift
-    return out, skipped
-
-
-def shift_bins(
-    rows: Iterable[dict[str, Any]], shifts: dict[tuple[int, int, str], Any], controllers: Sequence[str]
-) -> list[ShiftBin]:
-    """Pool the rows of every cell into bins of ``Δc_x`` (:data:`SHIFT_EDGES_MM`), per controller."""
-    bins = [ShiftBin(a, b) for a, b in zip(SHIFT_EDGES_MM[:-1], SHIFT_EDGES_MM[1:], strict=True)]
-    for r in rows:
-        k = row_key(r) if r.get("status") == "ok" else None
-        if k is None or k not in shifts or r["controller"] not in controllers:
-            continue
-        dx = float(shifts[k][0])
         b = next(b for b in bins if b.lo <= dx < b.hi)
         c = r["controller"]
         b.n[c] = b.n.get(c, 0) + 1
         b.falls[c] = b.falls.get(c, 0) + int(bool(r.get("fell")))
-    return [b for b in bins if b.n]
+    return [b for b in bins if b.n], skipped
 
 
 def _bin_label(b: ShiftBin) -> str:
@@ -862,8 +849,7 @@ def build_report(directory: str | Path, paper: PaperTable | None = None) -> Repo
     shift_md = ""
     if robot is not None:
         ctrls = _controllers(summaries)
-        shifts, skipped = com_shifts_mm(rf.rows, robot)
-        bins = shift_bins(rf.rows, shifts, ctrls)
+        bins, skipped = shift_bins(rf.rows, robot, ctrls)
         if bins:
             shift_md = shift_markdown(bins, ctrls, skipped)
     n_err = sum(1 for r in rf.rows if r["status"] == "error")
