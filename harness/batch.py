@@ -44,6 +44,11 @@ SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 RESULTS_FILE = report.RESULTS_FILE
 SCENARIO_FILE = report.SCENARIO_FILE
 LOCK_FILE = ".batch.lock"
+#: the batch's numerical stack (:func:`numerics_versions`), stored beside its rows
+VERSIONS_FILE = "versions.json"
+#: distributions a trial's numbers depend on bit for bit (``constraints.txt`` pins them): MuJoCo 4.1.0 instead
+#: of 4.0.1, for one, moves a fall from 2.688 s to 3.17 s
+NUMERICS_PACKAGES = ("mujoco", "pin", "proxsuite", "numpy", "example-robot-data")
 #: fields a batch adds to the trial function's row
 BATCH_FIELDS = ("cell", "trial", "cell_label", "errors_hash", "log_path", "status", "error")
 #: scenario fields that do not change any trial's result (may differ on a resumed run)
@@ -408,12 +413,55 @@ def _write_text_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def numerics_versions() -> dict[str, str]:
+    """Versions of :data:`NUMERICS_PACKAGES` and the proxsuite build in use (SSE unless overridden)."""
+    from controllers.qp_backend import build_name
+    from harness.mcap_log import distribution_version
+
+    out = {name: distribution_version(name) for name in NUMERICS_PACKAGES}
+    out["proxsuite build"] = build_name()
+    return out
+
+
+def _check_versions(out_dir: Path) -> None:
+    """Store the numerical stack of a new batch; refuse to resume one computed with another.
+
+    A directory with rows but no ``versions.json`` (a batch older than the check) is resumed unchecked.
+
+    Raises:
+        UsageError: the stored versions differ from this environment's (each difference is named).
+    """
+    vp = out_dir / VERSIONS_FILE
+    now = numerics_versions()
+    if not vp.exists():
+        rp = out_dir / RESULTS_FILE
+        if not rp.exists() or rp.stat().st_size == 0:
+            _write_text_atomic(vp, json.dumps(now, indent=1) + "\n")
+        return
+    try:
+        stored = json.loads(vp.read_text())
+    except ValueError as exc:
+        raise UsageError(f"'{vp}' is not valid JSON ({exc}); use another --out directory") from exc
+    diffs = [
+        f"{k}: stored {stored.get(k)!r}, now {now.get(k)!r}"
+        for k in sorted(set(stored) | set(now))
+        if stored.get(k) != now.get(k)
+    ]
+    if diffs:
+        raise UsageError(
+            f"'{out_dir}' holds rows computed with another numerical stack ({'; '.join(diffs)}); new rows "
+            "would not be comparable with them. Install the stored versions (constraints.txt pins them: "
+            "`pip install -c constraints.txt -e .`) or use another --out directory"
+        )
+
+
 def prepare_dir(out_dir: Path, scenario: Scenario) -> None:
-    """Create the batch directory and store the resolved scenario; refuse a different stored one.
+    """Create the batch directory, store the resolved scenario and the numerical stack; refuse others.
 
     Raises:
         UsageError: ``out_dir`` holds results of another scenario (the differing fields are named), or
-            results without a stored scenario.
+            results without a stored scenario, or results of another numerical stack
+            (:func:`_check_versions`).
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     sp = out_dir / SCENARIO_FILE
@@ -433,6 +481,7 @@ def prepare_dir(out_dir: Path, scenario: Scenario) -> None:
             f"'{out_dir}' has {RESULTS_FILE} but no {SCENARIO_FILE}: its scenario is unknown, so it cannot "
             "be resumed; use another --out directory"
         )
+    _check_versions(out_dir)
     _write_text_atomic(sp, scenario.to_toml())
 
 
@@ -741,6 +790,9 @@ def reproduce_markdown(out: Path, parts: Sequence[tuple[PaperTable, Scenario, re
         "# Reproduction of Giftsun, Del Prete, Lamiraux (ICINCO 2017), Tables 2 and 3\n",
         "Each value is ours, followed in parentheses by the paper's (HRP-2 in the authors' simulator; "
         "ours: the scenario's robot in MuJoCo).\n",
+        "Numerical stack (each test's `versions.json`; the rows are reproduced bit for bit only with it): "
+        + ", ".join(f"{k} {v}" for k, v in numerics_versions().items())
+        + ".\n",
     ]
     for table, scenario, rep in parts:
         md.append(f"\n## {table.test}: {table.caption} — `{table.scenario}` vs paper Table {table.number}\n")

@@ -33,7 +33,6 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass, replace
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +42,7 @@ from harness.cli import UsageError
 
 DEFAULT_SCENARIO = "scenarios/reach_fast.toml"
 #: packages whose versions are part of the machine info
-PACKAGES = ("numpy", "pin", "proxsuite", "mujoco", "balance-harness")
+PACKAGES = ("numpy", "pin", "proxsuite", "mujoco", "example-robot-data", "balance-harness")
 
 
 @dataclass
@@ -224,12 +223,9 @@ def _trial_rtf(scenario: Any, duration: float, logged: bool) -> float:
 
 def machine_info() -> dict[str, Any]:
     """CPU count, platform, Python, package versions and the proxsuite/BLAS variants in use."""
-    versions: dict[str, str | None] = {}
-    for p in PACKAGES:
-        try:
-            versions[p] = metadata.version(p)
-        except metadata.PackageNotFoundError:
-            versions[p] = None
+    from harness.mcap_log import distribution_version
+
+    versions = {p: distribution_version(p) for p in PACKAGES}
     info: dict[str, Any] = {
         "cpu_count": os.cpu_count(),
         "affinity_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,

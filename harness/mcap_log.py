@@ -74,6 +74,7 @@ VERSION_PACKAGES = (
     "pin",
     "proxsuite",
     "numpy",
+    "example-robot-data",
     "rerun-sdk",
     "mcap",
     "mcap-protobuf-support",
@@ -215,15 +216,17 @@ def arrow_quaternions(d: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
+def distribution_version(name: str) -> str:
+    """Installed version of the distribution ``name`` (``"not installed"`` when it is missing)."""
+    try:
+        return importlib.metadata.version(name)
+    except importlib.metadata.PackageNotFoundError:
+        return "not installed"
+
+
 def package_versions() -> dict[str, str]:
     """Installed versions of :data:`VERSION_PACKAGES` (``"not installed"`` for a missing one)."""
-    out = {}
-    for name in VERSION_PACKAGES:
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
+    return {name: distribution_version(name) for name in VERSION_PACKAGES}
 
 
 def _json_default(o: Any) -> Any:

@@ -207,6 +207,64 @@ def test_rerun_with_another_scenario_is_refused(tmp_path):
     assert len(rows_of(tmp_path)) == 10
 
 
+def test_resume_under_another_numerical_stack_is_refused(tmp_path):
+    kw = dict(cells=[0], trial_fn=fake_trial, executor=serial_executor, progress=False, log=False)
+    run_batch(scen(), tmp_path, **kw)
+    vp = tmp_path / batch.VERSIONS_FILE
+    stored = json.loads(vp.read_text())
+    assert stored == batch.numerics_versions()
+    assert set(batch.NUMERICS_PACKAGES) < set(stored) and stored["proxsuite build"]
+    stored["mujoco"] = "0.0.1"
+    vp.write_text(json.dumps(stored))
+    msg = r"another numerical stack \(mujoco: stored '0.0.1', now '[0-9.]+'\)"
+    with pytest.raises(UsageError, match=msg):
+        run_batch(scen("uncertainty.trials=5"), tmp_path, **kw)
+    assert len(rows_of(tmp_path)) == 6  # nothing was added
+    # a batch older than versions.json (rows, no versions) resumes and is not stamped with today's stack
+    vp.unlink()
+    res = run_batch(scen("uncertainty.trials=4"), tmp_path, **kw)
+    assert res.ran == 2 and not vp.exists()
+
+
+#: committed rows re-run by the next test: a classic fall with held steps (Test 1), a robust fall with held
+#: steps (Test 1), a robust standing trial with relaxed steps (Test 2); ``(test, cell label, trial,
+#: controller)``
+COMMITTED_ROWS = (
+    ("reach_far", "m20_c40", 37, "classic"),
+    ("reach_far", "m10_c40", 5, "robust"),
+    ("reach_fast", "m20_c20", 68, "robust"),
+)
+#: fields that measure the machine, not the trial
+TIMING_FIELDS = {"wall_time_s", "control_step_median_us"}
+
+
+def test_committed_reproduce_rows_are_reproduced_bit_for_bit():
+    """Three rows of docs/results/reproduce-100 re-run: every metric identical (with constraints.txt)."""
+    from harness.trial import TrialSpec, run_trial
+
+    base = REPO / "docs" / "results" / "reproduce-100"
+    for test, label, k, ctrl in COMMITTED_ROWS:
+        d = base / test
+        stored_versions = json.loads((d / batch.VERSIONS_FILE).read_text())
+        assert stored_versions == batch.numerics_versions(), (
+            f"this environment's numerical stack differs from the one of {d}: install constraints.txt"
+        )
+        s = loads((d / batch.SCENARIO_FILE).read_text())
+        rows = [r for r in rows_of(d) if (r["cell_label"], r["trial"], r["controller"]) == (label, k, ctrl)]
+        assert len(rows) == 1
+        row = rows[0]
+        m, c = row["mass_error_pct"], row["com_error_mm"]
+        spec = TrialSpec(s, ctrl, m, c, row["seed"], cell=row["cell"], trial=k)
+        job = batch.Job(spec, label, row["errors_hash"])
+        new = batch.run_job(run_trial, job)
+        assert new["status"] == "ok", new["error"]
+        assert row["qp_relaxed"] > 0  # the QP fallbacks are exercised
+        for f in sorted(set(row) | set(new)):
+            if f not in TIMING_FIELDS:
+                where = f"{test} {label} trial {k} {ctrl}: {f}"
+                assert new.get(f) == row.get(f), f"{where}: {new.get(f)!r} != {row.get(f)!r}"
+
+
 def test_locked_directory_is_refused(tmp_path):
     import fcntl
 
