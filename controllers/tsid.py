@@ -119,10 +119,6 @@ class _BalanceTerms:
     polytope: np.ndarray  # (k, 2) capture-point polytope [m]
 
 
-def _skew(r: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
-
-
 def joint_acceleration_bounds(
     q: np.ndarray,
     dq: np.ndarray,
@@ -153,9 +149,19 @@ def joint_acceleration_bounds(
     Returns:
         Lower and upper acceleration bounds [rad/s²].  # (na,), (na,)
     """
-    ub = _upper_acceleration_bound(q, dq, q_max, v_max, a_max, dt)
-    lb = -_upper_acceleration_bound(-q, -dq, -q_min, v_max, a_max, dt)
-    return np.minimum(lb, ub), ub
+    # both sides in one pass over stacked vectors: the lower bound is the mirrored joint's upper bound
+    # (elementwise, so each entry is computed exactly as by two separate calls)
+    n = len(q)
+    both = _upper_acceleration_bound(
+        np.concatenate((q, -q)),
+        np.concatenate((dq, -dq)),
+        np.concatenate((q_max, -q_min)),
+        np.concatenate((v_max, v_max)),
+        a_max,
+        dt,
+    )
+    ub = both[:n]
+    return np.minimum(-both[n:], ub), ub
 
 
 def _upper_acceleration_bound(
@@ -168,6 +174,13 @@ def _upper_acceleration_bound(
     disc = a_max * a_max * dt * dt + 4.0 * a_max * dt * dq + 8.0 * a_max * room
     viable = (-(2.0 * dq + a_max * dt) + np.sqrt(np.maximum(disc, 0.0))) / (2.0 * dt)
     return np.minimum(ub, np.where(disc >= 0.0, viable, -a_max))
+
+
+def _index(idx: np.ndarray) -> slice | np.ndarray:
+    """``idx`` as a slice when it is a contiguous increasing range (a view instead of a copy), else as is."""
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
 
 
 class TSIDController:
@@ -211,6 +224,9 @@ class TSIDController:
         self.q_min, self.q_max = lim.lower, lim.upper
         self.v_max = np.minimum(lim.velocity, config.max_joint_vel)
         self.tau_max = lim.effort
+        # actuated joints in v and in q (slices for a free-flyer robot: the last na entries)
+        self._ia = _index(nominal.idx_v)
+        self._iq = _index(nominal.idx_q)
 
         # QP data, allocated once and filled in place
         self.H = np.zeros((self.n, self.n))
@@ -223,9 +239,20 @@ class TSIDController:
         self.M = np.zeros((nv, nv))
         self.Jc = np.zeros((3 * self.nc, nv))  # point Jacobians, world frame
         self.Jfeet = np.zeros((12, nv))
-        self._tril = np.tril_indices(nv, -1)
+        # flat indices of M's strict lower triangle and of its transposed (upper) entries: Pinocchio fills
+        # the upper triangle only
+        low_r, low_c = np.tril_indices(nv, -1)
+        self._m_low = low_r * nv + low_c
+        self._m_up = low_c * nv + low_r
+        self._m_flat = self.M.reshape(-1)  # a view of M
+        # [r]× of the 4 corners of a sole, refilled in place: (4, 3, 3) entries from (component of r, sign)
+        self._skew4 = np.zeros((len(self.corners), 3, 3))
+        self._skew_rows = np.array([0, 0, 1, 1, 2, 2])
+        self._skew_cols = np.array([1, 2, 0, 2, 0, 1])
+        self._skew_comp = np.array([2, 1, 2, 0, 1, 0])
+        self._skew_sign = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
+        self._corners_t = np.ascontiguousarray(self.corners.T)  # (3, 4)
         self._diag = np.diag_indices(self.n)
-        self._skew_buf = np.zeros((3, 3))
         self._zero_v = np.zeros(nv)
         # force-cost selection ``wsel`` (10, nf), already scaled by FORCE_SCALE: per sole, the tangential
         # rows (constant) and the moment rows ``[r_j]×`` of its corners, refilled every tick in place
@@ -328,6 +355,8 @@ class TSIDController:
         else:
             dv = x[:nv].copy()
             f = FORCE_SCALE * x[nv : nv + self.nf]
+            # index arrays, not the slice views: the strided view takes another BLAS path, which rounds
+            # differently (measured: a changed trial)
             ia = self.nom.idx_v
             tau = self.M[ia] @ dv + self.h[ia] - self.Jc[:, ia].T @ f
             self.tau_prev = tau
@@ -361,7 +390,8 @@ class TSIDController:
         model, data, nv, cfg = self.model, self.data, self.nv, self.cfg
         pin.computeAllTerms(model, data, q, v)
         self.M[:] = data.M
-        self.M[self._tril] = self.M.T[self._tril]
+        mf = self._m_flat
+        mf[self._m_low] = mf[self._m_up]
         self.h = data.nle.copy()
         jcom_xy = data.Jcom[:2].copy()
         pin.forwardKinematics(model, data, q, v, self._zero_v)
@@ -387,15 +417,14 @@ class TSIDController:
             )
             self.A[6 + 6 * i : 12 + 6 * i, :nv] = jf
             self.b[6 + 6 * i : 12 + 6 * i] = -drift - cfg.kp_contact * err - self.kd_contact * (jf @ v)
-            rot, pos, jv, jw, S = oMf.rotation, oMf.translation, jf[:3], jf[3:], self._skew_buf
-            for k, corner in enumerate(self.corners):
-                r = rot @ corner
-                j = 4 * i + k
-                np.add(pos, r, out=points[j])
-                # [r]× in place (the same entries as _skew(r)), from Python floats
-                rx, ry, rz = r.tolist()
-                S[0, 1], S[0, 2], S[1, 0], S[1, 2], S[2, 0], S[2, 1] = -rz, ry, rz, -rx, -ry, rx
-                np.subtract(jv, S @ jw, out=self.Jc[3 * j : 3 * j + 3])
+            # the sole's corners: p + R c_k, and their point Jacobians J_v − [R c_k]× J_ω, all 4 at once
+            r = (oMf.rotation @ self._corners_t).T  # (4, 3) [m]
+            nk = len(r)
+            np.add(oMf.translation, r, out=points[nk * i : nk * i + nk])
+            S = self._skew4
+            S[:, self._skew_rows, self._skew_cols] = r[:, self._skew_comp] * self._skew_sign
+            jc = self.Jc[3 * nk * i : 3 * nk * (i + 1)].reshape(nk, 3, nv)
+            np.subtract(jf[:3], (S.reshape(3 * nk, 3) @ jf[3:]).reshape(nk, 3, nv), out=jc)
         self.points = points
         # base dynamics rows: M_u v̇ − J_c,uᵀ f = −h_u
         self.A[:6, :nv] = self.M[:6]
@@ -403,7 +432,7 @@ class TSIDController:
         self.b[:6] = -self.h[:6]
 
         # torque limits
-        ia = self.nom.idx_v
+        ia = self._ia
         rt = self.r_tau
         self.C[rt : rt + self.na, :nv] = self.M[ia]
         self.C[rt : rt + self.na, nv:] = -FORCE_SCALE * self.Jc[:, ia].T
@@ -412,13 +441,13 @@ class TSIDController:
 
         # joint acceleration bounds
         lb, ub = joint_acceleration_bounds(
-            q[self.nom.idx_q], v[ia], self.q_min, self.q_max, self.v_max, cfg.max_joint_acc, self.dt
+            q[self._iq], v[ia], self.q_min, self.q_max, self.v_max, cfg.max_joint_acc, self.dt
         )
         self.lo[self.r_acc : self.r_acc + self.na] = lb
         self.up[self.r_acc : self.r_acc + self.na] = ub
 
         # capture-point inequalities, eq. (2)
-        z_floor = float(np.mean(points[:, 2]))
+        z_floor = float(np.add.reduce(points[:, 2])) / self.nc  # = np.mean, without its overhead
         omega = math.sqrt(GRAVITY / max(com[2] - z_floor, 1e-3))
         xi = com[:2] + com_vel[:2] / omega
         dt = self.cp_dt
@@ -451,9 +480,10 @@ class TSIDController:
         self.H[:nv, :nv] += cfg.w_reach * jh.T @ jh
         self.g[:nv] -= cfg.w_reach * jh.T @ (a_des - hand_drift)
         # posture: ‖q̈_a − (kp (q* − q) − kd q̇)‖²
-        qa = q[self.nom.idx_q]
+        qa = q[self._iq]
         post = cfg.kp_posture * (self.q_posture - qa) - self.kd_posture * v[ia]
-        self.H[ia, ia] += cfg.w_posture
+        iv = self.nom.idx_v
+        self.H[iv, iv] += cfg.w_posture  # the diagonal entries of the actuated joints
         self.g[ia] -= cfg.w_posture * post
         # contact tangential forces and moments about each sole origin
         wsel, r = self._wsel, self._wsel_r
