@@ -59,6 +59,9 @@ TRAIL_SECONDS = 1.0
 TRAIL_STRIDE = 10
 WEB_PORT = 9090
 Z_PLANAR = 0.002  # planar overlays drawn this high above the floor [m]
+#: height of the top view's eye above the feet [m] (the sole polygon, ~0.3 m wide, fills the view)
+TOP_VIEW_HEIGHT = 0.35
+TOP_VIEW_CP_RADIUS = 0.004  # [m]
 
 _GREEN = (25, 190, 65, 255)
 _ORANGE = (255, 140, 0, 255)
@@ -212,15 +215,19 @@ def _quat_xyzw(rot: np.ndarray) -> np.ndarray:
     return a / np.linalg.norm(a)
 
 
+def _scenario(log: TrialLog) -> dict[str, Any]:
+    """The trial's scenario as stored in its ``trial`` metadata ({} when absent or unreadable)."""
+    try:
+        return tomllib.loads(log.trial.get("scenario", ""))
+    except tomllib.TOMLDecodeError:
+        return {}
+
+
 def _robot_name(log: TrialLog) -> str:
     name = log.trial.get("robot")
     if name:
         return name
-    try:
-        scen = tomllib.loads(log.trial.get("scenario", ""))
-    except tomllib.TOMLDecodeError:
-        scen = {}
-    robot = scen.get("robot")
+    robot = _scenario(log).get("robot")
     return robot if isinstance(robot, str) else "talos"
 
 
@@ -246,7 +253,8 @@ class ReplayStats:
 
 
 def build_blueprint(log: TrialLog) -> Any:
-    """The replay's blueprint: 3D view of ``world`` beside the time series."""
+    """The replay's blueprint: 3D view of ``world`` and a top view of the feet, beside the time series."""
+    import rerun as rr
     import rerun.blueprint as rrb
 
     robust = bool(np.any(log.counts.get("cp_polytope", np.zeros(1)) > 0))
@@ -260,9 +268,30 @@ def build_blueprint(log: TrialLog) -> Any:
             rrb.TimeSeriesView(name="QP", origin="plots/qp"),
         ),
     ]
+    # the paper's Fig. 1: support polygon, capture points and polytope seen from above the feet
+    feet = log.steps["contact_points"]
+    cx, cy = (feet[0, :, :2].mean(axis=0) if len(feet) else np.zeros(2)).tolist()
+    top = rrb.Spatial3DView(
+        name="support polygon and capture points, top view",
+        origin="world",
+        contents=["+ world/support_polygon/**", "+ world/capture_point/**"],
+        # smaller capture points than in the robot's view, so that the polytope around them stays visible
+        overrides={
+            f"world/capture_point/{name}": rr.Points3D.from_fields(radii=[TOP_VIEW_CP_RADIUS])
+            for name in ("real", "estimated")
+        },
+        eye_controls=rrb.EyeControls3D(
+            position=(cx, cy, TOP_VIEW_HEIGHT), look_target=(cx, cy, 0.0), eye_up=(1.0, 0.0, 0.0)
+        ),
+    )
+    robot = rrb.Spatial3DView(name=f"{title}{' (robust: polytope shown)' if robust else ''}", origin="world")
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name=f"{title}{' (robust: polytope shown)' if robust else ''}", origin="world"),
+            rrb.Vertical(
+                robot,
+                top,
+                row_shares=[3, 2],
+            ),
             rrb.Vertical(*plots),
             column_shares=[3, 2],
         ),
@@ -271,8 +300,20 @@ def build_blueprint(log: TrialLog) -> Any:
 
 
 def _title(log: TrialLog) -> str:
+    """``robust, reach_far m10_c40 trial 5 (seed …)`` in a batch; bounds and seed for a single run."""
+    from harness.batch import cell_label
+
     tr = log.trial
-    return f"{tr.get('controller', '?')} trial {tr.get('trial', '?')} (cell {tr.get('cell', '?')})"
+    head = f"{tr.get('controller', '?')}, {_scenario(log).get('name', 'trial')}"
+    seed = f"seed {tr.get('seed', '?')}"
+    try:
+        cell, trial = int(tr.get("cell", -1)), int(tr.get("trial", -1))
+        mass, com = float(tr["mass_error_pct"]), float(tr["com_error_mm"])
+    except (KeyError, ValueError):
+        return f"{head} ({seed})"
+    if cell >= 0 and trial >= 0:
+        return f"{head} {cell_label(mass, com)} trial {trial} ({seed})"
+    return f"{head}, mass ±{mass:g} %, CoM ±{com:g} mm ({seed})"
 
 
 def log_to_rerun(log: TrialLog, rec: Any, *, meshes: bool = True) -> ReplayStats:

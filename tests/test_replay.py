@@ -12,7 +12,7 @@ from rerun.chunk import RrdReader
 
 from harness.cli import main
 from harness.mcap_log import read_trial
-from harness.replay import batch_trials, load_stl, urdf_visuals
+from harness.replay import _title, batch_trials, load_stl, urdf_visuals
 from models.nominal import nominal
 from tests.test_mcap_log import synthetic_trial, write_log
 
@@ -126,6 +126,18 @@ def test_replay_to_rrd_has_every_entity_with_one_row_per_step(
     np.testing.assert_allclose(np.array(arrows[2]), f * 1e-3, atol=1e-6)
     margin = np.array(_column(chunks, "plots/cp_margin/real", "Scalars:scalars"))[:, 0]
     np.testing.assert_allclose(margin, read_trial(mcap).steps["cp_margin_real"])
+
+
+def test_recording_title_names_the_trial(mcap: Path) -> None:
+    log = read_trial(mcap)
+    tr = log.trial
+    tr.update(scenario='name = "reach_far"\n', controller="robust", seed="42", mass_error_pct="10.0")
+    tr.update(com_error_mm="40.0", cell="-1", trial="-1")
+    assert _title(log) == "robust, reach_far, mass ±10 %, CoM ±40 mm (seed 42)"  # a single run
+    tr.update(cell="2", trial="5")
+    assert _title(log) == "robust, reach_far m10_c40 trial 5 (seed 42)"  # a batch trial
+    tr.update(scenario="not toml [", mass_error_pct="x")
+    assert _title(log) == "robust, trial (seed 42)"
 
 
 def test_truncated_log_replays_what_it_holds(
