@@ -12,7 +12,7 @@ from rerun.chunk import RrdReader
 
 from harness.cli import main
 from harness.mcap_log import read_trial
-from harness.replay import _title, batch_trials, load_stl, urdf_visuals
+from harness.replay import TOP_VIEW_HEIGHT, _title, batch_trials, build_blueprint, load_stl, urdf_visuals
 from models.nominal import nominal
 from tests.test_mcap_log import synthetic_trial, write_log
 
@@ -138,6 +138,19 @@ def test_recording_title_names_the_trial(mcap: Path) -> None:
     assert _title(log) == "robust, reach_far m10_c40 trial 5 (seed 42)"  # a batch trial
     tr.update(scenario="not toml [", mass_error_pct="x")
     assert _title(log) == "robust, trial (seed 42)"
+
+
+def test_blueprint_has_a_top_view_of_the_feet(mcap: Path) -> None:
+    log = read_trial(mcap)
+    robot_view, top = build_blueprint(log).root_container.contents[0].contents
+    assert robot_view.origin == top.origin == "world"
+    assert top.contents == ["+ world/support_polygon/**", "+ world/capture_point/**"]  # no robot meshes
+    eye = top.properties["EyeControls3D"]
+    centre = log.steps["contact_points"][0, :, :2].mean(axis=0)
+    pos = eye.position.as_arrow_array().to_pylist()[0]
+    target = eye.look_target.as_arrow_array().to_pylist()[0]
+    np.testing.assert_allclose(pos, [*centre, TOP_VIEW_HEIGHT], atol=1e-6)  # float32 in rerun
+    np.testing.assert_allclose(target, [*centre, 0.0], atol=1e-6)  # straight down
 
 
 def test_truncated_log_replays_what_it_holds(
