@@ -50,6 +50,12 @@ INF = 1e20
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 #: proxsuite infeasibility thresholds of the hard QP (see ``_new_qp``)
 _EPS_INF = 1e-12
+#: ``[r]× = [[0, −r_z, r_y], [r_z, 0, −r_x], [−r_y, r_x, 0]]``: its six off-diagonal entries (row, column),
+#: each the component ``_SKEW_COMP`` of ``r`` times ``_SKEW_SIGN``
+_SKEW_ROWS = np.array([0, 0, 1, 1, 2, 2])
+_SKEW_COLS = np.array([1, 2, 0, 2, 0, 1])
+_SKEW_COMP = np.array([2, 1, 2, 0, 1, 0])
+_SKEW_SIGN = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
 
 
 @dataclass(frozen=True)
@@ -245,12 +251,8 @@ class TSIDController:
         self._m_low = low_r * nv + low_c
         self._m_up = low_c * nv + low_r
         self._m_flat = self.M.reshape(-1)  # a view of M
-        # [r]× of the 4 corners of a sole, refilled in place: (4, 3, 3) entries from (component of r, sign)
+        # [r]× of the 4 corners of a sole, refilled in place (the _SKEW_* entries)
         self._skew4 = np.zeros((len(self.corners), 3, 3))
-        self._skew_rows = np.array([0, 0, 1, 1, 2, 2])
-        self._skew_cols = np.array([1, 2, 0, 2, 0, 1])
-        self._skew_comp = np.array([2, 1, 2, 0, 1, 0])
-        self._skew_sign = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
         self._corners_t = np.ascontiguousarray(self.corners.T)  # (3, 4)
         self._diag = np.diag_indices(self.n)
         self._zero_v = np.zeros(nv)
@@ -263,14 +265,12 @@ class TSIDController:
             for k in range(4):
                 c = 3 * (4 * i + k)
                 self._wsel[5 * i, c] = self._wsel[5 * i + 1, c + 1] = FORCE_SCALE
-                rows.append([5 * i + 2, 5 * i + 2, 5 * i + 3, 5 * i + 3, 5 * i + 4, 5 * i + 4])
-                cols.append([c + 1, c + 2, c, c + 2, c, c + 1])
-        # ``[r]× = [[0, −r_z, r_y], [r_z, 0, −r_x], [−r_y, r_x, 0]]``: the six off-diagonal entries, as
-        # (component of r, sign) in the order of ``rows``/``cols`` above
-        self._wsel_rows = np.array(rows).ravel()
-        self._wsel_cols = np.array(cols).ravel()
-        self._wsel_comp = np.array([2, 1, 2, 0, 1, 0])
-        self._wsel_scale = FORCE_SCALE * np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
+                # the moment rows 5i+2..5i+4 hold [r_j]× (the _SKEW_* entries) over the corner's columns
+                rows.append(5 * i + 2 + _SKEW_ROWS)
+                cols.append(c + _SKEW_COLS)
+        self._wsel_rows = np.concatenate(rows)
+        self._wsel_cols = np.concatenate(cols)
+        self._wsel_scale = FORCE_SCALE * _SKEW_SIGN
         self._wsel_vals = np.zeros((8, 6))
         mu_ = config.mu / math.sqrt(2.0)
         for k in range(self.nc):
@@ -422,7 +422,7 @@ class TSIDController:
             nk = len(r)
             np.add(oMf.translation, r, out=points[nk * i : nk * i + nk])
             S = self._skew4
-            S[:, self._skew_rows, self._skew_cols] = r[:, self._skew_comp] * self._skew_sign
+            S[:, _SKEW_ROWS, _SKEW_COLS] = r[:, _SKEW_COMP] * _SKEW_SIGN
             jc = self.Jc[3 * nk * i : 3 * nk * (i + 1)].reshape(nk, 3, nv)
             np.subtract(jf[:3], (S.reshape(3 * nk, 3) @ jf[3:]).reshape(nk, 3, nv), out=jc)
         self.points = points
@@ -490,7 +490,7 @@ class TSIDController:
         for i, fid in enumerate(self.sole_frames):
             np.subtract(points[4 * i : 4 * i + 4], data.oMf[fid].translation, out=r[i])
         vals = self._wsel_vals
-        np.take(r.reshape(8, 3), self._wsel_comp, axis=1, out=vals)
+        np.take(r.reshape(8, 3), _SKEW_COMP, axis=1, out=vals)
         vals *= self._wsel_scale  # ±FORCE_SCALE: the same products as scaling [r]× (negation is exact)
         wsel[self._wsel_rows, self._wsel_cols] = vals.ravel()
         self.H[nv:, nv:] += cfg.w_force * wsel.T @ wsel
