@@ -41,8 +41,6 @@ import numpy as np
 from harness.cli import UsageError
 
 DEFAULT_SCENARIO = "scenarios/reach_fast.toml"
-#: packages whose versions are part of the machine info
-PACKAGES = ("numpy", "pin", "proxsuite", "mujoco", "example-robot-data", "balance-harness")
 
 
 @dataclass
@@ -223,9 +221,10 @@ def _trial_rtf(scenario: Any, duration: float, logged: bool) -> float:
 
 def machine_info() -> dict[str, Any]:
     """CPU count, platform, Python, package versions and the proxsuite/BLAS variants in use."""
+    from harness.batch import NUMERICS_PACKAGES
     from harness.mcap_log import distribution_version
 
-    versions = {p: distribution_version(p) for p in PACKAGES}
+    versions = {p: distribution_version(p) for p in (*NUMERICS_PACKAGES, "balance-harness")}
     info: dict[str, Any] = {
         "cpu_count": os.cpu_count(),
         "affinity_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
