@@ -312,6 +312,11 @@ class TSIDController:
         self.target = np.zeros(3)
         self.hand_frame = nominal.hand_frame
         self.foot_ref = [pin.SE3.Identity(), pin.SE3.Identity()]
+        # the reference translations and transposed rotations (the same views as read off ``foot_ref``)
+        self._foot_ref_p = [ref.translation for ref in self.foot_ref]
+        self._foot_ref_rt = [ref.rotation.T for ref in self.foot_ref]
+        self._err = np.zeros(6)  # a sole's placement error [m, rad]
+        self._sole_p = [np.zeros(3), np.zeros(3)]  # the soles' origins this tick [m]
         self.sole_frames = nominal.sole_frames
 
     def _new_qp(self, n: int, n_in: int) -> Any:
@@ -336,6 +341,8 @@ class TSIDController:
         self.target = self.data.oMf[self.hand_frame].translation + np.asarray(self.cfg.target_offset)
         self.tau_prev = pin.rnea(self.model, self.data, state.q, state.v, np.zeros(self.nv))[self.nom.idx_v]
         self.foot_ref = [self.data.oMf[f].copy() for f in self.sole_frames]
+        self._foot_ref_p = [ref.translation for ref in self.foot_ref]
+        self._foot_ref_rt = [ref.rotation.T for ref in self.foot_ref]
         self._qp_initialized = False
         self._relax_initialized = False
         self._last_status = QPStatus.SOLVED
@@ -407,20 +414,19 @@ class TSIDController:
             jf = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
             self.Jfeet[6 * i : 6 * i + 6] = jf
             oMf = data.oMf[fid]
+            p_sole, rot = oMf.translation, oMf.rotation
+            self._sole_p[i] = p_sole
             drift = pin.getFrameAcceleration(model, data, fid, pin.LOCAL_WORLD_ALIGNED).vector
             # J v̇ = −J̇ v − kp e − kd J v: the sole is held at its initial placement (TSID's contact task)
-            err = np.concatenate(
-                [
-                    oMf.translation - self.foot_ref[i].translation,
-                    pin.log3(oMf.rotation @ self.foot_ref[i].rotation.T),
-                ]
-            )
+            err = self._err
+            np.subtract(p_sole, self._foot_ref_p[i], out=err[:3])
+            err[3:] = pin.log3(rot @ self._foot_ref_rt[i])
             self.A[6 + 6 * i : 12 + 6 * i, :nv] = jf
             self.b[6 + 6 * i : 12 + 6 * i] = -drift - cfg.kp_contact * err - self.kd_contact * (jf @ v)
             # the sole's corners: p + R c_k, and their point Jacobians J_v − [R c_k]× J_ω, all 4 at once
-            r = (oMf.rotation @ self._corners_t).T  # (4, 3) [m]
+            r = (rot @ self._corners_t).T  # (4, 3) [m]
             nk = len(r)
-            np.add(oMf.translation, r, out=points[nk * i : nk * i + nk])
+            np.add(p_sole, r, out=points[nk * i : nk * i + nk])
             S = self._skew4
             S[:, _SKEW_ROWS, _SKEW_COLS] = r[:, _SKEW_COMP] * _SKEW_SIGN
             jc = self.Jc[3 * nk * i : 3 * nk * (i + 1)].reshape(nk, 3, nv)
@@ -487,8 +493,8 @@ class TSIDController:
         self.g[ia] -= cfg.w_posture * post
         # contact tangential forces and moments about each sole origin
         wsel, r = self._wsel, self._wsel_r
-        for i, fid in enumerate(self.sole_frames):
-            np.subtract(points[4 * i : 4 * i + 4], data.oMf[fid].translation, out=r[i])
+        for i in range(2):
+            np.subtract(points[4 * i : 4 * i + 4], self._sole_p[i], out=r[i])
         vals = self._wsel_vals
         np.take(r.reshape(8, 3), _SKEW_COMP, axis=1, out=vals)
         vals *= self._wsel_scale  # ±FORCE_SCALE: the same products as scaling [r]× (negation is exact)

@@ -110,7 +110,8 @@ class TrueRobot:
         for b in self.sole_bodies:
             rot = d.xmat[b].reshape(3, 3)
             tilt = max(tilt, math.acos(max(-1.0, min(1.0, rot[2, 2]))))
-            lift = max(lift, float(np.max(d.xpos[b][2] + self.corners @ rot[2])))
+            # z + max_k(c_k · r) = max_k(z + c_k · r), bit for bit: rounding is monotone
+            lift = max(lift, float(d.xpos[b][2] + (self.corners @ rot[2]).max()))
         tq.sole_tilt, tq.sole_lift = tilt, lift
         return tq
 
@@ -159,7 +160,7 @@ def make_controller(
 
 def cp_violation(B: np.ndarray, b: np.ndarray, xi: np.ndarray) -> float:
     """How far ``xi`` lies outside ``B x ≤ b`` [m] (0 inside)."""
-    return max(0.0, float(np.max(B @ xi - b)))
+    return max(0.0, float((B @ xi - b).max()))
 
 
 def resolve_errors(spec: TrialSpec, nom: NominalModel) -> InertialErrors:
@@ -225,7 +226,7 @@ def run_trial(spec: TrialSpec, true_model: TrueModel | None = None, recorder: An
             t = k * sc.control_period
             state = sim.read_state()
             tq = sim.update_true_quantities()
-            if not (np.all(np.isfinite(state.q)) and np.all(np.isfinite(state.v))):
+            if not (np.isfinite(state.q).all() and np.isfinite(state.v).all()):
                 fell, fall_time, fall_reason = True, t, "non-finite state"
                 break
             if tq.com[2] < fall_cfg.com_height_ratio * com_z0:
@@ -243,8 +244,10 @@ def run_trial(spec: TrialSpec, true_model: TrueModel | None = None, recorder: An
                 qp_relaxed += 1
             max_viol_real = max(max_viol_real, cp_violation(out.polygon_B, out.polygon_b, tq.cp))
             max_viol_est = max(max_viol_est, cp_violation(out.polygon_B, out.polygon_b, out.capture_point))
-            if task_time is None and float(np.linalg.norm(tq.hand - target)) <= sc.task.settle_tol:
-                task_time = t
+            if task_time is None:
+                dh = tq.hand - target
+                if math.sqrt(dh.dot(dh)) <= sc.task.settle_tol:  # = np.linalg.norm, without its overhead
+                    task_time = t
             if recorder is not None:
                 d = sim.data
                 recorder.record(t, state.q, state.v, out, tq.com, tq.com_vel, tq.cp, target, d.xpos, d.xquat)

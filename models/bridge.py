@@ -83,7 +83,9 @@ class StateBridge:
     def base_rotation(self, qpos: np.ndarray) -> np.ndarray:
         """World-from-base rotation (3, 3) of a MuJoCo ``qpos``."""
         a = self._free_qadr
-        return quat_wxyz_to_matrix(qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6])
+        # Python floats: the same IEEE operations as on numpy scalars, without their per-operation overhead
+        qw, qx, qy, qz = qpos[a + 3 : a + 7].tolist()
+        return quat_wxyz_to_matrix(qw, qx, qy, qz)
 
     def to_pinocchio(
         self, qpos: np.ndarray, qvel: np.ndarray, q_out: np.ndarray, v_out: np.ndarray
