@@ -11,7 +11,8 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
 * ``robust_bound_us``: :meth:`controllers.robust_bound.RobustCoMBound.compute` alone, and
   ``robust_link_placements_us``: :func:`controllers.robust_bound.link_placements` (its input);
 * ``qp_solve_us``: the time around the proxsuite solve (``ControlOutput.qp_solve_time``), robust
-  controller;
+  controller, and ``robust_build_us``: the rest of its step, tick by tick (Pinocchio terms, QP build,
+  torque decode);
 * ``mj_substep_us``: one ``mujoco.mj_step`` of the true model from the recorded states;
 * ``reference_us``: a fixed workload, ``pin.computeAllTerms`` on the nominal model at the reference
   posture, so that two machines compare as ratios (``robust_step_us / reference_us``).
@@ -287,6 +288,7 @@ def run_bench(scenario_path: str, ticks: int, trial_duration: float) -> dict[str
     report["robust_bound_us"] = _stats(robust["bound"])
     report["robust_link_placements_us"] = _stats(robust["placements"])
     report["qp_solve_us"] = _stats(robust["solve"])
+    report["robust_build_us"] = _stats(robust["step"] - robust["solve"])
     report["classic_qp_solve_us"] = _stats(classic["solve"])
     report["mj_substep_us"] = _stats(_time_mujoco(nom, sc, rec_r, ticks))
     report["reference_us"] = _stats(_time_reference(nom))
@@ -312,6 +314,7 @@ def format_table(r: dict[str, Any]) -> str:
         "robust_bound_us",
         "robust_link_placements_us",
         "qp_solve_us",
+        "robust_build_us",
         "classic_qp_solve_us",
         "mj_substep_us",
         "reference_us",

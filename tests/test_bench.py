@@ -10,6 +10,7 @@ KEYS = (
     "robust_step_us",
     "robust_bound_us",
     "qp_solve_us",
+    "robust_build_us",
     "mj_substep_us",
     "reference_us",
 )
@@ -24,6 +25,9 @@ def test_bench_writes_every_key(tmp_path, capsys):
             x = r[k][stat]
             assert isinstance(x, float) and math.isfinite(x) and x > 0.0, (k, stat, x)
         assert r[k]["n"] >= 50
+    # tick by tick the build is the step minus its solve, so each order statistic is below the step's
+    assert r["robust_build_us"]["median"] < r["robust_step_us"]["median"]
+    assert r["robust_build_us"]["p90"] < r["robust_step_us"]["p90"]
     for k in ("trial_realtime_factor", "trial_realtime_factor_logged"):
         assert isinstance(r[k], float) and math.isfinite(r[k]) and r[k] > 0.0, (k, r[k])
     m = r["machine"]
