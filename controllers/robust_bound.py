@@ -174,6 +174,8 @@ class RobustCoMBound:
         self._x = np.empty((k + 1, 2, n))  # (K+1, 2, N)
         self._x_t = self._x.transpose(2, 1, 0)  # (N, 2, K+1) view, the matmul output
         self._by_ns: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        #: :meth:`cp_polytope`'s workspaces, per ``(n_dirs, ns)``
+        self._cp_workspaces: dict[tuple[int, int], _PolytopeWorkspace] = {}
 
     @property
     def n_links(self) -> int:
@@ -248,6 +250,13 @@ class RobustCoMBound:
         polygon's support function along each row ``B_j`` equals the robust offset
         ``max_val[j] − nominal_val[j]`` of :meth:`compute`.
 
+        The directions and every intermediate array live in a workspace cached per ``(n_dirs, ns)``
+        (:class:`_PolytopeWorkspace`), so a call allocates only the returned vertices (and the hull's
+        small lists). The arithmetic is that of the plain formulation: the products ``xv @ d.T``, the
+        first maximizer of each link and direction, the maximizers summed link by link in the same
+        layout, :func:`convex_hull_ccw`; only the outputs are preallocated, so the vertices are
+        bit-identical to it (tested).
+
         Args:
             center_xy: centre, e.g. the nominal capture point [m].  # (2,)
             link_pos: link frame origins, world frame [m].  # (N, 3)
@@ -257,25 +266,37 @@ class RobustCoMBound:
 
         Returns:
             Polygon vertices, counter-clockwise, without repetition (a single point when there is no
-            uncertainty) [m].  # (k, 2)
+            uncertainty) [m]; a fresh array.  # (k, 2)
 
         Raises:
             RobustBoundError: ``n_dirs < 1`` or wrong input shapes.
         """
         if n_dirs < 1:
             raise RobustBoundError(f"n_dirs={n_dirs} must be ≥ 1")
-        theta = np.arange(n_dirs) * (2.0 * np.pi / n_dirs)
-        d = np.column_stack([np.cos(theta), np.sin(theta)])  # (nd, 2)
+        ns = 0
         if B is not None:
             if B.ndim != 2 or B.shape[1] != 2:
                 raise RobustBoundError(f"B must have shape (ns, 2), got {B.shape}")
-            d = np.vstack([d, B])
-        x = self._contributions(link_pos, link_rot)
-        xv = x[: self._k].transpose(2, 0, 1)  # (N, K, 2)
-        best = np.argmax(xv @ d.T, axis=1)  # (N, nd)
-        support = np.take_along_axis(xv, best[:, :, None], axis=1).sum(axis=0)  # (nd, 2)
-        pts = support - x[self._k].sum(axis=1) + np.asarray(center_xy, dtype=float)
-        return convex_hull_ccw(pts)
+            ns = B.shape[0]
+        cache = self._cp_workspaces
+        ws = cache.get((n_dirs, ns))
+        if ws is None:
+            ws = cache[(n_dirs, ns)] = _PolytopeWorkspace(n_dirs, ns, self._k, len(self.links))
+        if ns:
+            ws.d[n_dirs:] = B
+        x = self._contributions(link_pos, link_rot)  # (K+1, 2, N)
+        xv = ws.xv
+        np.copyto(xv, x[: self._k].transpose(2, 0, 1))  # (N, K, 2): F_i v per link and vertex
+        np.matmul(xv, ws.d_t, out=ws.proj)  # (N, K, nd): d · F_i v
+        ws.proj.argmax(axis=1, out=ws.best)  # (N, nd): maximizing vertex (the first of ties)
+        np.add(ws.best, ws.link_rows, out=ws.best)  # its row n·K + best in xv viewed as (N·K, 2)
+        np.take(ws.xv_rows, ws.best, axis=0, out=ws.gathered)  # (N, nd, 2): the maximizers' F_i v
+        pts = ws.pts
+        np.add.reduce(ws.gathered, axis=0, out=pts)  # (nd, 2): support points, summed link by link
+        np.add.reduce(x[self._k], axis=1, out=ws.nominal)  # (2,): nominal Σ_i F_i φ̂_i
+        np.subtract(pts, ws.nominal, out=pts)
+        np.add(pts, np.asarray(center_xy, dtype=float), out=pts)
+        return _hull_of_rows(pts.tolist())
 
 
 def convex_hull_ccw(points: np.ndarray) -> np.ndarray:
@@ -294,21 +315,86 @@ def convex_hull_ccw(points: np.ndarray) -> np.ndarray:
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0:
         raise RobustBoundError(f"points must have shape (n, 2) with n ≥ 1, got {pts.shape}")
-    uniq = sorted({(float(a), float(b)) for a, b in pts})
+    return _hull_of_rows(pts.tolist())
+
+
+def _hull_of_rows(rows: list[list[float]]) -> np.ndarray:
+    """:func:`convex_hull_ccw` of points given as ``[x, y]`` lists (no checks).
+
+    Args:
+        rows: the points [m], n ≥ 1.  # n × [x, y]
+
+    Returns:
+        Hull vertices, counter-clockwise from the lexicographically smallest; a fresh array.  # (k, 2)
+    """
+    uniq: list[tuple[float, float]] = sorted(set(map(tuple, rows)))  # type: ignore[arg-type]
     if len(uniq) <= 2:
         return np.array(uniq)
-
-    def cross(o: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    lower: list[tuple[float, float]] = []
-    for p in uniq:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0.0:
-            lower.pop()
-        lower.append(p)
-    upper: list[tuple[float, float]] = []
-    for p in reversed(uniq):
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0.0:
-            upper.pop()
-        upper.append(p)
+    lower = _half_hull(uniq)
+    uniq.reverse()
+    upper = _half_hull(uniq)
     return np.array(lower[:-1] + upper[:-1])
+
+
+def _half_hull(pts: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """One chain of the monotone-chain hull: keep left turns only (a cross product ``≤ 0`` pops).
+
+    Args:
+        pts: the points, sorted (lower chain) or reverse-sorted (upper chain) [m].
+
+    Returns:
+        The chain, both end points included.
+    """
+    chain: list[tuple[float, float]] = []
+    for p in pts:
+        px, py = p
+        while len(chain) >= 2:
+            ox, oy = chain[-2]
+            ax, ay = chain[-1]
+            if (ax - ox) * (py - oy) - (ay - oy) * (px - ox) <= 0.0:
+                chain.pop()
+            else:
+                break
+        chain.append(p)
+    return chain
+
+
+class _PolytopeWorkspace:
+    """Directions and buffers of :meth:`RobustCoMBound.cp_polytope` for one ``(n_dirs, ns)``.
+
+    Attributes:
+        d: directions: ``n_dirs`` equally spaced unit vectors, then the ``ns`` rows of ``B`` (rewritten
+            by each call).  # (nd, 2), nd = n_dirs + ns
+        d_t: ``d`` transposed (a view).  # (2, nd)
+        xv: ``F_i v`` per link and vertex [m].  # (N, K, 2)
+        xv_rows: ``xv`` as rows (a view).  # (N·K, 2)
+        proj: ``d · F_i v`` per link, vertex and direction [m].  # (N, K, nd)
+        best: maximizing vertex per link and direction, then its row in ``xv_rows``.  # (N, nd)
+        link_rows: first row of each link in ``xv_rows``, ``n·K``.  # (N, 1)
+        gathered: the maximizers' ``F_i v`` [m].  # (N, nd, 2)
+        pts: support points, then the polygon's candidate vertices [m].  # (nd, 2)
+        nominal: nominal ``Σ_i F_i φ̂_i`` [m].  # (2,)
+    """
+
+    def __init__(self, n_dirs: int, ns: int, k: int, n_links: int) -> None:
+        """Allocate the buffers and write the equally spaced directions.
+
+        Args:
+            n_dirs: equally spaced directions, ``≥ 1``.
+            ns: extra directions (rows of ``B``), ``≥ 0``.
+            k: padded vertex count ``K``.
+            n_links: moving links ``N``.
+        """
+        nd = n_dirs + ns
+        theta = np.arange(n_dirs) * (2.0 * np.pi / n_dirs)
+        self.d = np.empty((nd, 2))
+        self.d[:n_dirs] = np.column_stack([np.cos(theta), np.sin(theta)])
+        self.d_t = self.d.T
+        self.xv = np.empty((n_links, k, 2))
+        self.xv_rows = self.xv.reshape(n_links * k, 2)
+        self.proj = np.empty((n_links, k, nd))
+        self.best = np.empty((n_links, nd), dtype=np.intp)
+        self.link_rows = (np.arange(n_links, dtype=np.intp) * k)[:, None]
+        self.gathered = np.empty((n_links, nd, 2))
+        self.pts = np.empty((nd, 2))
+        self.nominal = np.empty(2)

@@ -349,3 +349,81 @@ def test_convex_hull_matches_scipy():
     )
     with pytest.raises(RobustBoundError):
         convex_hull_ccw(np.zeros((0, 2)))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# cp_polytope and convex_hull_ccw against the plain formulation they were optimized from (bit for bit:
+# the vertices are logged)
+
+
+def _plain_hull(points):
+    """Andrew's monotone chain, written plainly (the original convex_hull_ccw)."""
+    uniq = sorted({(float(a), float(b)) for a, b in np.asarray(points, dtype=float)})
+    if len(uniq) <= 2:
+        return np.array(uniq)
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower, upper = [], []
+    for p in uniq:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0.0:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(uniq):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0.0:
+            upper.pop()
+        upper.append(p)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def _plain_cp_polytope(rb, center, pos, rot, n_dirs, B):
+    """The original cp_polytope: fresh arrays, take_along_axis, sum, plain hull."""
+    theta = np.arange(n_dirs) * (2.0 * np.pi / n_dirs)
+    d = np.column_stack([np.cos(theta), np.sin(theta)])
+    if B is not None:
+        d = np.vstack([d, B])
+    x = rb._contributions(pos, rot).copy()
+    k = rb._k
+    xv = x[:k].transpose(2, 0, 1)
+    best = np.argmax(xv @ d.T, axis=1)
+    support = np.take_along_axis(xv, best[:, :, None], axis=1).sum(axis=0)
+    return _plain_hull(support - x[k].sum(axis=1) + np.asarray(center, dtype=float))
+
+
+def test_cp_polytope_is_bitwise_the_plain_formulation(nom, configs):
+    rng = np.random.default_rng(11)
+    cases = [box_polytopes(nom, 10.0, 20.0), box_polytopes(nom, 0.0, 20.0), random_polytopes(nom, rng)]
+    cases.append(box_polytopes(nom, 0.0, 0.0))
+    for polys in cases:
+        rb = RobustCoMBound(nom, polys)
+        for q in configs[:6]:
+            pos, rot = arrays(placements(nom, q))
+            for n_dirs in (1, 2, 3, 16, 32):
+                for B in (None, np.zeros((0, 2)), random_rows(rng, int(rng.integers(3, 9)))):
+                    center = rng.uniform(-1, 1, 2) if n_dirs % 2 else np.zeros(2)
+                    ref = _plain_cp_polytope(rb, center, pos, rot, n_dirs, B)
+                    for _ in range(2):  # the second call reuses the cached workspace
+                        got = rb.cp_polytope(center, pos, rot, n_dirs=n_dirs, B=B)
+                        assert got.dtype == ref.dtype and got.shape == ref.shape
+                        assert got.tobytes() == ref.tobytes()
+    # the result is a fresh array: changing it does not change the next call's
+    pos, rot = arrays(placements(nom, configs[0]))
+    rb = RobustCoMBound(nom, box_polytopes(nom, 10.0, 20.0))
+    first = rb.cp_polytope(np.zeros(2), pos, rot, n_dirs=16)
+    keep = first.copy()
+    first[:] = np.nan
+    np.testing.assert_array_equal(rb.cp_polytope(np.zeros(2), pos, rot, n_dirs=16), keep)
+
+
+def test_convex_hull_is_bitwise_the_plain_monotone_chain():
+    rng = np.random.default_rng(12)
+    sets = [rng.normal(size=(int(rng.integers(1, 40)), 2)) for _ in range(200)]
+    sets += [np.round(rng.normal(size=(30, 2)), 1) for _ in range(50)]  # duplicates, collinear runs
+    line = np.linspace(0.0, 1.0, 7)
+    sets += [np.column_stack([line, 2.0 * line]), np.array([[0.0, -0.0], [-0.0, 0.0], [1.0, 0.0]])]
+    sets += [np.zeros((5, 2)), np.array([[1.0, 2.0]]), np.array([[1.0, 2.0], [3.0, 4.0], [1.0, 2.0]])]
+    for pts in sets:
+        ref = _plain_hull(pts)
+        got = convex_hull_ccw(pts)
+        assert got.shape == ref.shape and got.tobytes() == ref.tobytes()
