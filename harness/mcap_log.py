@@ -17,9 +17,12 @@ with the first chunk) and ``result`` (the trial's result row, JSON-encoded value
 :meth:`TrialRecorder.close`). Attachments: whatever the caller passes (the trial loop passes
 ``true_robot.xml``, the full-precision MJCF the trial simulated, and ``errors.json``).
 
-Encoding: ``/step`` is built with the protobuf runtime; ``/tf``, ``/joint_states`` and ``/scene`` have
-fixed layouts and are written as protobuf wire bytes directly (doubles packed with numpy or
-``struct``), which is several times faster; the standard decoders read them (tested).
+Encoding: every message is written as protobuf wire bytes directly, a flush block at a time
+(:class:`_BlockEncoder`): the fixed-structure parts as numpy byte templates filled for all the block's
+steps, the variable parts (polygons, polytope, arrows, ``/step``'s row fields and proto3 scalars) joined
+per step. The bytes are those of ``Step.SerializeToString()`` for ``/step`` and of the per-step wire
+encoding of ``docs/log-format.md`` for the others (tested byte for byte); the standard decoders read
+them (tested).
 
 Crash safety: :meth:`TrialRecorder.flush` closes the current chunk and flushes the file, so a trial that
 crashes or is killed leaves a file readable up to its last flush; :func:`read_trial` reads such a file
@@ -28,14 +31,13 @@ linearly and sets ``truncated``.
 
 from __future__ import annotations
 
-import functools
 import importlib.metadata
 import io
 import json
 import math
 import struct
 import tomllib
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -256,16 +258,11 @@ def decode_result(md: Mapping[str, str]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------------------------------
-# writer
+# writer: protobuf wire primitives
 
 
-_SMALL_VARINTS = [bytes((i,)) for i in range(128)]
-
-
-def _varint(n: int) -> bytes:
-    """Protobuf base-128 varint of a non-negative integer."""
-    if n < 128:
-        return _SMALL_VARINTS[n]
+def _varint_of(n: int) -> bytes:
+    """Protobuf base-128 varint of a non-negative integer (computed)."""
     out = bytearray()
     while True:
         byte = n & 0x7F
@@ -275,6 +272,15 @@ def _varint(n: int) -> bytes:
         else:
             out.append(byte)
             return bytes(out)
+
+
+#: varints of 0 ... 4095 (one or two bytes): the length prefixes within a step's messages
+_VARINTS = [bytes((i,)) for i in range(128)] + [bytes((i & 0x7F | 0x80, i >> 7)) for i in range(128, 4096)]
+
+
+def _varint(n: int) -> bytes:
+    """Protobuf base-128 varint of a non-negative integer."""
+    return _VARINTS[n] if n < 4096 else _varint_of(n)
 
 
 def _len_field(number: int, payload: bytes) -> bytes:
@@ -288,92 +294,9 @@ def _timestamp(ns: int) -> bytes:
     return (b"\x08" + _varint(sec) if sec else b"") + (b"\x10" + _varint(nanos) if nanos else b"")
 
 
-def _tagged_doubles(values: np.ndarray, tags: tuple[bytes | None, ...]) -> np.ndarray:
-    """Interleave constant tag bytes with doubles: the wire form of fixed-layout protobuf messages.
-
-    Args:
-        values: doubles; the last axis has one entry per ``None`` in ``tags``.  # (..., m)
-        tags: byte strings and ``None`` (a placeholder for the next double).
-
-    Returns:
-        A packed structured array, one record per leading index (``.tobytes()`` gives the wire bytes).
-    """
-    dtype, template, names = _record_layout(tags)
-    rec = np.empty(values.shape[:-1], dtype=dtype)
-    rec[...] = template
-    for k, name in enumerate(names):
-        rec[name] = values[..., k]
-    return rec
-
-
-@functools.lru_cache(maxsize=32)
-def _record_layout(tags: tuple[bytes | None, ...]) -> tuple[np.dtype, np.ndarray, list[str]]:
-    fields: list[tuple[str, str]] = []
-    consts: list[tuple[str, int]] = []
-    names: list[str] = []
-    for tag in tags:
-        if tag is None:
-            names.append(f"v{len(names)}")
-            fields.append((names[-1], "<f8"))
-        else:
-            for byte in tag:
-                consts.append((f"c{len(consts)}", byte))
-                fields.append((consts[-1][0], "u1"))
-    dtype = np.dtype(fields)
-    template = np.zeros((), dtype=dtype)
-    for name, byte in consts:
-        template[name] = byte
-    return dtype, template, names
-
-
-#: FrameTransform numeric tail: translation {x, y, z}, rotation {x, y, z, w} (65 bytes)
-_TF_TAGS: tuple[bytes | None, ...] = (b"\x09", None, b"\x11", None, b"\x19", None, b"\x2a\x24")
-_TF_TAGS += (b"\x09", None, b"\x11", None, b"\x19", None, b"\x21", None)
-_TF_TAIL = 65
-#: JointState numeric tail: position, velocity, acceleration, effort (36 bytes)
-_JS_TAGS = (b"\x11", None, b"\x19", None, b"\x21", None, b"\x29", None)
-_JS_TAIL = 36
-
-
-class _TfEncoder:
-    """Encodes ``FrameTransforms`` of fixed child names: per-body bytes precomputed, doubles vectorized."""
-
-    def __init__(self, names: list[str]) -> None:
-        self.children = [_len_field(3, n.encode()) + b"\x22\x1b" for n in names]
-        self._leads: dict[int, list[bytes]] = {}
-
-    def encode(self, ns: int, rec: np.ndarray) -> bytes:
-        """One message from the packed numeric records of its transforms (``_TF_TAGS`` layout)."""
-        head = _len_field(1, _timestamp(ns)) + _len_field(2, WORLD_FRAME.encode())
-        leads = self._leads.get(len(head))
-        if leads is None:
-            leads = [b"\x0a" + _varint(len(head) + len(c) + _TF_TAIL) for c in self.children]
-            self._leads[len(head)] = leads
-        blob = rec.tobytes()
-        parts: list[bytes] = []
-        for j, (lead, child) in enumerate(zip(leads, self.children, strict=True)):
-            parts += (lead, head, child, blob[j * _TF_TAIL : (j + 1) * _TF_TAIL])
-        return b"".join(parts)
-
-
-def _joint_prefixes(names: list[str]) -> list[bytes]:
-    out = []
-    for name in names:
-        nm = _len_field(1, name.encode())
-        out.append(b"\x12" + _varint(len(nm) + _JS_TAIL) + nm)
-    return out
-
-
-def _joint_states(ns: int, prefixes: list[bytes], rec: np.ndarray) -> bytes:
-    blob = rec.tobytes()
-    parts = [_len_field(1, _timestamp(ns))]
-    parts += [pre + blob[j * _JS_TAIL : (j + 1) * _JS_TAIL] for j, pre in enumerate(prefixes)]
-    return b"".join(parts)
-
-
+_F64 = struct.Struct("<d")
 _VEC3 = struct.Struct("<BdBdBd")  # Vector3 / Point3 body, fields 1-3: 27 bytes
 _VEC4 = struct.Struct("<BdBdBdBd")  # Quaternion (x, y, z, w) / Color (r, g, b, a) body: 36 bytes
-_ARROW_DIMS = struct.Struct("<BdBdBdBd")  # ArrowPrimitive fields 2-5
 
 
 def _color(r: float, g: float, b: float, a: float = 1.0) -> bytes:
@@ -406,12 +329,14 @@ _POSE_IDENTITY = _pose(0.0, 0.0, 0.0)
 _POINT = struct.Struct("<BBBdBdBd")
 #: SceneEntity field numbers of the primitives used
 _F_ARROWS, _F_SPHERES, _F_LINES = 7, 9, 11
+#: ``frame_id = "world"``: field 2 of every stamped message and entity
+_WORLD_FIELD = _len_field(2, WORLD_FRAME.encode())
 
 
-def _sphere(x: float, y: float, z: float, diameter: float, color: bytes) -> tuple[int, bytes]:
-    """A ``SpherePrimitive`` as (SceneEntity field, wire bytes)."""
+def _sphere(x: float, y: float, z: float, diameter: float, color: bytes) -> bytes:
+    """A ``SpherePrimitive`` as its SceneEntity field (wire bytes)."""
     d = diameter
-    return _F_SPHERES, (
+    body = (
         b"\x0a\x43"
         + _pose(x, y, z)
         + b"\x12\x1b"
@@ -419,38 +344,579 @@ def _sphere(x: float, y: float, z: float, diameter: float, color: bytes) -> tupl
         + b"\x1a\x24"
         + color
     )
+    return _len_field(_F_SPHERES, body)
 
 
-def _loop(xy: np.ndarray, z: float, color: bytes, thickness: float = 0.006) -> list[tuple[int, bytes]]:
-    """A ``LinePrimitive`` LINE_LOOP through ``xy`` at height ``z`` [m]; none if < 2 points."""
-    if len(xy) < 2:
+# ---------------------------------------------------------------------------------------------------------
+# writer: block encoding
+#
+# A flush encodes its whole block at once. A message of fixed structure (a /tf, /joint_states message, the
+# capture-point, CoM and hand entities of /scene, one polygon point, one force arrow, the fixed-size part
+# of /step) is a :class:`_Layout`: constant bytes, the step's timestamp body and doubles at fixed
+# offsets, filled for every step of the block with a few numpy copies and then sliced per step. The
+# variable parts (polygons, polytope, arrows present, /step's variable-length fields and its proto3
+# scalars, omitted when zero) are joined per step from precomputed pieces.
+
+#: a :class:`_Layout` segment: the step's ``google.protobuf.Timestamp`` body (its length varies)
+_TS = -1
+#: segments of a :class:`_Layout`: constant bytes, :data:`_TS`, or an int m > 0 (m little-endian doubles)
+_Segments = list[bytes | int]
+
+
+def _size(segments: _Segments, tl: int) -> int:
+    """Byte length of ``segments`` for a timestamp body of ``tl`` bytes."""
+    return sum(len(s) if isinstance(s, bytes) else (tl if s == _TS else 8 * s) for s in segments)
+
+
+def _stamped_head(tl: int) -> _Segments:
+    """``timestamp`` (field 1) and ``frame_id = "world"`` (field 2): the head of a stamped message/entity."""
+    return [b"\x0a" + _varint(tl), _TS, _WORLD_FIELD]
+
+
+def _entity_segments(tl: int, entity_id: str, prims: _Segments) -> _Segments:
+    """A ``SceneEntity`` (field 2 of ``SceneUpdate``): head, ``id`` (field 3), primitive fields."""
+    body = [*_stamped_head(tl), _len_field(3, entity_id.encode()), *prims]
+    return [b"\x12" + _varint(_size(body, tl)), *body]
+
+
+def _sphere_segments(z: float | None, diameter: float, color: bytes) -> _Segments:
+    """A ``SpherePrimitive`` field at doubles ``x, y`` (and ``z`` if None, else the constant ``z``) [m]."""
+    d = diameter
+    body: _Segments = [b"\x0a\x43\x0a\x1b\x09", 1, b"\x11", 1, b"\x19"]
+    body += [1] if z is None else [_F64.pack(z)]
+    body += [b"\x12\x24" + _VEC4.pack(0x09, 0.0, 0x11, 0.0, 0x19, 0.0, 0x21, 1.0)]
+    body += [b"\x12\x1b" + _VEC3.pack(0x09, d, 0x11, d, 0x19, d) + b"\x1a\x24" + color]
+    return [_varint(_F_SPHERES << 3 | 2) + _varint(_size(body, 0)), *body]
+
+
+class _Layout:
+    """Wire bytes of a message of fixed structure, for many steps at once.
+
+    Args:
+        segments: ``segments(tl)``: the message for a timestamp body of ``tl`` bytes (length prefixes
+            depend on it); compiled once per ``tl`` into a template row and the byte offsets of the
+            timestamp bodies and of the doubles.
+    """
+
+    def __init__(self, segments: Callable[[int], _Segments]) -> None:
+        self._segments = segments
+        self._compiled: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def _compile(self, tl: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        template = bytearray()
+        ts_at: list[int] = []
+        dbl_at: list[int] = []
+        for seg in self._segments(tl):
+            if isinstance(seg, bytes):
+                template += seg
+                continue
+            width = tl if seg == _TS else 8 * seg
+            (ts_at if seg == _TS else dbl_at).extend(range(len(template), len(template) + width))
+            template += bytes(width)
+        ts_pos = np.array(ts_at, dtype=np.intp).reshape(-1, tl) if tl else np.zeros((0, 0), dtype=np.intp)
+        compiled = (np.frombuffer(bytes(template), dtype=np.uint8), ts_pos, np.array(dbl_at, dtype=np.intp))
+        self._compiled[tl] = compiled
+        return compiled
+
+    def size(self, tl: int) -> int:
+        """Byte length of the message for a timestamp body of ``tl`` bytes."""
+        return len((self._compiled.get(tl) or self._compile(tl))[0])
+
+    def encode(self, ts: np.ndarray, values: np.ndarray) -> tuple[bytes, int]:
+        """The messages of ``g`` steps, concatenated.
+
+        Args:
+            ts: the steps' timestamp bodies, all ``tl`` bytes long.  # (g, tl) uint8
+            values: the doubles, in segment order.  # (g, m)
+
+        Returns:
+            ``(blob, size)``: message ``r`` is ``blob[r * size : (r + 1) * size]``.
+        """
+        g, tl = ts.shape
+        template, ts_pos, dbl_pos = self._compiled.get(tl) or self._compile(tl)
+        out = np.empty((g, len(template)), dtype=np.uint8)
+        out[:] = template
+        if ts_pos.size:
+            out[:, ts_pos] = ts[:, None, :]
+        if dbl_pos.size:
+            out[:, dbl_pos] = np.ascontiguousarray(values, dtype="<f8").reshape(g, -1).view(np.uint8)
+        return out.tobytes(), len(template)
+
+
+def _slices(blob: bytes, size: int, g: int) -> list[bytes]:
+    """``blob`` cut into ``g`` pieces of ``size`` bytes."""
+    return [blob[r * size : (r + 1) * size] for r in range(g)]
+
+
+def _line_prim(points: bytes, head: bytes, tail: bytes) -> bytes:
+    """A ``LinePrimitive`` field: ``head`` (type, pose, thickness), the points, ``tail`` (color)."""
+    return b"\x5a" + _varint(len(head) + len(points) + len(tail)) + head + points + tail
+
+
+def _line_head(thickness: float = 0.006) -> bytes:
+    """LINE_LOOP type, identity pose and thickness [m] of a ``LinePrimitive``."""
+    return b"\x08\x01\x12\x43" + _POSE_IDENTITY + b"\x19" + _F64.pack(thickness)
+
+
+def _polygon_points(xy: list[Any], z: float) -> bytes:
+    """The LinePrimitive points of a polygon at height ``z`` [m]."""
+    return b"".join([_POINT.pack(0x2A, 0x1B, 0x09, x, 0x11, y, 0x19, z) for x, y in xy])
+
+
+def _polygon_vertices(B: list[list[float]], b: list[float], tol: float = 1e-9) -> list[Any]:
+    """:func:`halfplane_polygon` of rows given as lists, as a list of ``(x, y)`` (same values)."""
+    if len(b) < 3:
         return []
-    pts = b"".join([_POINT.pack(0x2A, 0x1B, 0x09, x, 0x11, y, 0x19, z) for x, y in xy.tolist()])
-    body = (
-        b"\x08\x01\x12\x43"
-        + _POSE_IDENTITY
-        + b"\x19"
-        + struct.pack("<d", thickness)
-        + pts
-        + b"\x32\x24"
-        + color
+    fast = _consecutive_vertices(B, b, tol)
+    if fast is not None:
+        return fast if len(fast) >= 3 else []
+    return halfplane_polygon(np.array(B, dtype=float), np.array(b, dtype=float), tol).tolist()
+
+
+def _polygon_rows(B: np.ndarray, c: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """The fast path of :func:`halfplane_polygon` for many steps, with the per-step code's arithmetic.
+
+    Rows sorted by normal angle; vertex ``k`` = intersection of rows ``k`` and ``k + 1`` (cyclically).
+    A step's result is valid (``ok``) only where the per-step code would return exactly these vertices:
+    finite rows, normal angles apart by more than 1e-9 rad (so that ``math.atan2`` and ``numpy.arctan2``
+    sort them alike), every ``det > 1e-12``, every vertex feasible within ``tol`` and consecutive
+    vertices apart by more than 1e-12 m; elsewhere the caller runs the per-step code.
+
+    Args:
+        B: row normals, the same for the ``h`` offset sets.  # (g, m, 2), m ≥ 3
+        c: offsets [m].  # (h, g, m)
+        tol: feasibility tolerance [m].
+
+    Returns:
+        ``(vertices [m], ok)``.  # (h, g, m, 2), (h, g)
+    """
+    key = np.arctan2(B[..., 1], B[..., 0])  # (g, m)
+    order = np.argsort(key, axis=1, kind="stable")
+    key = np.take_along_axis(key, order, axis=1)
+    Bs = np.take_along_axis(B, order[:, :, None], axis=1)
+    cs = np.take_along_axis(c, order[None], axis=2)
+    a1, a2 = Bs[..., 0], Bs[..., 1]
+    d1, d2 = np.roll(a1, -1, axis=1), np.roll(a2, -1, axis=1)
+    c1, c2 = cs, np.roll(cs, -1, axis=2)
+    det = a1 * d2 - a2 * d1
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        x = (c1 * d2 - a2 * c2) / det
+        y = (a1 * c2 - c1 * d1) / det
+        lhs = a1[None, :, None, :] * x[..., None] + a2[None, :, None, :] * y[..., None]  # (h, g, vertex, row)
+        feasible = ~np.any(lhs > (cs + tol)[:, :, None, :], axis=(2, 3))
+        distinct = np.all(
+            (np.abs(x - np.roll(x, 1, axis=2)) > 1e-12) | (np.abs(y - np.roll(y, 1, axis=2)) > 1e-12), axis=2
+        )
+    regular = (
+        np.all(np.isfinite(B), axis=(1, 2))
+        & np.all(np.diff(key, axis=1) > 1e-9, axis=1)
+        & np.all(det > 1e-12, axis=1)
     )
-    return [(_F_LINES, body)]
+    ok = regular[None] & np.all(np.isfinite(c), axis=2) & feasible & distinct
+    return np.stack([x, y], axis=-1), ok
 
 
-def _arrow(p: Iterable[float], q: Iterable[float], length: float, color: bytes) -> tuple[int, bytes]:
-    """An ``ArrowPrimitive`` from ``p`` along the x axis of quaternion ``q`` (xyzw), ``length`` [m]."""
-    x, y, z = p
-    qx, qy, qz, qw = q
-    head = min(0.02, 0.3 * length)
-    dims = _ARROW_DIMS.pack(0x11, length - head, 0x19, 0.004, 0x21, head, 0x29, 0.012)
-    return _F_ARROWS, b"\x0a\x43" + _pose(x, y, z, (qx, qy, qz, qw)) + dims + b"\x32\x24" + color
+def _angular_order_rows(poly: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """:func:`angular_order` of the first ``k[r]`` points of every row, with the same arithmetic.
+
+    The centroid is summed point by point from ``+0.0`` (as ``ndarray.mean`` does), the angles are
+    ``arctan2`` of the offsets, and the stable sort leaves the unused slots (angle ``+inf``) at the end.
+
+    Args:
+        poly: points [m], finite in the used slots.  # (g, kmax, 2)
+        k: used points per row, each ``≥ 1``.  # (g,)
+
+    Returns:
+        The rows' points reordered (unused slots last).  # (g, kmax, 2)
+    """
+    g, kmax = poly.shape[:2]
+    used = np.arange(kmax)[None, :] < k[:, None]  # (g, kmax)
+    s = np.zeros((g, 2))
+    for j in range(kmax):
+        np.add(s, poly[:, j], out=s, where=used[:, j : j + 1])
+    c = s / k[:, None]
+    with np.errstate(invalid="ignore"):  # unused slots may hold anything
+        ang = np.arctan2(poly[:, :, 1] - c[:, 1:2], poly[:, :, 0] - c[:, 0:1])
+    ang[~used] = np.inf
+    order = np.argsort(ang, axis=1, kind="stable")
+    return np.take_along_axis(poly, order[:, :, None], axis=1)
 
 
-def _entity(head: bytes, entity_id: str, prims: Iterable[tuple[int, bytes]]) -> bytes:
-    """A ``SceneEntity`` field of a ``SceneUpdate`` (field 2); ``head`` = timestamp + frame_id fields."""
-    body = head + _len_field(3, entity_id.encode()) + b"".join(_len_field(f, pb) for f, pb in prims)
-    return _len_field(2, body)
+def _tag(name: str) -> bytes:
+    """The key (field number and wire type) of a ``Step`` field."""
+    f = next(f for f in STEP_FIELDS if f.name == name)
+    wire = {"double": 1, "repeated": 2}.get(f.kind, 0)
+    return _varint(f.number << 3 | wire)
+
+
+#: /step fields 3-16: fixed sizes per trial (packed doubles), in field order, with their buffer names
+_STEP_FIXED = (
+    ("q", "q"),
+    ("v", "v"),
+    ("dv", "dv"),
+    ("tau", "tau"),
+    ("contact_points", "cpts"),
+    ("contact_forces", "cfrc"),
+    ("com_est", "com"),
+    ("com_vel_est", "comv"),
+    ("cp_est", "cp"),
+    ("com_real", "com_r"),
+    ("com_vel_real", "comv_r"),
+    ("cp_real", "cp_r"),
+    ("hand_pos", "hand"),
+    ("hand_target", "target"),
+)
+#: /step fields 17-21, ``ns`` rows each: field name, buffer name, index in ``_Buffers.rows``
+_STEP_ROWS = (
+    ("polygon_normals", "B", 0),
+    ("polygon_offsets", "b", 1),
+    ("cp_rows_A", "A", 2),
+    ("cp_rows_u", "u", 3),
+    ("robust_offset", "off", 4),
+)
+_UINT32_MAX = 2**32 - 1
+_INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
+
+
+class _BlockEncoder:
+    """Encodes a flush block's ``/step``, ``/tf``, ``/joint_states`` and ``/scene`` messages.
+
+    The bytes are those of the per-step encoders they replace (``/step``: ``Step.SerializeToString()``;
+    the others: the hand-written wire encoding of ``docs/log-format.md``), tested byte for byte.
+
+    Args:
+        b: the recorder's buffers (their sizes are fixed by the first step).
+        body_names: simulator body names (``world`` is skipped in ``/tf``).
+        joint_names: actuated joint names, or None when ``/joint_states`` is not written.
+        kmax: polytope vertices kept per step.
+    """
+
+    def __init__(self, b: _Buffers, body_names: list[str], joint_names: list[str] | None, kmax: int) -> None:
+        self.kmax = kmax
+        tf_idx = [j for j, name in enumerate(body_names) if name != WORLD_FRAME]
+        #: the bodies of /tf: a slice when they are consecutive (world first: a view, not a copy)
+        self.tf_bodies: slice | list[int] = tf_idx
+        if tf_idx and tf_idx == list(range(tf_idx[0], tf_idx[-1] + 1)):
+            self.tf_bodies = slice(tf_idx[0], tf_idx[-1] + 1)
+        children = [_len_field(3, body_names[j].encode()) + b"\x22\x1b" for j in tf_idx]
+        tf_tail: _Segments = [b"\x09", 1, b"\x11", 1, b"\x19", 1, b"\x2a\x24\x09", 1, b"\x11", 1, b"\x19", 1]
+        tf_tail += [b"\x21", 1]  # translation {x, y, z}, rotation {x, y, z, w}: 65 bytes
+
+        def tf(tl: int) -> _Segments:
+            head = _stamped_head(tl)
+            segs: _Segments = []
+            for child in children:
+                body = [*head, child, *tf_tail]
+                segs += [b"\x0a" + _varint(_size(body, tl)), *body]
+            return segs
+
+        self.tf = _Layout(tf)
+        self.js: _Layout | None = None
+        if joint_names is not None:
+            names = [_len_field(1, name.encode()) for name in joint_names]
+            js_tail: _Segments = [b"\x11", 1, b"\x19", 1, b"\x21", 1, b"\x29", 1]  # pos, vel, acc, effort
+
+            def js(tl: int) -> _Segments:
+                segs: _Segments = [b"\x0a" + _varint(tl), _TS]
+                for nm in names:
+                    segs += [b"\x12" + _varint(len(nm) + _size(js_tail, 0)) + nm, *js_tail]
+                return segs
+
+            self.js = _Layout(js)
+        # /scene: capture points, CoM (fixed part A) and hand (fixed part B) entities
+        self.scene_a = _Layout(
+            lambda tl: [
+                *_entity_segments(tl, "capture_point_real", _sphere_segments(0.0, 0.03, _C_CP_REAL)),
+                *_entity_segments(tl, "capture_point_estimated", _sphere_segments(0.0, 0.03, _C_CP_EST)),
+                *_entity_segments(
+                    tl,
+                    "com",
+                    [*_sphere_segments(None, 0.04, _C_COM_REAL), *_sphere_segments(None, 0.04, _C_COM_EST)],
+                ),
+            ]
+        )
+        self.scene_b = _Layout(
+            lambda tl: _entity_segments(
+                tl,
+                "hand",
+                [*_sphere_segments(None, 0.05, _C_TARGET), *_sphere_segments(None, 0.025, _C_HAND)],
+            )
+        )
+        # LinePrimitive points (field 5) of the support polygon, robust polygon and polytope: x, y doubles
+        self.support_point = _Layout(lambda tl: [b"\x2a\x1b\x09", 1, b"\x11", 1, b"\x19" + _F64.pack(0.0)])
+        self.robust_point = _Layout(lambda tl: [b"\x2a\x1b\x09", 1, b"\x11", 1, b"\x19" + _F64.pack(0.001)])
+        self.point = _Layout(lambda tl: [b"\x2a\x1b\x09", 1, b"\x11", 1, b"\x19" + _F64.pack(0.002)])
+        # an ArrowPrimitive field: pose (position, orientation xyzw), shaft length, head length (doubles)
+        arrow: _Segments = [b"\x0a\x43\x0a\x1b\x09", 1, b"\x11", 1, b"\x19", 1]
+        arrow += [b"\x12\x24\x09", 1, b"\x11", 1, b"\x19", 1, b"\x21", 1]
+        arrow += [b"\x11", 1, b"\x19" + _F64.pack(0.004) + b"\x21", 1]
+        arrow += [b"\x29" + _F64.pack(0.012) + b"\x32\x24" + _C_FORCE]
+        self.arrow = _Layout(lambda tl: [_varint(_F_ARROWS << 3 | 2) + _varint(_size(arrow, 0)), *arrow])
+        self.ids = {
+            name: _len_field(3, name.encode())
+            for name in ("support_polygon", "robust_polygon", "cp_polytope", "contact_forces")
+        }
+        self.line_head = _line_head()  # LINE_LOOP, identity pose, 6 mm: every polygon
+        self.support_tail, self.robust_tail = b"\x32\x24" + _C_SUPPORT, b"\x32\x24" + _C_ROBUST
+        self.poly_tail = b"\x32\x24" + _C_POLYTOPE
+        # /step: fields 3-16 as one layout (an empty field is omitted)
+        fixed: _Segments = []
+        for name, buf in _STEP_FIXED:
+            m = int(np.prod(getattr(b, buf).shape[1:]))
+            if m:
+                fixed += [_tag(name) + _varint(8 * m), m]
+        self.step_fixed = _Layout(lambda tl: fixed)
+        self.row_tags = [_tag(name) for name, _, _ in _STEP_ROWS]
+        self.row_widths = [int(np.prod(getattr(b, buf).shape[2:])) for _, buf, _ in _STEP_ROWS]
+        self.t_tag, self.step_tag, self.poly_tag = _tag("t"), _tag("step"), _tag("cp_polytope")
+        self.count_tag, self.status_tag, self.iters_tag = (
+            _tag("cp_polytope_count"),
+            _tag("qp_status"),
+            _tag("qp_iterations"),
+        )
+        self.scalar_tags = [_tag(n) for n in ("qp_solve_time", "slack", "cp_margin_real", "cp_margin_est")]
+
+    def encode(
+        self, b: _Buffers, n: int, step0: int
+    ) -> tuple[list[int], list[bytes], list[bytes], list[bytes] | None, list[bytes]]:
+        """Encode the first ``n`` buffered steps.
+
+        Args:
+            b: the buffers.
+            n: steps in the block, ``≥ 1``.
+            step0: index of the block's first step.
+
+        Returns:
+            ``(log_times [ns], /step, /tf, /joint_states or None, /scene)``, one entry per step.
+
+        Raises:
+            LogError: an integer field out of its protobuf range (the protobuf runtime refuses it too).
+        """
+        lts: list[int] = np.maximum(np.rint(b.t[:n] * 1e9).astype(np.int64), 0).tolist()
+        tss = [_timestamp(lt) for lt in lts]
+        groups: dict[int, list[int]] = {}
+        for i, ts in enumerate(tss):
+            groups.setdefault(len(ts), []).append(i)
+        ts_rows = {
+            tl: np.frombuffer(b"".join([tss[i] for i in rows]), dtype=np.uint8).reshape(len(rows), tl)
+            for tl, rows in groups.items()
+        }
+
+        def stamped(layout: _Layout, values: np.ndarray) -> list[bytes]:
+            """The layout's message of every step, each with its own timestamp."""
+            if len(groups) == 1:
+                return _slices(*layout.encode(ts_rows[len(tss[0])], values), n)
+            out = [b""] * n
+            for tl, rows in groups.items():
+                msgs = _slices(*layout.encode(ts_rows[tl], values[rows]), len(rows))
+                for i, msg in zip(rows, msgs, strict=True):
+                    out[i] = msg
+            return out
+
+        wxyz = b.bquat[:n, self.tf_bodies]
+        tf_vals = np.concatenate([b.bpos[:n, self.tf_bodies], wxyz[..., 1:], wxyz[..., :1]], axis=2)
+        tf = stamped(self.tf, tf_vals.reshape(n, -1))
+        js = None
+        if self.js is not None:
+            js_vals = np.stack([b.q[:n, 7:], b.v[:n, 6:], b.dv[:n, 6:], b.tau[:n]], axis=2)
+            js = stamped(self.js, js_vals.reshape(n, -1))
+        fixed_a = stamped(
+            self.scene_a, np.concatenate([b.cp_r[:n], b.cp[:n], b.com_r[:n], b.com[:n]], axis=1)
+        )
+        fixed_b = stamped(self.scene_b, np.concatenate([b.target[:n], b.hand[:n]], axis=1))
+        steps = self._steps(b, n, step0)
+        scenes = self._scenes(b, n, tss, fixed_a, fixed_b)
+        return lts, steps, tf, js, scenes
+
+    def _steps(self, b: _Buffers, n: int, step0: int) -> list[bytes]:
+        """The ``/step`` messages, as ``Step(...).SerializeToString()`` writes them.
+
+        Fields in number order; proto3: a scalar equal to zero (all bits: ``-0.0`` is written) and an
+        empty repeated field are omitted; repeated doubles are packed; the enum is a varint of its
+        64-bit two's complement.
+        """
+        iters = np.maximum(b.iters[:n], 0)
+        status = b.status[:n]
+        npoly = b.npoly[:n]
+        if (
+            step0 + n - 1 > _UINT32_MAX
+            or int(iters.max()) > _UINT32_MAX
+            or int(npoly.max()) > _UINT32_MAX
+            or int(status.min()) < _INT32_MIN
+            or int(status.max()) > _INT32_MAX
+        ):
+            raise LogError(
+                "flush(): a step index, polytope count, QP iteration count or QP status is out of the range "
+                "of its protobuf field"
+            )
+        fixed_vals = np.concatenate([getattr(b, buf)[:n].reshape(n, -1) for _, buf in _STEP_FIXED], axis=1)
+        fixed = _slices(*self.step_fixed.encode(np.zeros((n, 0), dtype=np.uint8), fixed_vals), n)
+        t_nz = (b.t[:n].view(np.uint64) != 0).tolist()
+        t_blob = b.t[:n].tobytes()
+        nr = np.minimum(b.rows[:n, 0], b.rows[:n, 1])
+        scalars = np.stack(
+            [
+                b.solve[:n],
+                b.slack[:n],
+                capture_point_margin(b.B[:n], b.b[:n], nr, b.cp_r[:n]),
+                capture_point_margin(b.B[:n], b.b[:n], nr, b.cp[:n]),
+            ],
+            axis=1,
+        )
+        s_nz = (scalars.view(np.uint64) != 0).tolist()
+        s_blob = scalars.tobytes()
+        rows = b.rows[:n].tolist()
+        blobs = [getattr(b, buf)[:n].tobytes() for _, buf, _ in _STEP_ROWS]
+        strides = [len(blob) // n for blob in blobs]
+        poly_blob, poly_stride = b.poly[:n].tobytes(), 16 * self.kmax
+        kk = np.minimum(npoly, self.kmax).tolist()
+        counts, stats, its = npoly.tolist(), status.tolist(), iters.tolist()
+        row_tags, widths, scalar_tags = self.row_tags, self.row_widths, self.scalar_tags
+        out: list[bytes] = []
+        for i in range(n):
+            parts: list[bytes] = []
+            if t_nz[i]:
+                parts += (self.t_tag, t_blob[8 * i : 8 * i + 8])
+            if step0 + i:
+                parts += (self.step_tag, _varint(step0 + i))
+            parts.append(fixed[i])
+            r = rows[i]
+            for j in range(5):
+                m = 8 * widths[j] * r[j]
+                if m:
+                    at = strides[j] * i
+                    parts += (row_tags[j], _varint(m), blobs[j][at : at + m])
+            if kk[i]:
+                at = poly_stride * i
+                parts += (self.poly_tag, _varint(16 * kk[i]), poly_blob[at : at + 16 * kk[i]])
+            if counts[i]:
+                parts += (self.count_tag, _varint(counts[i]))
+            if stats[i]:
+                parts += (self.status_tag, _varint(stats[i] % 2**64))
+            if its[i]:
+                parts += (self.iters_tag, _varint(its[i]))
+            nz = s_nz[i]
+            for j in range(4):
+                if nz[j]:
+                    at = 32 * i + 8 * j
+                    parts += (scalar_tags[j], s_blob[at : at + 8])
+            out.append(b"".join(parts))
+        return out
+
+    def _scenes(
+        self, b: _Buffers, n: int, tss: list[bytes], fixed_a: list[bytes], fixed_b: list[bytes]
+    ) -> list[bytes]:
+        """The ``/scene`` messages (see ``docs/log-format.md``)."""
+        kmax = self.kmax
+        # support and robust polygons: vertices and points for the block at once, per step where the
+        # vectorized fast path does not apply (see _polygon_rows)
+        nr = np.minimum(b.rows[:n, 0], b.rows[:n, 1])
+        cols = np.arange(b.off.shape[1])[None, :]
+        robust_on = (
+            (b.rows[:n, 4] >= nr) & (nr > 0) & np.any((b.off[:n] != 0.0) & (cols < nr[:, None]), axis=1)
+        ).tolist()
+        nrs = nr.tolist()
+        rb = b.b[:n] - b.off[:n]
+        sup_pts: list[bytes | None] = [None if m >= 3 else b"" for m in nrs]
+        rob_pts: list[bytes | None] = [
+            None if m >= 3 and on else b"" for m, on in zip(nrs, robust_on, strict=True)
+        ]
+        for m in set(nrs):
+            if m < 3:
+                continue
+            sel = np.flatnonzero(nr == m)
+            g = len(sel)
+            verts, ok = _polygon_rows(b.B[sel, :m], np.stack([b.b[sel, :m], rb[sel, :m]]))
+            for h, (layout, dest) in enumerate(((self.support_point, sup_pts), (self.robust_point, rob_pts))):
+                blob, _ = layout.encode(np.zeros((g * m, 0), dtype=np.uint8), verts[h].reshape(g * m, 2))
+                size = layout.size(0) * m
+                for r, (i, good) in enumerate(zip(sel.tolist(), ok[h].tolist(), strict=True)):
+                    if good and dest[i] is None:
+                        dest[i] = blob[r * size : (r + 1) * size]
+        B_rows: list[Any] = []
+        b_rows: list[Any] = []
+        rb_rows: list[Any] = []
+        if None in sup_pts or None in rob_pts:
+            B_rows, b_rows, rb_rows = b.B[:n].tolist(), b.b[:n].tolist(), rb.tolist()
+        # polytope: reordered by angle for the block at once, points encoded for the block at once
+        k_all = np.minimum(b.npoly[:n], kmax)
+        ks = k_all.tolist()
+        kmu = int(k_all.max())
+        poly = b.poly[:n, :kmu]
+        drawn_rows = (k_all >= 3) & np.all(
+            np.isfinite(poly) | (np.arange(kmu)[None, :, None] >= k_all[:, None, None]), axis=(1, 2)
+        )
+        if kmu >= 3 and np.any(drawn_rows):
+            poly = poly.copy()
+            poly[drawn_rows] = _angular_order_rows(poly[drawn_rows], k_all[drawn_rows])
+        drawn = drawn_rows.tolist()
+        pt_blob = b""
+        if kmu:
+            pt_blob, _ = self.point.encode(np.zeros((n * kmu, 0), dtype=np.uint8), poly.reshape(n * kmu, 2))
+        pt_size = self.point.size(0)
+        # contact-force arrows, for the block at once
+        f = b.cfrc[:n]
+        nc = f.shape[1]
+        fn = np.linalg.norm(f, axis=2)
+        fq = arrow_quaternions(f.reshape(-1, 3)).reshape(n, nc, 4)
+        length = fn * FORCE_ARROW_SCALE
+        head3 = 0.3 * length
+        arrow_head = np.where(head3 < 0.02, head3, 0.02)  # min(0.02, 0.3 length), as the old per-step code
+        arrow_vals = np.concatenate(
+            [b.cpts[:n], fq, (length - arrow_head)[..., None], arrow_head[..., None]], axis=2
+        )
+        a_size = self.arrow.size(0)
+        a_blob = b""
+        if nc:
+            a_blob, _ = self.arrow.encode(
+                np.zeros((n * nc, 0), dtype=np.uint8), arrow_vals.reshape(n * nc, 9)
+            )
+        shown = fn > 1e-9
+        all_shown = np.all(shown, axis=1).tolist()
+        shown_rows = shown.tolist()
+        ids = self.ids
+        out: list[bytes] = []
+        for i in range(n):
+            ts = tss[i]
+            head = b"\x0a" + _varint(len(ts)) + ts + _WORLD_FIELD
+            parts: list[bytes] = []
+            # support polygon; robust polygon: always sent (empty when absent), so a stale one never lingers
+            for pts, idf, lh, lt, z, rows_c in (
+                (sup_pts[i], ids["support_polygon"], self.line_head, self.support_tail, 0.0, b_rows),
+                (rob_pts[i], ids["robust_polygon"], self.line_head, self.robust_tail, 0.001, rb_rows),
+            ):
+                if pts is None:  # the per-step path
+                    m = nrs[i]
+                    vl = _polygon_vertices(B_rows[i][:m], rows_c[i][:m])
+                    pts = _polygon_points(vl, z) if len(vl) >= 2 else b""
+                prim = _line_prim(pts, lh, lt) if pts else b""
+                parts += (b"\x12", _varint(len(head) + len(idf) + len(prim)), head, idf, prim)
+            # capture-point polytope: a loop, or spheres below 3 vertices
+            k = ks[i]
+            if k >= 3:
+                if drawn[i]:
+                    at = pt_size * kmu * i
+                    pts = pt_blob[at : at + pt_size * k]
+                else:  # a non-finite vertex: the per-step path
+                    pts = _polygon_points(angular_order(b.poly[i, :k]).tolist(), 0.002)
+                prim = _line_prim(pts, self.line_head, self.poly_tail)
+            else:
+                prim = b"".join([_sphere(x, y, 0.002, 0.01, _C_POLYTOPE) for x, y in b.poly[i, :k].tolist()])
+            idf = ids["cp_polytope"]
+            parts += (b"\x12", _varint(len(head) + len(idf) + len(prim)), head, idf, prim)
+            parts.append(fixed_a[i])
+            # contact forces: an arrow per contact with a force
+            at = a_size * nc * i
+            if all_shown[i]:
+                prim = a_blob[at : at + a_size * nc]
+            else:
+                sh = shown_rows[i]
+                prim = b"".join([a_blob[at + a_size * j : at + a_size * (j + 1)] for j in range(nc) if sh[j]])
+            idf = ids["contact_forces"]
+            parts += (b"\x12", _varint(len(head) + len(idf) + len(prim)), head, idf, prim)
+            parts.append(fixed_b[i])
+            out.append(b"".join(parts))
+        return out
 
 
 class _Buffers:
@@ -549,9 +1015,7 @@ class TrialRecorder:
         self._total = 0  # steps flushed before the current block
         self._closed = False
         self._layout_written = False
-        self._polygon_cache: tuple[bytes, np.ndarray] | None = None
-        self._tf: _TfEncoder | None = None
-        self._js_pre: list[bytes] | None = None
+        self._enc: _BlockEncoder | None = None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 (closed by close())
@@ -701,7 +1165,7 @@ class TrialRecorder:
         """Encode the buffered steps, write them as one chunk and flush the file.
 
         Raises:
-            LogError: the recorder is closed.
+            LogError: the recorder is closed, or an integer field is out of its protobuf range.
         """
         if self._closed:
             raise LogError(f"flush() on the closed log '{self.path}'")
@@ -711,151 +1175,24 @@ class TrialRecorder:
             return
         if not self._layout_written:
             self._write_layout(b)
+        if self._enc is None:
+            nq, nv, na = b.q.shape[1], b.v.shape[1], b.tau.shape[1]
+            joint_names = self._resolve_joint_names(na) if (nq - 7 == na and nv - 6 == na) else None
+            self._enc = _BlockEncoder(b, self.body_names, joint_names, self._kmax)
         step0 = self._total
-        ns = np.rint(b.t[:n] * 1e9).astype(np.int64)
-        ns = np.maximum(ns, 0)
-        m_real = capture_point_margin(b.B[:n], b.b[:n], np.minimum(b.rows[:n, 0], b.rows[:n, 1]), b.cp_r[:n])
-        m_est = capture_point_margin(b.B[:n], b.b[:n], np.minimum(b.rows[:n, 0], b.rows[:n, 1]), b.cp[:n])
-        ln = {
-            k: getattr(b, k)[:n].reshape(n, -1).tolist()
-            for k in ("q", "v", "dv", "tau", "cpts", "cfrc", "com", "comv", "cp", "com_r", "comv_r", "cp_r")
-            + ("hand", "target")
-        }
-        # contact-force arrows, vectorized over the block
-        f = b.cfrc[:n]
-        fn = np.linalg.norm(f, axis=2)
-        fq = arrow_quaternions(f.reshape(-1, 3)).reshape(n, -1, 4)
+        lts, steps, tf, js, scenes = self._enc.encode(b, n, step0)
         wr = self._writer
         c_step, c_tf, c_js, c_sc = (self._ch[t] for t in (TOPIC_STEP, TOPIC_TF, TOPIC_JOINTS, TOPIC_SCENE))
-        nq, nv, na = b.q.shape[1], b.v.shape[1], b.tau.shape[1]
-        joint_names = self._resolve_joint_names(na) if (nq - 7 == na and nv - 6 == na) else None
-        tf_idx = [j for j, name in enumerate(self.body_names) if name != WORLD_FRAME]
-        if self._tf is None:
-            self._tf = _TfEncoder([self.body_names[j] for j in tf_idx])
-        tf_enc = self._tf
-        wxyz = b.bquat[:n, tf_idx]
-        tf_vals = np.concatenate([b.bpos[:n, tf_idx], wxyz[..., 1:], wxyz[..., :1]], axis=2)
-        tf_rec = _tagged_doubles(tf_vals, _TF_TAGS)  # (n, nb) records
-        js_rec: np.ndarray | None = None
-        js_pre: list[bytes] = []
-        if joint_names is not None:
-            if self._js_pre is None:
-                self._js_pre = _joint_prefixes(joint_names)
-            js_pre = self._js_pre
-            js_vals = np.stack([b.q[:n, 7:], b.v[:n, 6:], b.dv[:n, 6:], b.tau[:n]], axis=2)
-            js_rec = _tagged_doubles(js_vals, _JS_TAGS)
-        for i in range(n):
-            lt = int(ns[i])
-            ts = _timestamp(lt)
-            rows = b.rows[i]
-            k = int(b.npoly[i])
-            kk = min(k, self._kmax)
-            step = Step(
-                t=float(b.t[i]),
-                step=step0 + i,
-                q=ln["q"][i],
-                v=ln["v"][i],
-                dv=ln["dv"][i],
-                tau=ln["tau"][i],
-                contact_points=ln["cpts"][i],
-                contact_forces=ln["cfrc"][i],
-                com_est=ln["com"][i],
-                com_vel_est=ln["comv"][i],
-                cp_est=ln["cp"][i],
-                com_real=ln["com_r"][i],
-                com_vel_real=ln["comv_r"][i],
-                cp_real=ln["cp_r"][i],
-                hand_pos=ln["hand"][i],
-                hand_target=ln["target"][i],
-                polygon_normals=b.B[i, : rows[0]].ravel().tolist(),
-                polygon_offsets=b.b[i, : rows[1]].tolist(),
-                cp_rows_A=b.A[i, : rows[2]].ravel().tolist(),
-                cp_rows_u=b.u[i, : rows[3]].tolist(),
-                robust_offset=b.off[i, : rows[4]].tolist(),
-                cp_polytope=b.poly[i, :kk].ravel().tolist(),
-                cp_polytope_count=k,
-                qp_status=int(b.status[i]),
-                qp_iterations=max(0, int(b.iters[i])),
-                qp_solve_time=float(b.solve[i]),
-                slack=float(b.slack[i]),
-                cp_margin_real=float(m_real[i]),
-                cp_margin_est=float(m_est[i]),
-            )
-            wr.add_message(c_step, lt, step.SerializeToString(), lt, sequence=step0 + i)
-
-            wr.add_message(c_tf, lt, tf_enc.encode(lt, tf_rec[i]), lt, sequence=step0 + i)
-            if js_rec is not None:
-                wr.add_message(c_js, lt, _joint_states(lt, js_pre, js_rec[i]), lt, sequence=step0 + i)
-            wr.add_message(c_sc, lt, self._scene(b, i, ts, ln, fn[i], fq[i]), lt, sequence=step0 + i)
+        for i, lt in enumerate(lts):
+            seq = step0 + i
+            wr.add_message(c_step, lt, steps[i], lt, sequence=seq)
+            wr.add_message(c_tf, lt, tf[i], lt, sequence=seq)
+            if js is not None:
+                wr.add_message(c_js, lt, js[i], lt, sequence=seq)
+            wr.add_message(c_sc, lt, scenes[i], lt, sequence=seq)
         wr.flush()  # closes the chunk, writes it with its message indexes, flushes the file
         self._total += n
         self._n = 0
-
-    def _scene(
-        self,
-        b: _Buffers,
-        i: int,
-        ts: bytes,
-        ln: dict[str, list[Any]],
-        fnorm: np.ndarray,
-        fquat: np.ndarray,
-    ) -> bytes:
-        """Wire bytes of the step's ``foxglove.SceneUpdate`` (see ``docs/log-format.md``)."""
-        head = _len_field(1, ts) + _len_field(2, WORLD_FRAME.encode())
-        rows = b.rows[i]
-        nr = int(min(rows[0], rows[1]))
-        B, bb = b.B[i, :nr], b.b[i, :nr]
-        key = B.tobytes() + bb.tobytes()
-        if self._polygon_cache is not None and self._polygon_cache[0] == key:
-            poly = self._polygon_cache[1]
-        else:
-            poly = halfplane_polygon(B, bb)
-            self._polygon_cache = (key, poly)
-        ents = [_entity(head, "support_polygon", _loop(poly, 0.0, _C_SUPPORT))]
-        # robust polygon and polytope: always sent (empty when absent), so a stale one never lingers
-        off = b.off[i, : min(nr, int(rows[4]))]
-        robust = (
-            halfplane_polygon(B, bb - off)
-            if len(off) == nr and nr and np.any(off != 0.0)
-            else np.zeros((0, 2))
-        )
-        ents.append(_entity(head, "robust_polygon", _loop(robust, 0.001, _C_ROBUST)))
-        k = min(int(b.npoly[i]), self._kmax)
-        pts = angular_order(b.poly[i, :k])
-        if k >= 3:
-            prims = _loop(pts, 0.002, _C_POLYTOPE)
-        else:
-            prims = [_sphere(x, y, 0.002, 0.01, _C_POLYTOPE) for x, y in pts.tolist()]
-        ents.append(_entity(head, "cp_polytope", prims))
-        cpr, cpe = ln["cp_r"][i], ln["cp"][i]
-        ents.append(_entity(head, "capture_point_real", [_sphere(cpr[0], cpr[1], 0.0, 0.03, _C_CP_REAL)]))
-        ents.append(_entity(head, "capture_point_estimated", [_sphere(cpe[0], cpe[1], 0.0, 0.03, _C_CP_EST)]))
-        cr, ce = ln["com_r"][i], ln["com"][i]
-        ents.append(
-            _entity(
-                head,
-                "com",
-                [
-                    _sphere(cr[0], cr[1], cr[2], 0.04, _C_COM_REAL),
-                    _sphere(ce[0], ce[1], ce[2], 0.04, _C_COM_EST),
-                ],
-            )
-        )
-        arrows = [
-            _arrow(p, q, f * FORCE_ARROW_SCALE, _C_FORCE)
-            for p, f, q in zip(b.cpts[i].tolist(), fnorm.tolist(), fquat.tolist(), strict=True)
-            if f > 1e-9
-        ]
-        ents.append(_entity(head, "contact_forces", arrows))
-        tg, hd = ln["target"][i], ln["hand"][i]
-        ents.append(
-            _entity(
-                head,
-                "hand",
-                [_sphere(tg[0], tg[1], tg[2], 0.05, _C_TARGET), _sphere(hd[0], hd[1], hd[2], 0.025, _C_HAND)],
-            )
-        )
-        return b"".join(ents)
 
     def _resolve_joint_names(self, na: int) -> list[str]:
         if self._joint_names is not None and len(self._joint_names) == na:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import math
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -26,12 +28,14 @@ from harness.mcap_log import (
     TOPIC_TF,
     LogError,
     TrialRecorder,
+    angular_order,
+    arrow_quaternions,
     capture_point_margin,
     halfplane_polygon,
     read_metadata,
     read_trial,
 )
-from harness.proto.step import STEP_FIELDS
+from harness.proto.step import STEP_FIELDS, Step
 from harness.scenario import Scenario
 from models.bridge import StateBridge
 from models.inertial import InertialErrors
@@ -536,3 +540,273 @@ def test_docs_name_every_channel_field_and_metadata_key() -> None:
         assert f"`{word}`" in text, word
     for att in ("true_robot.xml", "errors.json"):
         assert att in text
+
+
+# ---------------------------------------------------------------------------------------------------------
+# byte-for-byte reference: the plain per-step encoders that the recorder's block encoder replaced (the
+# protobuf runtime for /step; the wire bytes of docs/log-format.md, one message at a time, for the others)
+
+_V3 = struct.Struct("<BdBdBd")
+_V4 = struct.Struct("<BdBdBdBd")
+
+
+def _rv(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte, n = n & 0x7F, n >> 7
+        out.append(byte | 0x80 if n else byte)
+        if not n:
+            return bytes(out)
+
+
+def _rlen(number: int, payload: bytes) -> bytes:
+    return _rv(number << 3 | 2) + _rv(len(payload)) + payload
+
+
+def _rts(ns: int) -> bytes:
+    sec, nanos = divmod(ns, 1_000_000_000)
+    return (b"\x08" + _rv(sec) if sec else b"") + (b"\x10" + _rv(nanos) if nanos else b"")
+
+
+def _rcolor(r: float, g: float, b: float, a: float = 1.0) -> bytes:
+    return _V4.pack(0x09, r, 0x11, g, 0x19, b, 0x21, a)
+
+
+def _rpose(p: Any, q: Any = (0.0, 0.0, 0.0, 1.0)) -> bytes:
+    x, y, z = (float(c) for c in p)
+    qx, qy, qz, qw = (float(c) for c in q)
+    return (
+        b"\x0a\x1b"
+        + _V3.pack(0x09, x, 0x11, y, 0x19, z)
+        + b"\x12\x24"
+        + _V4.pack(0x09, qx, 0x11, qy, 0x19, qz, 0x21, qw)
+    )
+
+
+def _rsphere(p: Any, d: float, color: bytes) -> bytes:
+    body = b"\x0a\x43" + _rpose(p) + b"\x12\x1b" + _V3.pack(0x09, d, 0x11, d, 0x19, d) + b"\x1a\x24" + color
+    return _rlen(9, body)
+
+
+def _rloop(xy: np.ndarray, z: float, color: bytes) -> bytes:
+    if len(xy) < 2:
+        return b""
+    pts = b"".join(struct.pack("<BBBdBdBd", 0x2A, 0x1B, 0x09, x, 0x11, y, 0x19, z) for x, y in xy.tolist())
+    head = b"\x08\x01\x12\x43" + _rpose((0.0, 0.0, 0.0)) + b"\x19" + struct.pack("<d", 0.006)
+    return _rlen(11, head + pts + b"\x32\x24" + color)
+
+
+def _rentity(head: bytes, entity_id: str, prims: list[bytes]) -> bytes:
+    return _rlen(2, head + _rlen(3, entity_id.encode()) + b"".join(prims))
+
+
+def _rstep(s: dict[str, Any], index: int, m_real: float, m_est: float) -> bytes:
+    o = s["out"]
+    return Step(
+        t=float(s["t"]),
+        step=index,
+        q=s["q"].tolist(),
+        v=s["v"].tolist(),
+        dv=o.dv.tolist(),
+        tau=o.tau.tolist(),
+        contact_points=o.contact_points.ravel().tolist(),
+        contact_forces=o.contact_forces.ravel().tolist(),
+        com_est=o.com.tolist(),
+        com_vel_est=o.com_vel.tolist(),
+        cp_est=o.capture_point.tolist(),
+        com_real=s["com_real"].tolist(),
+        com_vel_real=s["com_vel_real"].tolist(),
+        cp_real=s["cp_real"].tolist(),
+        hand_pos=o.hand_pos.tolist(),
+        hand_target=s["target"].tolist(),
+        polygon_normals=o.polygon_B.ravel().tolist(),
+        polygon_offsets=o.polygon_b.tolist(),
+        cp_rows_A=o.cp_rows_A.ravel().tolist(),
+        cp_rows_u=o.cp_rows_u.tolist(),
+        robust_offset=o.robust_offset.tolist(),
+        cp_polytope=o.cp_polytope[:64].ravel().tolist(),
+        cp_polytope_count=len(o.cp_polytope),
+        qp_status=int(o.qp_status),
+        qp_iterations=max(0, o.qp_iterations),
+        qp_solve_time=float(o.qp_solve_time),
+        slack=float(o.slack),
+        cp_margin_real=m_real,
+        cp_margin_est=m_est,
+    ).SerializeToString()
+
+
+def _rscene(s: dict[str, Any], head: bytes, nr: int, fn: list[float], fq: list[list[float]]) -> bytes:
+    o = s["out"]
+    poly = halfplane_polygon(o.polygon_B[:nr], o.polygon_b[:nr])
+    ents = [_rentity(head, "support_polygon", [_rloop(poly, 0.0, _rcolor(0.10, 0.75, 0.25))])]
+    off = o.robust_offset[: min(nr, len(o.robust_offset))]
+    robust = np.zeros((0, 2))
+    if len(off) == nr and nr and np.any(off != 0.0):
+        robust = halfplane_polygon(o.polygon_B[:nr], o.polygon_b[:nr] - off)
+    ents.append(_rentity(head, "robust_polygon", [_rloop(robust, 0.001, _rcolor(1.00, 0.55, 0.00))]))
+    pts = angular_order(o.cp_polytope[:64])
+    c_poly = _rcolor(0.60, 0.20, 0.85)
+    if len(pts) >= 3:
+        prims = [_rloop(pts, 0.002, c_poly)]
+    else:
+        prims = [_rsphere((x, y, 0.002), 0.01, c_poly) for x, y in pts.tolist()]
+    ents.append(_rentity(head, "cp_polytope", prims))
+    cpr, cpe = s["cp_real"].tolist(), o.capture_point.tolist()
+    ents.append(
+        _rentity(head, "capture_point_real", [_rsphere((*cpr, 0.0), 0.03, _rcolor(0.90, 0.10, 0.10))])
+    )
+    ents.append(
+        _rentity(head, "capture_point_estimated", [_rsphere((*cpe, 0.0), 0.03, _rcolor(0.10, 0.35, 0.95))])
+    )
+    com_r = _rsphere(s["com_real"], 0.04, _rcolor(0.90, 0.40, 0.40))
+    ents.append(_rentity(head, "com", [com_r, _rsphere(o.com, 0.04, _rcolor(0.40, 0.55, 0.95))]))
+    arrows = []
+    for p, f, q in zip(o.contact_points.tolist(), fn, fq, strict=True):
+        if f > 1e-9:
+            length = f * 1e-3
+            tip = min(0.02, 0.3 * length)
+            dims = _V4.pack(0x11, length - tip, 0x19, 0.004, 0x21, tip, 0x29, 0.012)
+            arrows.append(
+                _rlen(7, b"\x0a\x43" + _rpose(p, q) + dims + b"\x32\x24" + _rcolor(0.95, 0.85, 0.10))
+            )
+    ents.append(_rentity(head, "contact_forces", arrows))
+    target = _rsphere(s["target"], 0.05, _rcolor(1.00, 0.75, 0.00, 0.8))
+    ents.append(_rentity(head, "hand", [target, _rsphere(o.hand_pos, 0.025, _rcolor(0.00, 0.80, 0.80))]))
+    return b"".join(ents)
+
+
+def reference_messages(trial: dict[str, Any], flush_every: int) -> dict[str, list[tuple[int, bytes]]]:
+    """Every channel's ``(log_time, bytes)`` of a trial recorded with a flush every ``flush_every`` steps.
+
+    Block-wise only where the old recorder was (capture-point margins on rows padded to 8, arrow
+    quaternions), so that the numpy arithmetic is the same.
+    """
+    names = trial["body_names"]
+    joints = list(nominal("talos").actuated_joints)
+    out: dict[str, list[tuple[int, bytes]]] = {
+        TOPIC_STEP: [],
+        TOPIC_TF: [],
+        TOPIC_JOINTS: [],
+        TOPIC_SCENE: [],
+    }
+    steps = trial["steps"]
+    for start in range(0, len(steps), flush_every):
+        blk = steps[start : start + flush_every]
+        n = len(blk)
+        B, bb = np.zeros((n, 8, 2)), np.zeros((n, 8))
+        for i, s in enumerate(blk):
+            B[i, : len(s["out"].polygon_B)] = s["out"].polygon_B
+            bb[i, : len(s["out"].polygon_b)] = s["out"].polygon_b
+        nr = np.array([min(len(s["out"].polygon_B), len(s["out"].polygon_b)) for s in blk])
+        m_real = capture_point_margin(B, bb, nr, np.array([s["cp_real"] for s in blk]))
+        m_est = capture_point_margin(B, bb, nr, np.array([s["out"].capture_point for s in blk]))
+        forces = np.array([s["out"].contact_forces for s in blk])
+        fn = np.linalg.norm(forces, axis=2)
+        fq = arrow_quaternions(forces.reshape(-1, 3)).reshape(n, -1, 4)
+        lts = np.maximum(np.rint(np.array([s["t"] for s in blk]) * 1e9).astype(np.int64), 0).tolist()
+        for i, s in enumerate(blk):
+            o, lt = s["out"], lts[i]
+            out[TOPIC_STEP].append((lt, _rstep(s, start + i, float(m_real[i]), float(m_est[i]))))
+            ts = _rts(lt)
+            head = _rlen(1, ts) + _rlen(2, b"world")
+            tf = b""
+            for j, name in enumerate(names):
+                if name != "world":
+                    x, y, z = s["body_pos"][j].tolist()
+                    w, qx, qy, qz = s["body_quat_wxyz"][j].tolist()
+                    tr = head + _rlen(3, name.encode()) + b"\x22\x1b" + _V3.pack(0x09, x, 0x11, y, 0x19, z)
+                    tf += _rlen(1, tr + b"\x2a\x24" + _V4.pack(0x09, qx, 0x11, qy, 0x19, qz, 0x21, w))
+            out[TOPIC_TF].append((lt, tf))
+            js = _rlen(1, ts)
+            for j, name in enumerate(joints):
+                vals = (s["q"][7 + j], s["v"][6 + j], o.dv[6 + j], o.tau[j])
+                js += _rlen(
+                    2,
+                    _rlen(1, name.encode())
+                    + struct.pack("<BdBdBdBd", 0x11, vals[0], 0x19, vals[1], 0x21, vals[2], 0x29, vals[3]),
+                )
+            out[TOPIC_JOINTS].append((lt, js))
+            out[TOPIC_SCENE].append((lt, _rscene(s, head, int(nr[i]), fn[i].tolist(), fq[i].tolist())))
+    return out
+
+
+def edge_case_trial(base: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with the corner cases of the encoders: timestamps with seconds, non-finite and signed-zero
+    values, a NaN polytope vertex, no force, a redundant or missing polygon row, fewer offsets than rows,
+    a negative iteration count, near-duplicate polytope vertices."""
+    t = copy.deepcopy(base)
+    for k, s in enumerate(t["steps"]):
+        o = s["out"]
+        r = k % 13
+        if r == 1:
+            s["t"] = 1.0 + k * 0.002
+        elif r == 2:
+            s["t"] = 200.0 + k * 1e-9
+        elif r == 3 and len(o.cp_polytope) >= 3:
+            o.cp_polytope = o.cp_polytope.copy()
+            o.cp_polytope[1, 0] = np.nan
+        elif r == 4:
+            o.contact_forces = np.zeros_like(o.contact_forces)
+        elif r == 5:
+            o.robust_offset = np.zeros_like(o.robust_offset)
+            o.robust_offset[0] = -0.0
+        elif r == 6:
+            o.polygon_B = np.vstack([o.polygon_B, [[0.6, 0.8]]])
+            o.polygon_b = np.append(o.polygon_b, 10.0)
+            o.robust_offset = np.append(o.robust_offset, 0.001)
+        elif r == 7:
+            o.polygon_B, o.polygon_b = o.polygon_B[:2], o.polygon_b[:2]
+        elif r == 8:
+            o.qp_iterations, o.slack, o.qp_solve_time, o.qp_status = -5, -0.0, 0.0, QPStatus.HELD
+        elif r == 9:
+            s["cp_real"] = np.array([np.nan, 0.0])
+            o.com = np.array([-0.0, 0.0, np.inf])
+        elif r == 10:
+            o.robust_offset = np.full_like(o.robust_offset, np.nan)
+        elif r == 11:
+            o.cp_polytope = np.round(o.cp_polytope, 3)
+        elif r == 12:
+            o.robust_offset = o.robust_offset[:-1]
+    return t
+
+
+def _file_messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    with open(path, "rb") as fh:
+        for _, channel, msg in make_reader(fh).iter_messages(log_time_order=False):
+            assert msg.publish_time == msg.log_time
+            out.setdefault(channel.topic, []).append((msg.log_time, bytes(msg.data)))
+    return out
+
+
+@pytest.mark.parametrize("flush_every", [50, 7, 1])
+def test_messages_are_bytewise_the_per_step_encoding(
+    tmp_path: Path, trial: dict[str, Any], flush_every: int
+) -> None:
+    for name, tr in (("plain", trial), ("edge", edge_case_trial(trial))):
+        p = tmp_path / f"{name}.mcap"
+        write_log(p, tr, flush_every=flush_every)
+        got, ref = _file_messages(p), reference_messages(tr, flush_every)
+        assert set(got) == set(ref)
+        for topic in ref:
+            assert len(got[topic]) == len(ref[topic]), topic
+            for k, (g, r) in enumerate(zip(got[topic], ref[topic], strict=True)):
+                assert g == r, f"{name}: {topic} message {k} differs"
+
+
+def test_classic_messages_are_bytewise_the_per_step_encoding(tmp_path: Path) -> None:
+    tr = synthetic_trial(30, seed=4, robust=False)
+    p = tmp_path / "classic.mcap"
+    write_log(p, tr, flush_every=16)
+    assert _file_messages(p) == reference_messages(tr, 16)
+
+
+def test_out_of_range_integer_is_a_value_error(tmp_path: Path, trial: dict[str, Any]) -> None:
+    s = copy.deepcopy(trial["steps"][0])
+    s["out"].qp_iterations = 2**32  # uint32 on the wire: the protobuf runtime refuses it as well
+    rec = TrialRecorder(
+        tmp_path / "x.mcap", body_names=trial["body_names"], n_steps_hint=1, metadata={}, attachments={}
+    )
+    rec.record(**s)
+    with pytest.raises(ValueError, match="range"):
+        rec.flush()
