@@ -20,6 +20,9 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
 Whole trials (robust controller, ``--trial-duration``): ``trial_realtime_factor`` (simulated time / wall
 time, no log) and ``trial_realtime_factor_logged`` (with the MCAP log of ``TrialSpec.log_path``).
 
+``targets`` compares the report with the project's speed targets (:data:`TARGETS`): it says whether each
+is met on this machine; nothing fails when one is not.
+
 The bench is a measurement, never a test: nothing here asserts a speed.
 """
 
@@ -42,6 +45,13 @@ import numpy as np
 from harness.cli import UsageError
 
 DEFAULT_SCENARIO = "scenarios/reach_fast.toml"
+#: the project's speed targets on its 2-core reference machine: (quantity, "max" or "min", value); the
+#: per-tick quantities compare their median [µs], the real-time factor itself
+TARGETS: tuple[tuple[str, str, float], ...] = (
+    ("robust_step_us", "max", 250.0),
+    ("robust_bound_us", "max", 10.0),
+    ("trial_realtime_factor_logged", "min", 5.0),
+)
 
 
 @dataclass
@@ -298,8 +308,25 @@ def run_bench(scenario_path: str, ticks: int, trial_duration: float) -> dict[str
     report["ratios_to_reference"] = {
         k: report[k]["median"] / ref for k in ("classic_step_us", "robust_step_us", "robust_bound_us")
     }
+    report["targets"] = check_targets(report)
     report["machine"] = machine_info()
     return report
+
+
+def check_targets(report: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Each of :data:`TARGETS` against the report: the target, the measured value and whether it is met.
+
+    Returns:
+        ``{quantity: {"target", "bound" ("max" or "min"), "value", "met"}}``; per-tick quantities give
+        their median [µs].
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for key, bound, target in TARGETS:
+        x = report[key]
+        value = float(x["median"] if isinstance(x, dict) else x)
+        met = value <= target if bound == "max" else value >= target
+        out[key] = {"target": target, "bound": bound, "value": value, "met": met}
+    return out
 
 
 def format_table(r: dict[str, Any]) -> str:
@@ -325,6 +352,10 @@ def format_table(r: dict[str, Any]) -> str:
         f"trial real-time factor ({r['trial_duration_s']:g} s, robust): "
         f"{r['trial_realtime_factor']:.2f} without log, {r['trial_realtime_factor_logged']:.2f} with MCAP log"
     )
+    lines.append("targets (2-core reference machine):")
+    for key, t in r["targets"].items():
+        op = "≤" if t["bound"] == "max" else "≥"
+        lines.append(f"  {key} {op} {t['target']:g}: {t['value']:.2f} ({'met' if t['met'] else 'NOT met'})")
     return "\n".join(lines)
 
 

@@ -3,6 +3,7 @@
 import json
 import math
 
+from harness import bench
 from harness.cli import main
 
 KEYS = (
@@ -30,6 +31,11 @@ def test_bench_writes_every_key(tmp_path, capsys):
     assert r["robust_build_us"]["p90"] < r["robust_step_us"]["p90"]
     for k in ("trial_realtime_factor", "trial_realtime_factor_logged"):
         assert isinstance(r[k], float) and math.isfinite(r[k]) and r[k] > 0.0, (k, r[k])
+    for key, bound, target in bench.TARGETS:
+        t = r["targets"][key]
+        value = r[key]["median"] if isinstance(r[key], dict) else r[key]
+        assert t["value"] == value and t["target"] == target and t["bound"] == bound
+        assert t["met"] == (value <= target if bound == "max" else value >= target)
     m = r["machine"]
     assert m["cpu_count"] >= 1 and m["platform"] and m["packages"]["numpy"]
     assert "robust_step_us" in capsys.readouterr().out
