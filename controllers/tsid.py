@@ -311,13 +311,16 @@ class TSIDController:
         self.q_posture = nominal.q_ref[nominal.idx_q].copy()
         self.target = np.zeros(3)
         self.hand_frame = nominal.hand_frame
-        self.foot_ref = [pin.SE3.Identity(), pin.SE3.Identity()]
-        # the reference translations and transposed rotations (the same views as read off ``foot_ref``)
-        self._foot_ref_p = [ref.translation for ref in self.foot_ref]
-        self._foot_ref_rt = [ref.rotation.T for ref in self.foot_ref]
-        self._err = np.zeros(6)  # a sole's placement error [m, rad]
-        self._sole_p = [np.zeros(3), np.zeros(3)]  # the soles' origins this tick [m]
         self.sole_frames = nominal.sole_frames
+        self._set_foot_ref([pin.SE3.Identity() for _ in self.sole_frames])
+        self._err = np.zeros(6)  # a sole's placement error [m, rad]
+        self._sole_p = [np.zeros(3) for _ in self.sole_frames]  # the soles' origins this tick [m]
+
+    def _set_foot_ref(self, refs: list[pin.SE3]) -> None:
+        """The soles' reference placements, with their translations and transposed rotations (views)."""
+        self.foot_ref = refs
+        self._foot_ref_p = [ref.translation for ref in refs]
+        self._foot_ref_rt = [ref.rotation.T for ref in refs]
 
     def _new_qp(self, n: int, n_in: int) -> Any:
         qp = proxsuite.proxqp.dense.QP(n, self.n_eq, n_in)
@@ -340,9 +343,7 @@ class TSIDController:
         self.q_posture = state.q[self.nom.idx_q].copy()
         self.target = self.data.oMf[self.hand_frame].translation + np.asarray(self.cfg.target_offset)
         self.tau_prev = pin.rnea(self.model, self.data, state.q, state.v, np.zeros(self.nv))[self.nom.idx_v]
-        self.foot_ref = [self.data.oMf[f].copy() for f in self.sole_frames]
-        self._foot_ref_p = [ref.translation for ref in self.foot_ref]
-        self._foot_ref_rt = [ref.rotation.T for ref in self.foot_ref]
+        self._set_foot_ref([self.data.oMf[f].copy() for f in self.sole_frames])
         self._qp_initialized = False
         self._relax_initialized = False
         self._last_status = QPStatus.SOLVED
@@ -493,8 +494,8 @@ class TSIDController:
         self.g[ia] -= cfg.w_posture * post
         # contact tangential forces and moments about each sole origin
         wsel, r = self._wsel, self._wsel_r
-        for i in range(2):
-            np.subtract(points[4 * i : 4 * i + 4], self._sole_p[i], out=r[i])
+        for i, p_sole in enumerate(self._sole_p):
+            np.subtract(points[4 * i : 4 * i + 4], p_sole, out=r[i])
         vals = self._wsel_vals
         np.take(r.reshape(8, 3), _SKEW_COMP, axis=1, out=vals)
         vals *= self._wsel_scale  # ±FORCE_SCALE: the same products as scaling [r]× (negation is exact)
