@@ -7,27 +7,49 @@ import math
 import numpy as np
 
 
-def _hull_tuples(points: np.ndarray) -> list[tuple[float, ...]]:
-    """Monotone-chain hull on plain Python floats, counter-clockwise (see :func:`convex_hull_2d`)."""
-    # plain Python floats: for a handful of points this is ~5x faster than numpy element access
-    pts = sorted(set(map(tuple, np.asarray(points, dtype=float).tolist())))
+def monotone_chain(rows: list[list[float]], tol: float) -> list[tuple[float, float]]:
+    """Andrew's monotone-chain hull of points given as ``[x, y]`` lists, on plain Python floats.
+
+    A point is dropped from a chain when the cross product of the turn it makes is ``≤ tol`` (so
+    collinear points are dropped for ``tol ≥ 0``). Plain floats: for a handful of points this is ~5x
+    faster than numpy element access, with the same IEEE operations.
+
+    Args:
+        rows: the points [m].  # n × [x, y]
+        tol: cross-product threshold [m²].
+
+    Returns:
+        Hull vertices, counter-clockwise from the lexicographically smallest, without repetition (the
+        sorted distinct points when there are at most two).
+    """
+    pts: list[tuple[float, float]] = sorted(set(map(tuple, rows)))  # type: ignore[arg-type]
     if len(pts) <= 2:
         return pts
-
-    def cross(o: tuple[float, ...], a: tuple[float, ...], b: tuple[float, ...]) -> float:
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    lower: list[tuple[float, ...]] = []
-    for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 1e-15:
-            lower.pop()
-        lower.append(p)
-    upper: list[tuple[float, ...]] = []
-    for p in reversed(pts):
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 1e-15:
-            upper.pop()
-        upper.append(p)
+    lower = _chain(pts, tol)
+    pts.reverse()
+    upper = _chain(pts, tol)
     return lower[:-1] + upper[:-1]
+
+
+def _chain(pts: list[tuple[float, float]], tol: float) -> list[tuple[float, float]]:
+    """One chain of :func:`monotone_chain` over sorted (lower) or reverse-sorted (upper) points."""
+    chain: list[tuple[float, float]] = []
+    for p in pts:
+        px, py = p
+        while len(chain) >= 2:
+            ox, oy = chain[-2]
+            ax, ay = chain[-1]
+            if (ax - ox) * (py - oy) - (ay - oy) * (px - ox) <= tol:
+                chain.pop()
+            else:
+                break
+        chain.append(p)
+    return chain
+
+
+def _hull_tuples(points: np.ndarray) -> list[tuple[float, float]]:
+    """Hull vertices of :func:`convex_hull_2d` as tuples (near-collinear points, ``≤ 1e-15``, dropped)."""
+    return monotone_chain(np.asarray(points, dtype=float).tolist(), 1e-15)
 
 
 def convex_hull_2d(points: np.ndarray) -> np.ndarray:

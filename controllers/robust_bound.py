@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from controllers.polygon import monotone_chain
 from models.inertial import check_bounds
 from models.nominal import NominalModel
 
@@ -319,44 +320,12 @@ def convex_hull_ccw(points: np.ndarray) -> np.ndarray:
 
 
 def _hull_of_rows(rows: list[list[float]]) -> np.ndarray:
-    """:func:`convex_hull_ccw` of points given as ``[x, y]`` lists (no checks).
-
-    Args:
-        rows: the points [m], n ≥ 1.  # n × [x, y]
+    """:func:`convex_hull_ccw` of points given as ``[x, y]`` lists (no checks; collinear points dropped).
 
     Returns:
         Hull vertices, counter-clockwise from the lexicographically smallest; a fresh array.  # (k, 2)
     """
-    uniq: list[tuple[float, float]] = sorted(set(map(tuple, rows)))  # type: ignore[arg-type]
-    if len(uniq) <= 2:
-        return np.array(uniq)
-    lower = _half_hull(uniq)
-    uniq.reverse()
-    upper = _half_hull(uniq)
-    return np.array(lower[:-1] + upper[:-1])
-
-
-def _half_hull(pts: list[tuple[float, float]]) -> list[tuple[float, float]]:
-    """One chain of the monotone-chain hull: keep left turns only (a cross product ``≤ 0`` pops).
-
-    Args:
-        pts: the points, sorted (lower chain) or reverse-sorted (upper chain) [m].
-
-    Returns:
-        The chain, both end points included.
-    """
-    chain: list[tuple[float, float]] = []
-    for p in pts:
-        px, py = p
-        while len(chain) >= 2:
-            ox, oy = chain[-2]
-            ax, ay = chain[-1]
-            if (ax - ox) * (py - oy) - (ay - oy) * (px - ox) <= 0.0:
-                chain.pop()
-            else:
-                break
-        chain.append(p)
-    return chain
+    return np.array(monotone_chain(rows, 0.0))
 
 
 class _PolytopeWorkspace:
