@@ -463,16 +463,6 @@ def _polygon_points(xy: list[Any], z: float) -> bytes:
     return b"".join([_POINT.pack(0x2A, 0x1B, 0x09, x, 0x11, y, 0x19, z) for x, y in xy])
 
 
-def _polygon_vertices(B: list[list[float]], b: list[float], tol: float = 1e-9) -> list[Any]:
-    """:func:`halfplane_polygon` of rows given as lists, as a list of ``(x, y)`` (same values)."""
-    if len(b) < 3:
-        return []
-    fast = _consecutive_vertices(B, b, tol)
-    if fast is not None:
-        return fast if len(fast) >= 3 else []
-    return halfplane_polygon(np.array(B, dtype=float), np.array(b, dtype=float), tol).tolist()
-
-
 def _polygon_rows(B: np.ndarray, c: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
     """The fast path of :func:`halfplane_polygon` for many steps, with the per-step code's arithmetic.
 
@@ -833,11 +823,6 @@ class _BlockEncoder:
                 for r, (i, good) in enumerate(zip(sel.tolist(), ok[h].tolist(), strict=True)):
                     if good and dest[i] is None:
                         dest[i] = blob[r * size : (r + 1) * size]
-        B_rows: list[Any] = []
-        b_rows: list[Any] = []
-        rb_rows: list[Any] = []
-        if None in sup_pts or None in rob_pts:
-            B_rows, b_rows, rb_rows = b.B[:n].tolist(), b.b[:n].tolist(), rb.tolist()
         # polytope: reordered by angle for the block at once, points encoded for the block at once
         k_all = np.minimum(b.npoly[:n], kmax)
         ks = k_all.tolist()
@@ -882,12 +867,12 @@ class _BlockEncoder:
             parts: list[bytes] = []
             # support polygon; robust polygon: always sent (empty when absent), so a stale one never lingers
             for pts, idf, lh, lt, z, rows_c in (
-                (sup_pts[i], ids["support_polygon"], self.line_head, self.support_tail, 0.0, b_rows),
-                (rob_pts[i], ids["robust_polygon"], self.line_head, self.robust_tail, 0.001, rb_rows),
+                (sup_pts[i], ids["support_polygon"], self.line_head, self.support_tail, 0.0, b.b),
+                (rob_pts[i], ids["robust_polygon"], self.line_head, self.robust_tail, 0.001, rb),
             ):
                 if pts is None:  # the per-step path
                     m = nrs[i]
-                    vl = _polygon_vertices(B_rows[i][:m], rows_c[i][:m])
+                    vl = halfplane_polygon(b.B[i, :m], rows_c[i, :m]).tolist()
                     pts = _polygon_points(vl, z) if len(vl) >= 2 else b""
                 prim = _line_prim(pts, lh, lt) if pts else b""
                 parts += (b"\x12", _varint(len(head) + len(idf) + len(prim)), head, idf, prim)
