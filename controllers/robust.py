@@ -1,24 +1,44 @@
-"""The robust TSID controller (paper §3): capture-point inequalities robust to bounded inertial errors.
+r"""The robust TSID controllers (paper §3 and its §5.1 extension): robust capture-point inequalities.
 
 Everything in the QP is the classic controller's (:class:`controllers.tsid.TSIDController`) except the
-capture-point rows: each row's ``B_j c^{xy}(φ̂)`` is replaced by ``max_{φ∈U} B_j F φ`` (eqs. 3b, 5, 6),
-i.e. the row's right-hand side is lowered by the robust offset ``max_{φ∈U} B_j F φ − B_j F φ̂ ≥ 0``.
+capture-point rows of eq. (2), ``γ B J_com v̇ ≤ b − B (c + α ċ + γ J̇_com v)``, whose right-hand side is
+lowered by a robust offset per row (eqs. 3b, 5; :mod:`controllers.robust_bound`):
+
+* **robust** (``RobustTSIDController``, the paper's controller): the offset bounds the CoM term,
+  ``max_{φ∈U} B_j c^{xy}(φ) − B_j c^{xy}(φ̂)``.
+* **robust+** (``RobustPlusTSIDController``, named as future work in the paper's §5.1): the offset bounds
+  the CoM and the CoM-velocity terms together, ``max_{φ∈U} B_j (c + α ċ)(φ) − B_j (c + α ċ)(φ̂)``: ċ is a
+  mass-weighted mean of the link CoM velocities ``v_i + ω_i × R_i c_i``, a ratio of functions linear in
+  ``(m_i, m_i c_i)`` like the CoM, so the same exact method applies.
+
+What stays unbounded (computed with the nominal parameters ``φ̂``, as in the paper): the Jacobian term
+``D(φ) v̇ = γ B J_com(φ) v̇`` and the drift ``γ B J̇_com(φ) v``; ``ω(φ) = sqrt(g / c_z(φ))`` (hence α and γ);
+and the mass matrix ``M(φ)`` and bias forces ``h(φ)`` of the dynamics (3a).
+
 The polytopes ``U_i`` come from the uncertainty bounds the controller is told (mass ±``mass_error_pct``,
 CoM box ±``com_error_mm``), never from the sampled errors of the true robot. They are built once, before
-the loop; the per-tick work is the vectorized vertex enumeration of :class:`RobustCoMBound`.
+the loop.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from controllers.robust_bound import LinkPolytope, RobustCoMBound, box_polytopes, link_placements
+from controllers.robust_bound import (
+    LinkPolytope,
+    RobustBound,
+    box_polytopes,
+    com_affine,
+    com_velocity_affine,
+    link_placements,
+    link_velocities,
+)
 from controllers.tsid import TSIDConfig, TSIDController
 from models.nominal import NominalModel
 
 
 class RobustTSIDController(TSIDController):
-    """Classic TSID with the robust capture-point rows.
+    """Classic TSID with the robust CoM capture-point rows (paper eqs. 3b–6).
 
     Args:
         nominal: the nominal model.
@@ -26,11 +46,13 @@ class RobustTSIDController(TSIDController):
         mass_error_pct: assumed mass error bound [%].
         com_error_mm: assumed CoM error bound per axis [mm].
         polytopes: explicit per-link polytopes (overrides the box bounds), e.g. general polytopes.
+        method: the bound, ``"exact"`` (the worst case of the true mass-weighted ratio) or ``"paper"``
+            (eqs. 4–6 as written, the total mass taken as known).
     """
 
     name = "robust"
-    #: compute the capture-point polytope (for logs and replay only; ~120 µs a tick). The trial loop turns
-    #: it off when the trial is not logged.
+    #: compute the capture-point polytope (for logs and replay only). The trial loop turns it off when the
+    #: trial is not logged.
     draw_polytope = True
 
     def __init__(
@@ -40,22 +62,64 @@ class RobustTSIDController(TSIDController):
         mass_error_pct: float,
         com_error_mm: float,
         polytopes: list[LinkPolytope] | None = None,
+        method: str = "exact",
     ) -> None:
         super().__init__(nominal, config)
         self.mass_error_pct = mass_error_pct
         self.com_error_mm = com_error_mm
-        self.bound = RobustCoMBound(
-            nominal, polytopes or box_polytopes(nominal, mass_error_pct, com_error_mm)
+        self.bound = RobustBound(
+            nominal, polytopes or box_polytopes(nominal, mass_error_pct, com_error_mm), method
         )
         n = len(nominal.links)
-        self._link_pos = np.zeros((n, 3))
-        self._link_rot = np.zeros((n, 3, 3))
+        self._link_pos = np.zeros((n, 3))  # p_i [m]
+        self._link_rot = np.zeros((n, 3, 3))  # R_i
+        self._a = np.zeros((n, 2))  # a_i [m]
+        self._g = np.zeros((n, 2, 3))  # G_i
 
-    def _robust_offsets(self, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-row robust offset [m] (eq. 6) and the capture-point polytope around the estimated CP."""
+    def _bounded_point(self, com: np.ndarray, com_vel: np.ndarray, alpha: float) -> np.ndarray:
+        """Fill ``_a``, ``_g`` (this tick's per-link maps) and return the nominal point ``y(φ̂)`` [m]."""
         link_placements(self.nom, self.data, self._link_pos, self._link_rot)
-        max_val, nominal_val = self.bound.compute(self._link_pos, self._link_rot, B)
+        com_affine(self._link_pos, self._link_rot, self._a, self._g)
+        return com[:2]
+
+    def _robust_offsets(
+        self, B: np.ndarray, com: np.ndarray, com_vel: np.ndarray, alpha: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Per-row robust offset [m] (eq. 5) and, when drawn, the polytope of ``y`` around ``y(φ̂)``."""
+        y_nom = self._bounded_point(com, com_vel, alpha)
+        offsets = self.bound.offsets(self._a, self._g, y_nom, B)
         if not self.draw_polytope:
-            return max_val - nominal_val, np.zeros((0, 2))
-        polytope = self.bound.cp_polytope(np.zeros(2), self._link_pos, self._link_rot, n_dirs=16, B=B)
-        return max_val - nominal_val, polytope
+            return offsets, np.zeros((0, 2))
+        return offsets, self.bound.polytope(self._a, self._g, y_nom, n_dirs=16) - y_nom
+
+
+class RobustPlusTSIDController(RobustTSIDController):
+    """Robust TSID whose capture-point rows bound ``c + α ċ`` together (robust+; module docstring).
+
+    Args: as :class:`RobustTSIDController`.
+    """
+
+    name = "robust_plus"
+
+    def __init__(
+        self,
+        nominal: NominalModel,
+        config: TSIDConfig,
+        mass_error_pct: float,
+        com_error_mm: float,
+        polytopes: list[LinkPolytope] | None = None,
+        method: str = "exact",
+    ) -> None:
+        super().__init__(nominal, config, mass_error_pct, com_error_mm, polytopes, method)
+        n = len(nominal.links)
+        self._link_lin = np.zeros((n, 3))  # v_i [m/s]
+        self._link_ang = np.zeros((n, 3))  # ω_i [rad/s]
+
+    def _bounded_point(self, com: np.ndarray, com_vel: np.ndarray, alpha: float) -> np.ndarray:
+        """The maps of ``c + α ċ``; needs the joint velocities of this tick's ``forwardKinematics``."""
+        link_placements(self.nom, self.data, self._link_pos, self._link_rot)
+        link_velocities(self.nom, self.model, self.data, self._link_lin, self._link_ang)
+        com_velocity_affine(
+            self._link_pos, self._link_rot, self._link_lin, self._link_ang, alpha, self._a, self._g
+        )
+        return com[:2] + alpha * com_vel[:2]

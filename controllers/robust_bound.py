@@ -1,23 +1,49 @@
-"""Robust bound of the CoM term of the capture-point inequalities (paper §3, eqs. 3–6).
+r"""Robust bounds of the capture-point inequalities over the inertial uncertainty (paper §3, eqs. 3–6).
 
-The CoM xy is linear in the inertial parameters once the total mass is taken as known (eq. 4)::
+A capture-point row ``j`` of eq. (2) contains ``B_j y(φ)``, where ``y`` is a whole-body point that the
+inertial parameters ``φ`` move: the CoM ``c^{xy}`` (the robust controller, eq. 3b) or ``c^{xy} + α ċ^{xy}``
+(the robust+ controller, paper §5.1's extension). Both are mass-weighted means of per-link points that are
+affine in the link's CoM ``c_i`` (link frame)::
 
-    c^xy = Σ_i F_i φ_i,    F_i = m_tot⁻¹ P [p_i  R_i  0_3×6],
+    y(φ) = (S + Σ_i m_i (a_i + G_i c_i)) / (M + Σ_i m_i),
 
-where ``φ_i = (m_i, m_i c_i, I_i)`` (link frame), ``p_i``/``R_i`` the world placement of link ``i`` and
-``P`` the first two rows of ``I_3``. Only the first four entries ``φ_i^com = (m_i, m_i c_i)`` enter, so each
-link's uncertainty is a polytope ``U_i`` in those four parameters (:class:`LinkPolytope`). For a polygon row
-``B_j`` the worst case over the product polytope ``U = U_1 × … × U_N`` splits into per-link maxima (eq. 6)::
+with, for the CoM, ``a_i = P p_i`` and ``G_i = P R_i`` (``p_i``, ``R_i`` the world placement of link ``i``,
+``P`` the first two rows of ``I₃``) and, for ``c + α ċ``, ``a_i = P (p_i + α v_i)`` and
+``G_i = P (I + α [ω_i]×) R_i`` (``v_i``, ``ω_i`` the link frame's linear and angular velocity, world
+axes); ``S`` [kg·m] and ``M`` [kg] gather the links whose inertia is certain (attached by fixed joints).
+Only ``φ_i^com = (m_i, m_i c_i)`` enters, so each uncertain link has a polytope ``U_i`` in those four
+parameters (:class:`LinkPolytope`). The robust right-hand-side reduction of row ``j`` (eq. 5) is::
 
-    max_{φ ∈ U} B_j F φ = Σ_i max_{v ∈ vert(U_i)} B_j F_i v,
+    offset_j = max_{φ ∈ U} B_j y(φ) − B_j y(φ̂)   [m].
 
-computed here by vertex enumeration (:class:`RobustCoMBound`). The robust right-hand-side reduction of
-row ``j`` (eq. 5) is ``max_val[j] − nominal_val[j]`` [m].
+Two methods (:data:`BOUND_METHODS`, ``balance.robust_bound``):
 
-Only the moving links (uncertain inertia) are summed; links attached by fixed joints are certain, and their
-contribution cancels in ``max_val − nominal_val``, which is what the controller uses. ``m_tot`` is the
-nominal total mass of the whole robot (``NominalModel.total_mass``), so ``nominal_val`` is the moving links'
-share of ``B c^xy``.
+``"paper"``
+    eqs. 4–6 exactly as written: the total mass is taken as known (``m_tot`` nominal), so ``y`` is linear in
+    ``φ`` and the maximum separates per link, ``Σ_i max_{v ∈ vert U_i} B_j F_i v`` (eq. 6). With masses
+    uncertain this is not a bound of the true ratio, and it depends on where the robot stands: a mass
+    error ``Δm_i`` moves the bound by ``Δm_i B_j a_i / m_tot``, with ``a_i`` measured from the world origin.
+
+``"exact"``
+    the exact worst case of the ratio: a linear-fractional program, solved exactly.
+
+    * Box polytopes (mass in ``[m_lo, m_hi]``, CoM in an axis-aligned box of the link frame,
+      :func:`box_polytopes`): for any masses each link's CoM goes to the box vertex that maximises
+      ``B_j G_i c_i``, giving a per-link value ``t_ij = B_j (a_i + G_i ĉ_i) + Σ_a δ_ia |(G_iᵀ B_jᵀ)_a|``.
+      The optimal ratio ``λ*`` puts ``m_i = m_hi`` exactly where ``t_ij > λ*`` (the ratio test), so with
+      the links sorted by ``t_ij`` the optimum is the best of the ``N + 1`` prefixes at ``m_hi``:
+      O(N log N) per row.
+    * Any other :class:`LinkPolytope`: Dinkelbach's iteration, ``λ ← ratio at argmax_φ Σ_i (n_i(φ_i) −
+      λ m_i)``, which over the (finite) vertex sets reaches the optimum in a few steps and stops when the
+      maximiser repeats.
+
+    The result is a bound of every ``φ ∈ U`` (tested against sampled robots), equals the optimum of the
+    linear-fractional program (tested against a Charnes–Cooper LP), and is unchanged when the robot is
+    moved or turned about z (tested to 1e-12): translating every ``a_i`` and ``S/M`` by ``d`` translates
+    every ``y(φ)`` by ``d``.
+
+Per tick, the controller gathers ``a`` (N, 2) and ``G`` (N, 2, 3) with :func:`com_affine` or
+:func:`com_velocity_affine` from Pinocchio's data, and calls :meth:`RobustBound.offsets`.
 """
 
 from __future__ import annotations
@@ -33,6 +59,11 @@ from controllers.polygon import monotone_chain
 from models.inertial import check_bounds
 from models.nominal import NominalModel
 
+#: ``balance.robust_bound`` values
+BOUND_METHODS = ("paper", "exact")
+#: Dinkelbach's iteration limit (it reaches the optimum in 2–4 steps on the polytopes tested)
+_MAX_DINKELBACH = 100
+
 
 class RobustBoundError(ValueError):
     """Invalid uncertainty polytopes or inputs of the robust bound."""
@@ -45,11 +76,16 @@ class LinkPolytope:
     Attributes:
         name: URDF link name (a moving link).
         vertices: vertices of the polytope, one per row: mass [kg] and first moment ``m c`` in the link
-            frame [kg·m]. Any finite vertex set is allowed (its convex hull is the polytope).  # (k, 4)
+            frame [kg·m]. Any finite vertex set with positive masses is allowed (its convex hull is the
+            polytope).  # (k, 4)
+        box: for a box polytope, ``(m_lo, m_hi, c_lo, c_hi)``: the mass interval [kg] and the CoM box of
+            the link frame [m] whose product the vertices span (set by :func:`box_polytopes`; the exact
+            bound then takes its O(N log N) path). None: a general polytope.
     """
 
     name: str
     vertices: np.ndarray
+    box: tuple[float, float, tuple[float, float, float], tuple[float, float, float]] | None = None
 
     def __post_init__(self) -> None:
         v = np.array(self.vertices, dtype=float)
@@ -60,6 +96,8 @@ class LinkPolytope:
             )
         if not np.all(np.isfinite(v)):
             raise RobustBoundError(f"link '{self.name}': vertices must be finite")
+        if not np.all(v[:, 0] > 0.0):
+            raise RobustBoundError(f"link '{self.name}': every vertex mass must be > 0 kg, got {v[:, 0]}")
         v.setflags(write=False)
         object.__setattr__(self, "vertices", v)
 
@@ -78,22 +116,34 @@ def box_polytopes(nom: NominalModel, mass_error_pct: float, com_error_mm: float)
         com_error_mm: CoM bound per axis [mm], ``≥ 0``.
 
     Returns:
-        One :class:`LinkPolytope` per moving link, each with 16 vertices (duplicates when a bound is 0).
+        One :class:`LinkPolytope` per moving link, each with 16 vertices (duplicates when a bound is 0) and
+        its ``box``.
 
     Raises:
         InertialErrorsError: a negative or non-finite bound, or a mass bound ≥ 100 %.
     """
     check_bounds(mass_error_pct, com_error_mm)
     scales = np.array([1.0 - mass_error_pct / 100.0, 1.0 + mass_error_pct / 100.0])  # (2,)
-    corners = np.array(list(itertools.product((-1.0, 1.0), repeat=3))) * (com_error_mm / 1000.0)  # (8, 3)
+    half = com_error_mm / 1000.0
+    corners = np.array(list(itertools.product((-1.0, 1.0), repeat=3))) * half  # (8, 3)
     out = []
     for name, li in zip(nom.links, nom.link_inertials, strict=True):
         m = li.mass * scales[:, None]  # (2, 1)
         c = li.com[None, :] + corners  # (8, 3)
         mass = np.repeat(m, len(c), axis=0)  # (16, 1)
         com = np.tile(c, (len(m), 1))  # (16, 3)
-        out.append(LinkPolytope(name, np.hstack([mass, mass * com])))
+        lo, hi = li.com - half, li.com + half
+        box = (float(m[0, 0]), float(m[1, 0]), _xyz(lo), _xyz(hi))
+        out.append(LinkPolytope(name, np.hstack([mass, mass * com]), box))
     return out
+
+
+def _xyz(a: np.ndarray) -> tuple[float, float, float]:
+    return float(a[0]), float(a[1]), float(a[2])
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the per-link affine maps y_i(c_i) = a_i + G_i c_i, from Pinocchio's data
 
 
 def link_placements(nom: NominalModel, data: pin.Data, pos_out: np.ndarray, rot_out: np.ndarray) -> None:
@@ -113,32 +163,102 @@ def link_placements(nom: NominalModel, data: pin.Data, pos_out: np.ndarray, rot_
     np.copyto(rot_out, h[:, :3, :3])
 
 
-class RobustCoMBound:
-    """Per-tick evaluation of eq. (6) by vertex enumeration, on precomputed flat arrays.
+def com_affine(pos: np.ndarray, rot: np.ndarray, a_out: np.ndarray, g_out: np.ndarray) -> None:
+    """The CoM's per-link maps (eq. 4): ``a_i = P p_i``, ``G_i = P R_i``.
 
-    Each link's vertex set is padded to the largest vertex count ``K`` by repeating its first vertex (which
-    leaves the maximum unchanged), and the nominal ``φ̂_i^com`` is appended as column ``K``; everything is
-    divided by ``m_tot`` once. A call is then two batched matrix products and two reductions, with no
-    per-link Python loop. Buffers are reused between calls, so one instance is not thread-safe.
+    Args:
+        pos: link frame origins ``p_i``, world frame [m].  # (N, 3)
+        rot: link rotations ``R_i`` link → world.  # (N, 3, 3)
+        a_out: filled with ``a_i`` [m].  # (N, 2)
+        g_out: filled with ``G_i`` [-].  # (N, 2, 3)
+    """
+    np.copyto(a_out, pos[:, :2])
+    np.copyto(g_out, rot[:, :2, :])
+
+
+def com_velocity_affine(
+    pos: np.ndarray,
+    rot: np.ndarray,
+    lin: np.ndarray,
+    ang: np.ndarray,
+    alpha: float,
+    a_out: np.ndarray,
+    g_out: np.ndarray,
+) -> None:
+    """The per-link maps of ``c + α ċ`` (robust+): ``a_i = P (p_i + α v_i)``, ``G_i = P (I + α [ω_i]×) R_i``.
+
+    A link's CoM moves at ``v_i + ω_i × R_i c_i``, so its contribution to ``c + α ċ`` is
+    ``p_i + α v_i + (I + α [ω_i]×) R_i c_i``: affine in ``c_i``, hence in ``(m_i, m_i c_i)`` once weighted.
+
+    Args:
+        pos: link frame origins ``p_i``, world frame [m].  # (N, 3)
+        rot: link rotations ``R_i`` link → world.  # (N, 3, 3)
+        lin: linear velocities ``v_i`` of the link frame origins, world axes [m/s].  # (N, 3)
+        ang: angular velocities ``ω_i``, world axes [rad/s].  # (N, 3)
+        alpha: ``α = Δt + 1/ω`` of eq. (2) [s].
+        a_out: filled with ``a_i`` [m].  # (N, 2)
+        g_out: filled with ``G_i`` [-].  # (N, 2, 3)
+    """
+    np.copyto(a_out, pos[:, :2] + alpha * lin[:, :2])
+    # rows x, y of [ω]× R = ω × (columns of R): (ω × r)_x = ω_y r_z − ω_z r_y, (ω × r)_y = ω_z r_x − ω_x r_z
+    wx, wy, wz = (ang[:, k, None] for k in range(3))  # (N, 1) each
+    rx, ry, rz = rot[:, 0, :], rot[:, 1, :], rot[:, 2, :]  # (N, 3): the rows of R
+    g_out[:, 0, :] = rx + alpha * (wy * rz - wz * ry)
+    g_out[:, 1, :] = ry + alpha * (wz * rx - wx * rz)
+
+
+def link_velocities(
+    nom: NominalModel, model: pin.Model, data: pin.Data, lin_out: np.ndarray, ang_out: np.ndarray
+) -> None:
+    """World-axes velocities of the moving links' frames, after ``pin.forwardKinematics(model, data, q, v)``.
+
+    Args:
+        nom: nominal model (``nom.link_frames``).
+        model: its Pinocchio model.
+        data: data with up-to-date joint velocities and frame placements.
+        lin_out: filled with the frame origins' linear velocities [m/s].  # (N, 3)
+        ang_out: filled with the angular velocities [rad/s].  # (N, 3)
+    """
+    lwa = pin.LOCAL_WORLD_ALIGNED
+    for i, f in enumerate(nom.link_frames.tolist()):
+        vel = pin.getFrameVelocity(model, data, f, lwa)
+        lin_out[i] = vel.linear
+        ang_out[i] = vel.angular
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the bound
+
+
+class RobustBound:
+    """``offset_j = max_{φ ∈ U} B_j y(φ) − B_j y(φ̂)`` per polygon row (module docstring), by ``method``.
+
+    Everything that does not change between ticks (the vertex arrays, the nominal ``(m̂_i, m̂_i ĉ_i)``, the
+    boxes) is precomputed here; a call gets the per-link maps ``a``, ``G`` and the nominal whole-body point.
+    One instance is not thread-safe (its buffers are reused).
+
+    Args:
+        nom: nominal model (moving links, their nominal inertials and the total mass).
+        polytopes: one polytope per moving link, in any order.
+        method: ``"paper"`` (eqs. 4–6 as written) or ``"exact"``.
 
     Attributes:
         links: moving link names, in ``nom.links`` order.
-        total_mass: nominal total mass ``m_tot`` [kg].
-        n_vertices: vertex count of each link's polytope.  # (N,)
+        method: the method.
+        total_mass: nominal total mass ``m̂_tot`` [kg].
         nominal_phi: nominal ``(m̂_i, m̂_i ĉ_i)`` per link [kg, kg·m].  # (N, 4)
+        boxes: every polytope is a box (the exact method's sort path).
+
+    Raises:
+        RobustBoundError: a moving link without a polytope, an unknown or repeated link name, an unknown
+            method, or a non-positive total mass.
     """
 
-    def __init__(self, nom: NominalModel, polytopes: Sequence[LinkPolytope]) -> None:
-        """Precompute the vertex arrays.
-
-        Args:
-            nom: nominal model (moving links, their nominal inertials and the total mass).
-            polytopes: one polytope per moving link, in any order.
-
-        Raises:
-            RobustBoundError: a moving link without a polytope, an unknown or repeated link name, or a
-                non-positive total mass.
-        """
+    def __init__(self, nom: NominalModel, polytopes: Sequence[LinkPolytope], method: str = "exact") -> None:
+        if method not in BOUND_METHODS:
+            raise RobustBoundError(
+                f"robust_bound = {method!r}: allowed {', '.join(map(repr, BOUND_METHODS))}"
+            )
         by_name: dict[str, LinkPolytope] = {}
         for p in polytopes:
             if p.name in by_name:
@@ -153,151 +273,197 @@ class RobustCoMBound:
             )
         if not nom.total_mass > 0.0:
             raise RobustBoundError(f"total mass {nom.total_mass} kg must be > 0")
+        self.method = method
         self.links: tuple[str, ...] = tuple(nom.links)
         self.total_mass = float(nom.total_mass)
-        n = len(self.links)
-        verts = [by_name[name].vertices for name in self.links]
-        self.n_vertices = np.array([len(v) for v in verts], dtype=np.int64)
-        k = int(self.n_vertices.max())
-        self._k = k
+        polys = [by_name[name] for name in self.links]
+        n = len(polys)
+        k = max(len(p.vertices) for p in polys)
+        # vertices padded to k by repeating the first (which changes no maximum)
+        self._v = np.empty((n, k, 4))  # (N, K, 4)
+        for i, p in enumerate(polys):
+            self._v[i, : len(p.vertices)] = p.vertices
+            self._v[i, len(p.vertices) :] = p.vertices[0]
         self.nominal_phi = np.array([[li.mass, *(li.mass * li.com)] for li in nom.link_inertials])  # (N, 4)
-        # columns 0..K-1: vertices (padded), column K: nominal; all pre-divided by m_tot
-        vt = np.empty((n, 4, k + 1))
-        for i, v in enumerate(verts):
-            vt[i, :, : len(v)] = v.T
-            vt[i, :, len(v) : k] = v[0][:, None]
-            vt[i, :, k] = self.nominal_phi[i]
-        vt /= self.total_mass
-        self._vt = vt  # (N, 4, K+1)
-        self._w = np.zeros((n, 2, 4))  # P [p_i R_i] per link
-        # xy CoM contribution F_i v of each vertex (and nominal), world frame [m], vertex axis outermost so
-        # that the max over vertices is a fast reduction over contiguous rows
-        self._x = np.empty((k + 1, 2, n))  # (K+1, 2, N)
-        self._x_t = self._x.transpose(2, 1, 0)  # (N, 2, K+1) view, the matmul output
-        self._by_ns: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        #: :meth:`cp_polytope`'s workspaces, per ``(n_dirs, ns)``
-        self._cp_workspaces: dict[tuple[int, int], _PolytopeWorkspace] = {}
+        self._m_nom = self.nominal_phi[:, 0].copy()  # (N,) [kg]
+        self._moving_mass = float(self._m_nom.sum())
+        self.boxes = all(p.box is not None for p in polys)
+        if self.boxes:
+            bx = [p.box for p in polys if p.box is not None]
+            self._m_lo = np.array([b[0] for b in bx])  # (N,) [kg]
+            self._m_hi = np.array([b[1] for b in bx])
+            lo, hi = np.array([b[2] for b in bx]), np.array([b[3] for b in bx])  # (N, 3) [m]
+            self._c_mid = 0.5 * (lo + hi)
+            self._c_half = 0.5 * (hi - lo)  # δ_ia ≥ 0
 
     @property
     def n_links(self) -> int:
         """Number of moving links ``N``."""
         return len(self.links)
 
-    def _contributions(self, link_pos: np.ndarray, link_rot: np.ndarray) -> np.ndarray:
-        """Fill the shared buffer with ``F_i v`` for every vertex and the nominal [m].
-
-        Returns:
-            The buffer: ``[k]`` for ``k < K`` is vertex ``k`` (padded), ``[K]`` the nominal.  # (K+1, 2, N)
-        """
-        n = len(self.links)
-        if link_pos.shape != (n, 3) or link_rot.shape != (n, 3, 3):
-            raise RobustBoundError(
-                f"expected link_pos (N, 3) and link_rot (N, 3, 3) with N = {n}, "
-                f"got {link_pos.shape} and {link_rot.shape}"
-            )
-        w = self._w
-        w[:, :, 0] = link_pos[:, :2]
-        w[:, :, 1:] = link_rot[:, :2, :]
-        np.matmul(w, self._vt, out=self._x_t)
-        return self._x
-
-    def compute(
-        self, link_pos: np.ndarray, link_rot: np.ndarray, B: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Worst-case and nominal values of ``B_j F φ`` over the moving links (eqs. 4–6).
+    # ------------------------------------------------------------------ per tick
+    def offsets(self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """Robust offset ``max_U B_j y(φ) − B_j y(φ̂)`` of each row [m] (times the scale of ``B``).
 
         Args:
-            link_pos: link frame origins ``p_i``, world frame [m], in ``links`` order.  # (N, 3)
-            link_rot: link rotations ``R_i`` link → world.  # (N, 3, 3)
+            a: per-link offsets ``a_i`` [m] (:func:`com_affine`, :func:`com_velocity_affine`).  # (N, 2)
+            g: per-link linear parts ``G_i``.  # (N, 2, 3)
+            y_nom: the nominal whole-body point ``y(φ̂)`` (the nominal CoM, or ``c + α ċ``) [m].  # (2,)
             B: support-polygon rows (outward normals; any scale).  # (ns, 2)
 
         Returns:
-            ``(max_val, nominal_val)`` [m] (times the scale of ``B``): ``max_val[j] = Σ_i max_{v ∈ U_i}
-            B_j F_i v`` (eq. 6) and ``nominal_val[j] = Σ_i B_j F_i φ̂_i``. The robust offset of row ``j`` is
-            ``max_val[j] − nominal_val[j]`` (≥ 0 when each nominal lies in its polytope). Fresh arrays.
-            # (ns,), (ns,)
+            The offsets, ``≥ 0`` when each nominal lies in its polytope; a fresh array.  # (ns,)
 
         Raises:
             RobustBoundError: wrong input shapes.
         """
-        if B.ndim != 2 or B.shape[1] != 2:
-            raise RobustBoundError(f"B must have shape (ns, 2), got {B.shape}")
-        x = self._contributions(link_pos, link_rot)
-        ns = B.shape[0]
-        bufs = self._by_ns.get(ns)
-        if bufs is None:
-            bufs = (np.empty((self._k + 1, ns, len(self.links))), np.empty((ns, len(self.links))))
-            self._by_ns[ns] = bufs
-        s, mx = bufs
-        np.matmul(B, x, out=s)  # (K+1, ns, N): B_j F_i v
-        np.maximum.reduce(s[: self._k], axis=0, out=mx)  # (ns, N): per-link maxima of eq. (6)
-        return mx.sum(axis=1), s[self._k].sum(axis=1)
+        self._check(a, g, B)
+        if len(B) == 0:
+            return np.zeros(0)
+        if self.method == "paper":
+            return self._paper(a, g, B)
+        lam = self._exact_boxes(a, g, y_nom, B)[0] if self.boxes else self._exact_general(a, g, y_nom, B)[0]
+        return lam - B @ y_nom
 
-    def cp_polytope(
-        self,
-        center_xy: np.ndarray,
-        link_pos: np.ndarray,
-        link_rot: np.ndarray,
-        n_dirs: int = 32,
-        B: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """Polygon of the CoM (hence capture-point) xy displacements the uncertainty allows, for drawing.
+    def support_points(self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray, D: np.ndarray) -> np.ndarray:
+        """The point ``y(φ*_d)`` of a maximiser ``φ*_d`` of ``d · y(φ)``, for each direction ``d`` [m].
 
-        For each direction ``d`` the support point ``Σ_i F_i v_i*`` (``v_i*`` the vertex maximizing
-        ``d · F_i v``) minus the nominal ``Σ_i F_i φ̂_i`` is taken, shifted by ``center_xy``; the result is
-        their convex hull. Every point lies in the exact set (a Minkowski sum of the links' projected
-        polytopes), so the polygon is an inner approximation that touches the exact set along each sampled
-        direction. Passing the support-polygon rows ``B`` adds them to the directions, so that the
-        polygon's support function along each row ``B_j`` equals the robust offset
-        ``max_val[j] − nominal_val[j]`` of :meth:`compute`.
-
-        The directions and every intermediate array live in a workspace cached per ``(n_dirs, ns)``
-        (:class:`_PolytopeWorkspace`), so a call allocates only the returned vertices (and the hull's
-        small lists). The arithmetic is that of the plain formulation: the products ``xv @ d.T``, the
-        first maximizer of each link and direction, the maximizers summed link by link in the same
-        layout, :func:`convex_hull_ccw`; only the outputs are preallocated, so the vertices are
-        bit-identical to it (tested).
+        For ``"paper"``, the point of eq. (6)'s linear model, ``y(φ̂) + Σ_i F_i (v_i* − φ̂_i)``. Every point is
+        a point of the set the uncertainty allows, so their convex hull is an inner approximation of it
+        that touches it along each direction (:meth:`polytope`).
 
         Args:
-            center_xy: centre, e.g. the nominal capture point [m].  # (2,)
-            link_pos: link frame origins, world frame [m].  # (N, 3)
-            link_rot: link rotations link → world.  # (N, 3, 3)
-            n_dirs: number of equally spaced directions, ``≥ 1``.
-            B: optional extra directions (support-polygon rows).  # (ns, 2)
+            a: per-link offsets ``a_i`` [m].  # (N, 2)
+            g: per-link linear parts ``G_i``.  # (N, 2, 3)
+            y_nom: the nominal whole-body point [m].  # (2,)
+            D: directions.  # (nd, 2)
 
         Returns:
-            Polygon vertices, counter-clockwise, without repetition (a single point when there is no
-            uncertainty) [m]; a fresh array.  # (k, 2)
+            The maximisers' points [m].  # (nd, 2)
+        """
+        self._check(a, g, D)
+        if self.method == "paper":
+            vals = self._vertex_values(a, g, D) / self.total_mass  # (nd, N, K)
+            best = vals.argmax(axis=2)  # (nd, N)
+            phi = np.take_along_axis(self._v[None], best[:, :, None, None], axis=2)[:, :, 0, :]  # (nd, N, 4)
+            dphi = phi - self.nominal_phi[None]
+            moved = dphi[:, :, :1] * a[None] + np.einsum("nab,dnb->dna", g, dphi[:, :, 1:])  # (nd, N, 2)
+            return np.asarray(y_nom)[None, :] + moved.sum(axis=1) / self.total_mass
+        m, c = (
+            self._exact_boxes(a, g, y_nom, D)[1:] if self.boxes else self._exact_general(a, g, y_nom, D)[1:]
+        )
+        s, big_m = self._certain(a, g, y_nom)
+        pts = a[None] + np.einsum("nab,dnb->dna", g, c)  # (nd, N, 2): link points at the maximising CoMs
+        return (s[None] + np.einsum("dn,dna->da", m, pts)) / (big_m + m.sum(axis=1))[:, None]
+
+    def polytope(self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray, n_dirs: int = 32) -> np.ndarray:
+        """Polygon of the points ``y(φ)`` the uncertainty allows, for drawing (an inner approximation).
+
+        Args:
+            a: per-link offsets ``a_i`` [m].  # (N, 2)
+            g: per-link linear parts ``G_i``.  # (N, 2, 3)
+            y_nom: the nominal whole-body point [m].  # (2,)
+            n_dirs: number of equally spaced directions, ``≥ 1``.
+
+        Returns:
+            Vertices, counter-clockwise (one point when there is no uncertainty) [m].  # (k, 2)
 
         Raises:
-            RobustBoundError: ``n_dirs < 1`` or wrong input shapes.
+            RobustBoundError: ``n_dirs < 1``.
         """
         if n_dirs < 1:
             raise RobustBoundError(f"n_dirs={n_dirs} must be ≥ 1")
-        ns = 0
-        if B is not None:
-            if B.ndim != 2 or B.shape[1] != 2:
-                raise RobustBoundError(f"B must have shape (ns, 2), got {B.shape}")
-            ns = B.shape[0]
-        cache = self._cp_workspaces
-        ws = cache.get((n_dirs, ns))
-        if ws is None:
-            ws = cache[(n_dirs, ns)] = _PolytopeWorkspace(n_dirs, ns, self._k, len(self.links))
-        if ns:
-            ws.d[n_dirs:] = B
-        x = self._contributions(link_pos, link_rot)  # (K+1, 2, N)
-        xv = ws.xv
-        np.copyto(xv, x[: self._k].transpose(2, 0, 1))  # (N, K, 2): F_i v per link and vertex
-        np.matmul(xv, ws.d_t, out=ws.proj)  # (N, K, nd): d · F_i v
-        ws.proj.argmax(axis=1, out=ws.best)  # (N, nd): maximizing vertex (the first of ties)
-        np.add(ws.best, ws.link_rows, out=ws.best)  # its row n·K + best in xv viewed as (N·K, 2)
-        np.take(ws.xv_rows, ws.best, axis=0, out=ws.gathered)  # (N, nd, 2): the maximizers' F_i v
-        pts = ws.pts
-        np.add.reduce(ws.gathered, axis=0, out=pts)  # (nd, 2): support points, summed link by link
-        np.add.reduce(x[self._k], axis=1, out=ws.nominal)  # (2,): nominal Σ_i F_i φ̂_i
-        np.subtract(pts, ws.nominal, out=pts)
-        np.add(pts, np.asarray(center_xy, dtype=float), out=pts)
-        return _hull_of_rows(pts.tolist())
+        theta = np.arange(n_dirs) * (2.0 * np.pi / n_dirs)
+        d = np.column_stack([np.cos(theta), np.sin(theta)])
+        return convex_hull_ccw(self.support_points(a, g, y_nom, d))
+
+    # ------------------------------------------------------------------ methods
+    def _check(self, a: np.ndarray, g: np.ndarray, B: np.ndarray) -> None:
+        n = len(self.links)
+        if a.shape != (n, 2) or g.shape != (n, 2, 3):
+            raise RobustBoundError(
+                f"expected a (N, 2) and G (N, 2, 3) with N = {n}, got {a.shape} and {g.shape}"
+            )
+        if B.ndim != 2 or B.shape[1] != 2:
+            raise RobustBoundError(f"B must have shape (ns, 2), got {B.shape}")
+
+    def _vertex_values(self, a: np.ndarray, g: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """``B_j (m a_i + G_i h)`` for each row ``j``, link ``i`` and vertex ``(m, h)`` [kg·m].
+
+        Returns:
+            The values.  # (ns, N, K)
+        """
+        w = np.empty((len(B), len(a), 4))
+        w[:, :, 0] = B @ a.T  # B_j a_i
+        w[:, :, 1:] = np.einsum("nab,ja->jnb", g, B)  # G_iᵀ B_jᵀ
+        return np.einsum("jnf,nkf->jnk", w, self._v)
+
+    def _paper(self, a: np.ndarray, g: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """Eq. (6): ``Σ_i max_v B_j F_i v − Σ_i B_j F_i φ̂_i`` with ``F_i = m_tot⁻¹ [a_i G_i]``."""
+        vals = self._vertex_values(a, g, B)  # (ns, N, K)
+        nominal = B @ a.T * self._m_nom + np.einsum("nab,ja,nb->jn", g, B, self.nominal_phi[:, 1:])  # (ns, N)
+        return (vals.max(axis=2) - nominal).sum(axis=1) / self.total_mass
+
+    def _certain(self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray) -> tuple[np.ndarray, float]:
+        """``S`` [kg·m] (2,) and ``M`` [kg] of the certain links: ``m̂_tot y(φ̂) − Σ_i (m̂_i a_i + G_i ĥ_i)``."""
+        moving = self._m_nom @ a + np.einsum("nab,nb->a", g, self.nominal_phi[:, 1:])
+        return self.total_mass * np.asarray(y_nom, dtype=float) - moving, self.total_mass - self._moving_mass
+
+    def _exact_boxes(
+        self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray, B: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The exact maximum over box polytopes by the ratio test (module docstring).
+
+        Returns:
+            ``λ*`` per row [m] (ns,), and a maximiser: masses [kg] (ns, N) and CoMs, link frame [m]
+            (ns, N, 3).
+        """
+        s, big_m = self._certain(a, g, y_nom)
+        gb = np.einsum("nab,ja->jnb", g, B)  # (ns, N, 3): G_iᵀ B_jᵀ
+        com = self._c_mid[None] + self._c_half[None] * np.sign(gb)  # the maximising box vertex
+        t = B @ a.T + np.einsum("jnb,jnb->jn", gb, com)  # (ns, N): t_ij = max_c B_j (a_i + G_i c)
+        order = np.argsort(-t, axis=1, kind="stable")
+        ts = np.take_along_axis(t, order, axis=1)
+        dm = (self._m_hi - self._m_lo)[order]  # (ns, N)
+        num0 = B @ s + t @ self._m_lo  # (ns,): every mass at its lower bound
+        den0 = big_m + float(self._m_lo.sum())
+        num = np.concatenate([num0[:, None], num0[:, None] + np.cumsum(dm * ts, axis=1)], axis=1)
+        den = den0 + np.concatenate([np.zeros((len(B), 1)), np.cumsum(dm, axis=1)], axis=1)
+        ratio = num / den  # (ns, N+1): the first k links (by t) at m_hi
+        kbest = ratio.argmax(axis=1)
+        lam = ratio[np.arange(len(B)), kbest]
+        rank = np.empty_like(order)
+        np.put_along_axis(rank, order, np.arange(len(a))[None, :].repeat(len(B), 0), axis=1)
+        m = np.where(rank < kbest[:, None], self._m_hi[None], self._m_lo[None])
+        return lam, m, com
+
+    def _exact_general(
+        self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray, B: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The exact maximum over vertex polytopes by Dinkelbach's iteration (module docstring).
+
+        Returns:
+            As :meth:`_exact_boxes`.
+        """
+        s, big_m = self._certain(a, g, y_nom)
+        vals = self._vertex_values(a, g, B)  # (ns, N, K): numerators of each vertex
+        mass = self._v[:, :, 0]  # (N, K): denominators
+        sb = B @ s
+        lam = B @ np.asarray(y_nom, dtype=float)  # the nominal's ratio: a feasible start
+        rows = np.arange(len(B))[:, None]
+        links = np.arange(len(a))[None, :]
+        best = np.zeros((len(B), len(a)), dtype=np.intp)
+        for _ in range(_MAX_DINKELBACH):
+            best = (vals - lam[:, None, None] * mass[None]).argmax(axis=2)  # (ns, N)
+            new = (sb + vals[rows, links, best].sum(axis=1)) / (big_m + mass[links, best].sum(axis=1))
+            done = new <= lam + 1e-15 * np.maximum(1.0, np.abs(lam))
+            lam = np.maximum(lam, new)
+            if done.all():
+                break
+        else:  # pragma: no cover - never seen: the iteration converges superlinearly
+            raise RobustBoundError(f"Dinkelbach's iteration did not converge in {_MAX_DINKELBACH} steps")
+        phi = self._v[links, best]  # (ns, N, 4)
+        return lam, phi[:, :, 0], phi[:, :, 1:] / phi[:, :, :1]
 
 
 def convex_hull_ccw(points: np.ndarray) -> np.ndarray:
@@ -316,54 +482,4 @@ def convex_hull_ccw(points: np.ndarray) -> np.ndarray:
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0:
         raise RobustBoundError(f"points must have shape (n, 2) with n ≥ 1, got {pts.shape}")
-    return _hull_of_rows(pts.tolist())
-
-
-def _hull_of_rows(rows: list[list[float]]) -> np.ndarray:
-    """:func:`convex_hull_ccw` of points given as ``[x, y]`` lists (no checks; collinear points dropped).
-
-    Returns:
-        Hull vertices, counter-clockwise from the lexicographically smallest; a fresh array.  # (k, 2)
-    """
-    return np.array(monotone_chain(rows, 0.0))
-
-
-class _PolytopeWorkspace:
-    """Directions and buffers of :meth:`RobustCoMBound.cp_polytope` for one ``(n_dirs, ns)``.
-
-    Attributes:
-        d: directions: ``n_dirs`` equally spaced unit vectors, then the ``ns`` rows of ``B`` (rewritten
-            by each call).  # (nd, 2), nd = n_dirs + ns
-        d_t: ``d`` transposed (a view).  # (2, nd)
-        xv: ``F_i v`` per link and vertex [m].  # (N, K, 2)
-        xv_rows: ``xv`` as rows (a view).  # (N·K, 2)
-        proj: ``d · F_i v`` per link, vertex and direction [m].  # (N, K, nd)
-        best: maximizing vertex per link and direction, then its row in ``xv_rows``.  # (N, nd)
-        link_rows: first row of each link in ``xv_rows``, ``n·K``.  # (N, 1)
-        gathered: the maximizers' ``F_i v`` [m].  # (N, nd, 2)
-        pts: support points, then the polygon's candidate vertices [m].  # (nd, 2)
-        nominal: nominal ``Σ_i F_i φ̂_i`` [m].  # (2,)
-    """
-
-    def __init__(self, n_dirs: int, ns: int, k: int, n_links: int) -> None:
-        """Allocate the buffers and write the equally spaced directions.
-
-        Args:
-            n_dirs: equally spaced directions, ``≥ 1``.
-            ns: extra directions (rows of ``B``), ``≥ 0``.
-            k: padded vertex count ``K``.
-            n_links: moving links ``N``.
-        """
-        nd = n_dirs + ns
-        theta = np.arange(n_dirs) * (2.0 * np.pi / n_dirs)
-        self.d = np.empty((nd, 2))
-        self.d[:n_dirs] = np.column_stack([np.cos(theta), np.sin(theta)])
-        self.d_t = self.d.T
-        self.xv = np.empty((n_links, k, 2))
-        self.xv_rows = self.xv.reshape(n_links * k, 2)
-        self.proj = np.empty((n_links, k, nd))
-        self.best = np.empty((n_links, nd), dtype=np.intp)
-        self.link_rows = (np.arange(n_links, dtype=np.intp) * k)[:, None]
-        self.gathered = np.empty((n_links, nd, 2))
-        self.pts = np.empty((nd, 2))
-        self.nominal = np.empty(2)
+    return np.array(monotone_chain(pts.tolist(), 0.0))

@@ -192,8 +192,8 @@ def _index(idx: np.ndarray) -> slice | np.ndarray:
 class TSIDController:
     """The classic TSID controller with capture-point inequalities (paper §2).
 
-    Subclasses change only :meth:`_robust_offsets` (the robust controller adds, per polygon row,
-    ``max_U B_j F φ − B_j F φ̂``).
+    Subclasses change only :meth:`_robust_offsets` (the robust controllers lower each capture-point row
+    by the worst case of its uncertain term, :mod:`controllers.robust`).
 
     Args:
         nominal: the nominal model.
@@ -390,8 +390,20 @@ class TSIDController:
         )
 
     # ------------------------------------------------------------------ QP construction
-    def _robust_offsets(self, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-row offset added to ``B c^{xy}`` (zero for the classic) and the CP polytope (displacements)."""
+    def _robust_offsets(
+        self, B: np.ndarray, com: np.ndarray, com_vel: np.ndarray, alpha: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Per-row robust offsets (zero for the classic) and the bounded point's polytope, for drawing.
+
+        The offsets [m] are subtracted from the rows' right-hand side; the polytope's vertices are
+        displacements from the nominal point [m].
+
+        Args:
+            B: support-polygon rows.  # (ns, 2)
+            com: nominal CoM [m].  # (3,)
+            com_vel: nominal CoM velocity [m/s].  # (3,)
+            alpha: ``α = Δt + 1/ω`` of eq. (2) [s].
+        """
         return np.zeros(len(B)), np.zeros((0, 2))
 
     def _build(self, q: np.ndarray, v: np.ndarray) -> _BalanceTerms:
@@ -462,7 +474,7 @@ class TSIDController:
         gamma = dt / omega if cfg.cp_discretization == "paper" else 0.5 * dt * dt + dt / omega
         _, B, bb = support_polygon(points[:, :2])
         ns = len(B)
-        offset, polytope = self._robust_offsets(B)
+        offset, polytope = self._robust_offsets(B, com, com_vel, alpha)
         polytope = polytope + xi  # displacements → capture points around the estimate
         rc = self.r_cp
         self.C[rc : rc + MAX_POLY_ROWS] = 0.0
@@ -511,8 +523,10 @@ class TSIDController:
         than the polygon, or a robot already tipping), the hard QP is first tried on a budget:
         ``max_iter_failing`` iterations and proxsuite's own infeasibility thresholds ``eps_inf_failing``
         (its defaults), warm started from the applied relaxed solution when there is one. The relaxed QP
-        gets the same budget while its own failure persists (it is infeasible when the torque limits or
-        the friction cones cannot be met). Without that budget an infeasible QP runs to ``max_iter``
+        always has the normal settings (it is infeasible only when the torque limits or the friction cones
+        cannot be met, which the robot as built, with its rotor inertia, seldom reaches; with the same
+        budget it gave up on feasible relaxed QPs). Without the budget an infeasible hard QP runs to
+        ``max_iter``
         (≈ 1000 inner iterations, ≈ 80 ms) every step, because the thresholds used otherwise (1e-12) are
         set low enough never to flag a feasible QP (at 1e-4 proxsuite flags about half of the feasible
         warm-started QPs of a standing trial as infeasible). A feasible QP misjudged in failure mode costs
@@ -542,7 +556,7 @@ class TSIDController:
         self.Ar[:, :n] = self.A
         self.Cr[:, :n] = self.C
         r = self.qp_relax
-        self._run(r, self._relax_data, self._relax_initialized, budget=last == QPStatus.HELD)
+        self._run(r, self._relax_data, self._relax_initialized, budget=False)
         self._relax_initialized = True
         iters += int(r.results.info.iter)
         if r.results.info.status == _SOLVED:

@@ -8,8 +8,10 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
 * ``classic_step_us`` / ``robust_step_us``: ``controller.compute(t, state)`` (state in → torques out),
   as in an unlogged batch trial; ``robust_step_logged_us``: the same with the capture-point polytope
   computed for the log;
-* ``robust_bound_us``: :meth:`controllers.robust_bound.RobustCoMBound.compute` alone, and
-  ``robust_link_placements_us``: :func:`controllers.robust_bound.link_placements` (its input);
+* ``robust_plus_step_us``: the same for the robust+ controller;
+* ``robust_exact_bound_us``: :meth:`controllers.robust_bound.RobustBound.offsets` with the exact method
+  (the robust controller's default), ``robust_bound_us``: the same with the paper's eqs. 4–6, and
+  ``robust_link_placements_us``: :func:`controllers.robust_bound.link_placements` (their input);
 * ``qp_solve_us``: the time around the proxsuite solve (``ControlOutput.qp_solve_time``), robust
   controller, and ``robust_build_us``: the rest of its step, tick by tick (Pinocchio terms, QP build,
   torque decode);
@@ -48,8 +50,10 @@ DEFAULT_SCENARIO = "scenarios/reach_fast.toml"
 #: the project's speed targets on its 2-core reference machine: (quantity, "max" or "min", value); the
 #: per-tick quantities compare their median [µs], the real-time factor itself
 TARGETS: tuple[tuple[str, str, float], ...] = (
+    ("classic_step_us", "max", 250.0),
     ("robust_step_us", "max", 250.0),
-    ("robust_bound_us", "max", 10.0),
+    ("robust_plus_step_us", "max", 275.0),
+    ("robust_exact_bound_us", "max", 10.0),
     ("trial_realtime_factor_logged", "min", 5.0),
 )
 
@@ -128,7 +132,7 @@ def _time_controller(
     """
     from controllers.base import RobotState
     from controllers.robust import RobustTSIDController
-    from controllers.robust_bound import link_placements
+    from controllers.robust_bound import RobustBound, box_polytopes, com_affine, link_placements
     from harness.loop import make_controller
 
     ctrl = make_controller(controller, nom, scenario, 0.0, 0.0)
@@ -155,19 +159,25 @@ def _time_controller(
         data = nom.model.createData()
         n = len(nom.links)
         pos, rot = np.zeros((n, 3)), np.zeros((n, 3, 3))
-        bound_t = np.empty(ticks)
+        a, g = np.zeros((n, 2)), np.zeros((n, 2, 3))
+        polys = box_polytopes(nom, 10.0, 20.0)
+        exact, paper = RobustBound(nom, polys, "exact"), RobustBound(nom, polys, "paper")
+        bound_t = {"exact": np.empty(ticks), "paper": np.empty(ticks)}
         place_t = np.empty(ticks)
         for k in range(ticks):
-            pin.framesForwardKinematics(nom.model, data, rec.q[k])
+            com = pin.centerOfMass(nom.model, data, rec.q[k])[:2].copy()
+            pin.updateFramePlacements(nom.model, data)
             B = rec.polygon_B[k]
             t0 = pc()
             link_placements(nom, data, pos, rot)
-            t1 = pc()
-            ctrl.bound.compute(pos, rot, B)
-            t2 = pc()
-            place_t[k] = t1 - t0
-            bound_t[k] = t2 - t1
-        res["bound"] = bound_t
+            place_t[k] = pc() - t0
+            com_affine(pos, rot, a, g)
+            for name, bound in (("exact", exact), ("paper", paper)):
+                t0 = pc()
+                bound.offsets(a, g, com, B)
+                bound_t[name][k] = pc() - t0
+        res["exact_bound"] = bound_t["exact"]
+        res["bound"] = bound_t["paper"]
         res["placements"] = place_t
     return res
 
@@ -295,6 +305,9 @@ def run_bench(scenario_path: str, ticks: int, trial_duration: float) -> dict[str
     report["robust_step_us"] = _stats(robust["step"])
     logged = _time_controller(nom, sc, "robust", rec_r, ticks, draw_polytope=True)
     report["robust_step_logged_us"] = _stats(logged["step"])
+    rec_p = _record_trial(sc, "robust_plus", ticks, trial_duration)
+    report["robust_plus_step_us"] = _stats(_time_controller(nom, sc, "robust_plus", rec_p, ticks)["step"])
+    report["robust_exact_bound_us"] = _stats(robust["exact_bound"])
     report["robust_bound_us"] = _stats(robust["bound"])
     report["robust_link_placements_us"] = _stats(robust["placements"])
     report["qp_solve_us"] = _stats(robust["solve"])
@@ -306,7 +319,8 @@ def run_bench(scenario_path: str, ticks: int, trial_duration: float) -> dict[str
     report["trial_realtime_factor_logged"] = _trial_rtf(sc, trial_duration, logged=True)
     ref = report["reference_us"]["median"]
     report["ratios_to_reference"] = {
-        k: report[k]["median"] / ref for k in ("classic_step_us", "robust_step_us", "robust_bound_us")
+        k: report[k]["median"] / ref
+        for k in ("classic_step_us", "robust_step_us", "robust_plus_step_us", "robust_exact_bound_us")
     }
     report["targets"] = check_targets(report)
     report["machine"] = machine_info()
@@ -338,6 +352,8 @@ def format_table(r: dict[str, Any]) -> str:
         "classic_step_us",
         "robust_step_us",
         "robust_step_logged_us",
+        "robust_plus_step_us",
+        "robust_exact_bound_us",
         "robust_bound_us",
         "robust_link_placements_us",
         "qp_solve_us",

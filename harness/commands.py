@@ -12,6 +12,9 @@ from typing import Any
 from harness.cli import UsageError
 from models.inertial import InertialErrors, check_bounds
 
+#: the controllers ``run`` knows
+CONTROLLERS = ("classic", "robust", "robust_plus")
+
 
 def _format_line(r: dict[str, Any]) -> str:
     def f(x: Any, nd: int = 3) -> str:
@@ -81,8 +84,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                     f"{ec:.2f} mm > {com:g} mm): the robust controller's polytope is mis-specified",
                     stacklevel=1,
                 )
-    if controller not in ("classic", "robust"):
-        raise UsageError(f"--controller {controller!r}: allowed 'classic', 'robust'")
+    if controller not in CONTROLLERS:
+        raise UsageError(f"--controller {controller!r}: allowed {', '.join(map(repr, CONTROLLERS))}")
     log_path = None
     if args.out and not args.no_log:
         out = Path(args.out)
@@ -124,7 +127,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("run", help="run one trial and print its result line")
     p.add_argument("scenario", nargs="?", help="scenario TOML file")
-    p.add_argument("--controller", choices=("classic", "robust"), default=None, help="default: classic")
+    p.add_argument("--controller", choices=CONTROLLERS, default=None, help="default: classic")
     p.add_argument(
         "--mass-error", type=float, default=0.0, help="mass error bound [%%]: sampling and robust bound"
     )

@@ -125,7 +125,7 @@ class TrueRobot:
 def make_controller(
     name: str, nom: NominalModel, scenario: Scenario, mass_pct: float, com_mm: float
 ) -> Controller:
-    """Build the named controller from the scenario (the robust one gets the uncertainty bounds)."""
+    """Build the named controller from the scenario (the robust ones get the uncertainty bounds)."""
     from controllers.tsid import TSIDConfig, TSIDController
 
     t, b = scenario.task, scenario.balance
@@ -151,11 +151,12 @@ def make_controller(
     )
     if name == "classic":
         return TSIDController(nom, cfg)
-    if name == "robust":
-        from controllers.robust import RobustTSIDController
+    if name in ("robust", "robust_plus"):
+        from controllers.robust import RobustPlusTSIDController, RobustTSIDController
 
-        return RobustTSIDController(nom, cfg, mass_error_pct=mass_pct, com_error_mm=com_mm)
-    raise ValueError(f"controller {name!r}: allowed 'classic', 'robust'")
+        cls = RobustTSIDController if name == "robust" else RobustPlusTSIDController
+        return cls(nom, cfg, mass_error_pct=mass_pct, com_error_mm=com_mm, method=b.robust_bound)
+    raise ValueError(f"controller {name!r}: allowed 'classic', 'robust', 'robust_plus'")
 
 
 def cp_violation(B: np.ndarray, b: np.ndarray, xi: np.ndarray) -> float:

@@ -80,6 +80,12 @@ class BalanceConfig:
     slack_weight: float = _f(
         1e4, "weight of the capture-point slack in the relaxed fallback QP [-]", 0.0, 1e12
     )
+    robust_bound: str = _f(
+        "exact",
+        "robust controllers' bound: 'exact' (worst case of the true mass-weighted CoM ratio) or 'paper' "
+        "(eqs. 4–6 as written, total mass taken as known)",
+        choices=("exact", "paper"),
+    )
     eps_abs: float = _f(1e-6, "proxsuite absolute tolerance [-]", 1e-12, 1e-2, lo_open=True)
     max_iter: int = _f(100, "proxsuite iteration limit per solve attempt [-]", 1, 100000)
 
@@ -118,7 +124,11 @@ class Scenario:
     robot: str = _f("talos", "robot registry key")
     duration: float = _f(5.0, "trial duration [s]", 0.0, 600.0, lo_open=True)
     control_period: float = _f(0.002, "controller period [s] (paper Table 1: 0.002)", 1e-4, 0.1)
-    controllers: list[str] = _f(["classic", "robust"], "controllers compared", choices=("classic", "robust"))
+    controllers: list[str] = _f(
+        ["classic", "robust", "robust_plus"],
+        "controllers compared",
+        choices=("classic", "robust", "robust_plus"),
+    )
     sim: SimConfig = field(default_factory=SimConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
     balance: BalanceConfig = field(default_factory=BalanceConfig)

@@ -5,7 +5,9 @@ Construction (:func:`build_true_model`):
 1. the URDF is stripped of visual and collision geometry (only the soles touch the floor) and imported
    into an ``MjSpec`` with ``fusestatic`` off, so every URDF link is a body of its own name;
 2. a free joint is added to the root link (without it MuJoCo welds ``base_link`` to the world);
-3. the URDF's joint damping and friction loss are zeroed (the nominal Pinocchio model has none);
+3. the URDF's joint damping and friction loss are zeroed (the nominal Pinocchio model has none), and each
+   joint's ``armature`` is its reflected rotor inertia (:func:`models.robot.joint_armature`, the same
+   numbers as the nominal model's ``model.armature``);
 4. a floor plane and one box per sole (the sole rectangle, bottom face on the sole plane) are added;
 5. a torque motor per actuated joint, ``ctrlrange`` = URDF effort limit;
 6. the inertial errors are applied to the spec's bodies (mass × s, CoM + δ, inertia × s);
@@ -23,7 +25,7 @@ import mujoco
 import numpy as np
 
 from models.inertial import InertialErrors, moving_links
-from models.robot import RobotDescription
+from models.robot import RobotDescription, joint_armature
 
 FLOOR_NAME = "floor"
 SOLE_BOX_THICKNESS = 0.01  # [m] sole plate height; only its bottom face matters
@@ -93,7 +95,7 @@ def build_spec(
     """
     errors = errors or InertialErrors.zero()
     options = options or SimOptions()
-    urdf_text = robot.urdf_path.read_text()
+    urdf_text = robot.urdf_text()
     errors.validate(moving_links(urdf_text, robot.root_link))
     spec = mujoco.MjSpec.from_string(_urdf_without_geometry(urdf_text))
     spec.modelname = f"{robot.name}_true"
@@ -107,10 +109,11 @@ def build_spec(
     root = spec.body(robot.root_link)
     root.add_freejoint(name="root_joint")
 
+    armature = joint_armature(robot)
     for j in spec.joints:
         j.damping = np.zeros(3)
         j.frictionloss = 0.0
-        j.armature = 0.0
+        j.armature = armature.get(j.name, 0.0)  # the free joint: 0
 
     floor = spec.worldbody.add_geom(
         name=FLOOR_NAME, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05], pos=[0.0, 0.0, 0.0]
@@ -178,6 +181,7 @@ def full_precision_xml(spec: mujoco.MjSpec, model: mujoco.MjModel) -> str:
         jel.set("range", _fmt(model.jnt_range[jid]))
         if "actuatorfrcrange" in jel.attrib:
             jel.set("actuatorfrcrange", _fmt(model.jnt_actfrcrange[jid]))
+        jel.set("armature", repr(float(model.dof_armature[model.jnt_dofadr[jid]])))
     geoms = {e.get("name"): e for e in root.iter("geom") if e.get("name")}
     for gid in range(model.ngeom):
         gel = geoms.get(model.geom(gid).name)

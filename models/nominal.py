@@ -1,7 +1,11 @@
 """The nominal robot model the controllers use: Pinocchio with a free-flyer root.
 
 Pinocchio conventions (used everywhere outside :mod:`models.bridge`): ``q = [p_base (3), quat_xyzw (4),
-joints]`` (nq = 39 for Talos), ``v = [v_base (3, base frame), ω_base (3, base frame), joints]`` (nv = 38).
+joints]`` (nq = 37 for Talos with its grippers locked), ``v = [v_base (3, base frame), ω_base (3, base
+frame), joints]`` (nv = 36).
+
+The model carries each joint's reflected rotor inertia in ``model.armature`` (from the SRDF,
+:func:`models.robot.joint_armature`), so ``M`` (``crba``, ``computeAllTerms``) and ``rnea`` include it.
 """
 
 from __future__ import annotations
@@ -13,7 +17,14 @@ import numpy as np
 import pinocchio as pin
 
 from models.inertial import InertialErrors, LinkInertial, moving_links, parse_urdf_inertials, perturbed_urdf
-from models.robot import JointLimits, RobotDescription, RobotError, get_robot, read_group_state
+from models.robot import (
+    JointLimits,
+    RobotDescription,
+    RobotError,
+    get_robot,
+    joint_armature,
+    read_group_state,
+)
 
 
 @dataclass(frozen=True)
@@ -35,6 +46,8 @@ class NominalModel:
         link_inertials: nominal URDF inertial of each moving link.
         q_ref: reference configuration (SRDF posture, soles on z = 0).  # (nq,)
         total_mass: total mass [kg].
+        armature: reflected rotor inertia of each actuated joint [kg·m²] (= ``model.armature[idx_v]``).
+            # (na,)
     """
 
     robot: RobotDescription
@@ -51,6 +64,7 @@ class NominalModel:
     link_inertials: tuple[LinkInertial, ...]
     q_ref: np.ndarray
     total_mass: float
+    armature: np.ndarray
 
     @property
     def nq(self) -> int:
@@ -91,7 +105,7 @@ def build_nominal(robot: RobotDescription, errors: InertialErrors | None = None)
         robot: robot description.
         errors: if given, a perturbed model (used by tests as an independent true model).
     """
-    urdf_text = robot.urdf_path.read_text()
+    urdf_text = robot.urdf_text()
     links = moving_links(urdf_text, robot.root_link)
     if errors is not None:
         errors.validate(links)
@@ -102,6 +116,9 @@ def build_nominal(robot: RobotDescription, errors: InertialErrors | None = None)
     names = tuple(str(n) for n in model.names[2:])  # universe, root_joint, then actuated joints
     idx_q = np.array([model.joints[model.getJointId(n)].idx_q for n in names], dtype=np.int64)
     idx_v = np.array([model.joints[model.getJointId(n)].idx_v for n in names], dtype=np.int64)
+    armature = joint_armature(robot)
+    arm = np.array([armature[n] for n in names])
+    model.armature[idx_v] = arm
     iv = idx_v
     limits = JointLimits(
         names=names,
@@ -135,6 +152,7 @@ def build_nominal(robot: RobotDescription, errors: InertialErrors | None = None)
         link_inertials=tuple(inertials[n] for n in links),
         q_ref=q_ref,
         total_mass=float(sum(i.mass for i in model.inertias)),
+        armature=arm,
     )
 
 

@@ -6,6 +6,12 @@ The robot is a parameter of every experiment. A robot is one :class:`RobotDescri
 Talos comes from the installed ``example-robot-data`` package. Its wheel ships no Python loader, so the
 files are found from the package's install location (``<site-packages>/cmeel.prefix/share/...``).
 Nothing is downloaded at run time.
+
+The robot is the robot as built: besides its links, limits and geometry, each actuated joint carries the
+reflected inertia of its motor, ``armature = rotor inertia × gear ratio²`` [kg·m²], read from the SRDF's
+``rotor_params`` with Pinocchio's loader (:func:`joint_armature`). Both the nominal Pinocchio model
+(``model.armature``, so that ``M`` includes it) and the simulated MuJoCo model (joint ``armature``) carry
+it. It is not a link inertial parameter, so the inertial errors never change it.
 """
 
 from __future__ import annotations
@@ -59,6 +65,14 @@ class RobotDescription:
         sim_sole_x: extent of the simulated sole box along x [m] (None: ``sole_x``); the true foot.
         sim_sole_y: extent of the simulated sole box along y [m] (None: ``sole_y``).
         reference_posture: SRDF ``group_state`` used as initial and posture-task reference.
+        locked_joints: joints welded at their reference position in both models (each one a fixed joint
+            of the URDF text the models are built from, :meth:`urdf_text`); their child links become
+            links attached by fixed joints, with certain inertia. Only joints at 0 in the reference
+            posture can be locked (a fixed joint keeps the joint's origin).
+        locked_reason: why those joints are locked (shown by ``list robots`` and the docs).
+        rotor_overrides: ``(joint, rotor inertia [kg·m²], gear ratio [-])`` entries for actuated joints
+            whose rotor parameters the SRDF lacks or gets wrong; they need ``rotor_source``.
+        rotor_source: citation of the ``rotor_overrides`` values.
     """
 
     name: str
@@ -73,6 +87,28 @@ class RobotDescription:
     sim_sole_x: tuple[float, float] | None = None
     sim_sole_y: tuple[float, float] | None = None
     reference_posture: str = "half_sitting"
+    locked_joints: tuple[str, ...] = ()
+    locked_reason: str = ""
+    rotor_overrides: tuple[tuple[str, float, float], ...] = ()
+    rotor_source: str = ""
+
+    def __post_init__(self) -> None:
+        if self.rotor_overrides and not self.rotor_source:
+            raise RobotError(f"robot '{self.name}': rotor_overrides need a rotor_source (a citation)")
+        for j, inertia, ratio in self.rotor_overrides:
+            if not (inertia >= 0.0 and ratio > 0.0):
+                raise RobotError(
+                    f"robot '{self.name}': rotor_overrides[{j!r}] = ({inertia}, {ratio}): the rotor inertia "
+                    "must be ≥ 0 kg·m² and the gear ratio > 0"
+                )
+
+    def urdf_text(self) -> str:
+        """The URDF text both models are built from: the file, with :attr:`locked_joints` made fixed.
+
+        Raises:
+            RobotError: a locked joint is not a movable joint of the URDF.
+        """
+        return _urdf_text(self)
 
     @property
     def share_dir(self) -> Path:
@@ -114,6 +150,101 @@ class RobotDescription:
 
 
 @functools.cache
+def _urdf_text(robot: RobotDescription) -> str:
+    """:meth:`RobotDescription.urdf_text`, cached per robot (the file does not change during a run)."""
+    text = robot.urdf_path.read_text()
+    if not robot.locked_joints:
+        return text
+    root = ET.fromstring(text)
+    joints = {j.get("name", ""): j for j in root.findall("joint")}
+    for name in robot.locked_joints:
+        j = joints.get(name)
+        if j is None or j.get("type") in ("fixed", None):
+            movable = sorted(n for n, e in joints.items() if e.get("type") != "fixed")
+            raise RobotError(
+                f"robot '{robot.name}': locked joint '{name}' is not a movable joint of the URDF; movable "
+                f"joints: {', '.join(movable)}"
+            )
+        j.set("type", "fixed")
+        for tag in ("axis", "limit", "dynamics", "safety_controller", "calibration", "mimic"):
+            for e in j.findall(tag):
+                j.remove(e)
+    return ET.tostring(root, encoding="unicode")
+
+
+@dataclass(frozen=True)
+class RotorParameters:
+    """A joint's motor as the SRDF (or the registry) describes it.
+
+    Attributes:
+        inertia: rotor inertia about its own axis [kg·m²].
+        gear_ratio: reduction between motor and joint [-].
+        source: where the values come from (``"srdf"`` or the registry's citation).
+    """
+
+    inertia: float
+    gear_ratio: float
+    source: str
+
+    @property
+    def armature(self) -> float:
+        """Reflected inertia at the joint, ``inertia × gear_ratio²`` [kg·m²]."""
+        return self.inertia * self.gear_ratio**2
+
+
+@functools.cache
+def rotor_parameters(robot: RobotDescription) -> dict[str, RotorParameters]:
+    """Rotor parameters of every movable joint that has them, by joint name.
+
+    The SRDF's ``rotor_params`` are read with Pinocchio's loader (``pin.loadRotorParameters``, which fills
+    ``model.rotorInertia`` and ``model.rotorGearRatio``); the registry's
+    :attr:`RobotDescription.rotor_overrides` then replace or complete them. Joints the SRDF does not name
+    (and no override covers) are absent.
+
+    Raises:
+        RobotError: an override or an SRDF entry names a joint that is not movable.
+    """
+    import pinocchio as pin
+
+    model = pin.buildModelFromXML(robot.urdf_text())
+    srdf = robot.srdf_path
+    root = ET.parse(srdf).getroot()
+    listed = [j.get("name", "") for rp in root.iter("rotor_params") for j in rp.iter("joint")]
+    movable = {str(n) for n in model.names[1:]}
+    locked = set(robot.locked_joints)
+    unknown = sorted(n for n in listed if n not in movable and n not in locked)
+    if unknown:
+        raise RobotError(f"robot '{robot.name}': SRDF rotor_params name joint(s) the URDF lacks: {unknown}")
+    out: dict[str, RotorParameters] = {}
+    if listed:
+        pin.loadRotorParameters(model, str(srdf), False)
+        for name in listed:
+            if name in locked:
+                continue
+            j = model.joints[model.getJointId(name)]
+            out[name] = RotorParameters(
+                float(model.rotorInertia[j.idx_v]), float(model.rotorGearRatio[j.idx_v]), "srdf"
+            )
+    for name, inertia, ratio in robot.rotor_overrides:
+        if name not in movable:
+            raise RobotError(f"robot '{robot.name}': rotor_overrides names '{name}', not a movable joint")
+        out[name] = RotorParameters(float(inertia), float(ratio), robot.rotor_source)
+    return out
+
+
+def joint_armature(robot: RobotDescription) -> dict[str, float]:
+    """Reflected rotor inertia ``rotor inertia × gear ratio²`` of every movable joint [kg·m²], by name.
+
+    Joints without rotor parameters get 0.
+    """
+    import pinocchio as pin
+
+    model = pin.buildModelFromXML(robot.urdf_text())
+    rotors = rotor_parameters(robot)
+    return {str(n): (rotors[str(n)].armature if str(n) in rotors else 0.0) for n in model.names[1:]}
+
+
+@functools.cache
 def _package_robots_dir(package: str) -> Path:
     """Find ``share/example-robot-data/robots`` of an installed (cmeel) distribution."""
     try:
@@ -144,6 +275,13 @@ ROBOTS: dict[str, RobotDescription] = {
         sole_y=(-0.062, 0.062),
         sim_sole_x=(-0.1163, 0.1046),
         sim_sole_y=(-0.0672, 0.0672),
+        # The SRDF gives the two gripper joints no rotor parameters (its rotor_params cover the other 30).
+        # Free, with no reflected inertia, each is a 0.17 kg pendulum driven by its model error: standing
+        # still at 20 % / 40 mm (20 robots), a gripper swung more than 10° (to its 60° limit) in 11 of 20
+        # trials, at up to 7.5 rad/s (its limit: 1 rad/s); locked, no joint strayed more than 7°
+        # (docs/robot.md). The reaching and balance tasks do not use the grippers.
+        locked_joints=("gripper_left_joint", "gripper_right_joint"),
+        locked_reason="no rotor parameters in the SRDF; free, a gripper swings to its limit (docs/robot.md)",
     ),
 }
 

@@ -23,6 +23,7 @@ REPO = Path(__file__).resolve().parents[1]
 SCENARIO_TOML = """\
 name = "fake"
 duration = 1.0
+controllers = ["classic", "robust"]
 [uncertainty]
 mass_error_pct = [10.0, 20.0]
 com_error_mm = [10.0, 40.0]

@@ -9,6 +9,8 @@ from harness.cli import main
 KEYS = (
     "classic_step_us",
     "robust_step_us",
+    "robust_plus_step_us",
+    "robust_exact_bound_us",
     "robust_bound_us",
     "qp_solve_us",
     "robust_build_us",

@@ -41,16 +41,23 @@ def test_run_bad_input_is_named(capsys):
 
 def test_run_from_log_reproduces_the_result_line(tmp_path, capsys):
     out = tmp_path / "t"
-    # large errors: QP fallbacks make the trial chaotic, so any numerical non-determinism would show
+    # a grossly wrong model (torso 90 % heavier, CoM 25 cm forward): QP fallbacks from the first steps make
+    # the trial chaotic, so any numerical non-determinism would show
+    errors = tmp_path / "e.json"
+    errors.write_text(
+        json.dumps({"links": {"torso_2_link": {"mass_scale": 1.9, "com_offset": [0.25, 0, 0]}}})
+    )
     args = [
         "run",
         "scenarios/reach_fast.toml",
         "--controller",
         "classic",
+        "--errors-file",
+        str(errors),
         "--mass-error",
-        "20",
+        "90",
         "--com-error",
-        "40",
+        "250",
         "--seed",
         "7",
         "--set",

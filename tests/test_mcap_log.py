@@ -339,7 +339,8 @@ def test_plain_mcap_reader_sees_every_channel_field_and_value(log_path: Path, tr
     assert set(md[MD_VERSIONS]) >= {"mujoco", "pin", "proxsuite", "numpy", "rerun-sdk", "mcap"}
     assert md[MD_VERSIONS]["mujoco"] == mujoco.__version__
     lay = md[MD_LAYOUT]
-    assert (int(lay["nq"]), int(lay["nv"]), int(lay["na"]), int(lay["nc"])) == (39, 38, 32, 8)
+    nom = nominal("talos")
+    assert (int(lay["nq"]), int(lay["nv"]), int(lay["na"]), int(lay["nc"])) == (nom.nq, nom.nv, nom.na, 8)
     assert json.loads(lay["body_names"]) == names
     assert {k: json.loads(v) for k, v in md[MD_RESULT].items()} == {
         "fell": False,
@@ -363,7 +364,7 @@ def test_read_trial_returns_the_recorded_arrays(log_path: Path, trial: dict[str,
     cps = np.stack([s["out"].contact_points for s in trial["steps"]])
     np.testing.assert_array_equal(log.steps["contact_points"], cps)
     assert log.steps["contact_points"].shape == (n, 8, 3)
-    assert log.steps["cp_rows_A"].shape == (n, 6, 38)
+    assert log.steps["cp_rows_A"].shape == (n, 6, nominal("talos").nv)
     np.testing.assert_array_equal(log.counts["polygon_normals"][: n // 2], 4)
     np.testing.assert_array_equal(log.counts["polygon_normals"][n // 2 :], 6)
     k = n - 1

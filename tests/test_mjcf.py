@@ -22,9 +22,9 @@ def test_zero_error_parity_20_random_states(nom, true_zero):
         assert max(errs.values()) < TOL, errs
 
 
-def test_no_damping_friction_armature_and_motor_limits(nom, true_zero):
+def test_no_damping_friction_and_motor_limits(nom, true_zero):
     m = true_zero.model
-    assert np.all(m.dof_damping == 0) and np.all(m.dof_frictionloss == 0) and np.all(m.dof_armature == 0)
+    assert np.all(m.dof_damping == 0) and np.all(m.dof_frictionloss == 0)
     br = StateBridge(m, nom)
     np.testing.assert_array_equal(m.actuator_ctrlrange[br.ctrl_idx, 1], nom.limits.effort)
     assert m.opt.timestep == 0.001
@@ -102,3 +102,41 @@ def test_written_mjcf_is_the_simulated_model(nom, tmp_path):
     loaded = mujoco.MjModel.from_xml_path(str(p))
     for f in ("body_mass", "body_ipos", "body_inertia", "body_iquat", "body_pos", "body_quat", "jnt_axis"):
         np.testing.assert_array_equal(getattr(loaded, f), getattr(t.model, f), err_msg=f)
+
+
+def test_both_models_carry_the_srdf_rotor_inertia(nom, true_zero):
+    """armature = rotor inertia × gear ratio², from the SRDF's rotor_params (1e-5 kg·m², ratio 100 for
+    Talos): 0.1 kg·m² at every actuated joint, in Pinocchio's model.armature and MuJoCo's dof_armature,
+    in the written MJCF too; the free joint has none. The errors never change it."""
+    import re
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(nom.robot.srdf_path).getroot()
+    srdf = {
+        j.get("name"): float(j.get("mass")) * float(j.get("gear_ratio")) ** 2
+        for rp in root.iter("rotor_params")
+        for j in rp.iter("joint")
+    }
+    assert set(srdf) == set(nom.actuated_joints) and len(srdf) == 30
+    want = np.array([srdf[n] for n in nom.actuated_joints])
+    np.testing.assert_allclose(want, 0.1, rtol=1e-12)
+    np.testing.assert_array_equal(nom.model.armature[nom.idx_v], want)
+    np.testing.assert_array_equal(nom.model.armature[:6], 0.0)
+    br = StateBridge(true_zero.model, nom)
+    for t in (true_zero, build_true_model(nom.robot, InertialErrors.sample(nom.links, 20.0, 40.0, seed=3))):
+        m = t.model
+        np.testing.assert_array_equal(m.dof_armature[br.mj_dadr], want)
+        np.testing.assert_array_equal(m.dof_armature[:6], 0.0)
+        assert len(re.findall(r'armature="0.1"', t.xml)) == 30
+
+
+def test_locked_grippers_are_welded_in_both_models(nom, true_zero):
+    m = true_zero.model
+    for j in nom.robot.locked_joints:
+        assert not nom.model.existJointName(j)
+        assert all(m.joint(i).name != j for i in range(m.njnt))
+        child = {"gripper_left_joint": "gripper_left_motor_double_link"}.get(
+            j, j.replace("_joint", "_motor_double_link")
+        )
+        assert child not in nom.links and nom.model.existFrame(child)
+        assert m.body(child).id > 0  # still a body (fusestatic off), welded to its parent

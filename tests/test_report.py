@@ -233,7 +233,8 @@ def test_reproduce_runs_both_tests_and_compares_with_the_paper(tmp_path, monkeyp
     assert "Test 1" in md and "paper Table 2" in md and "Test 2" in md and "paper Table 3" in md
     far = [json.loads(x) for x in (out / "reach_far" / "results.jsonl").read_text().splitlines()]
     fast = [json.loads(x) for x in (out / "reach_fast" / "results.jsonl").read_text().splitlines()]
-    assert len(far) == 4 * 4 * 2 and len(fast) == 2 * 4 * 2
+    n_ctrl = 3  # the default controllers: classic, robust, robust_plus
+    assert len(far) == 4 * 4 * n_ctrl and len(fast) == 2 * 4 * n_ctrl
     sec1, sec2 = md.split("## Test 2")
     assert "(29)" in sec2 and "(42)" in sec2  # Table 3, classic falls of the 10 % cells
     assert "(31)" in sec1 and "(29)" not in sec1  # Table 2, classic falls of cell 10 %/10 mm

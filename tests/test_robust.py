@@ -6,7 +6,14 @@ import pytest
 
 from controllers.base import QPStatus, RobotState
 from controllers.robust import RobustTSIDController
-from controllers.robust_bound import box_polytopes
+from controllers.robust_bound import (
+    RobustBound,
+    box_polytopes,
+    com_affine,
+    com_velocity_affine,
+    link_placements,
+    link_velocities,
+)
 from controllers.tsid import TSIDController
 from harness.loop import make_controller, run_trial
 from harness.scenario import load
@@ -45,10 +52,14 @@ def active_state(nom):
     return q, v, sc
 
 
-def test_robust_rows_are_classic_rows_minus_offsets(nom, active_state):
+@pytest.mark.parametrize("name", ["robust", "robust_plus"])
+def test_robust_rows_are_classic_rows_minus_offsets(nom, active_state, name):
+    """Both robust controllers keep the classic rows' matrix and lower their right-hand side by the exact
+    offset of their bounded point (c, or c + α ċ), computed independently here with RobustBound."""
     q, v, sc = active_state
-    classic = make_controller("classic", nom, sc, 0.0, COM_MM)
-    robust = make_controller("robust", nom, sc, 0.0, COM_MM)
+    classic = make_controller("classic", nom, sc, 10.0, COM_MM)
+    robust = make_controller(name, nom, sc, 10.0, COM_MM)
+    assert robust.name == name and robust.bound.method == sc.balance.robust_bound == "exact"
     for c in (classic, robust):
         c.reset(RobotState(nom.q_ref.copy(), np.zeros(nom.nv)))
     oc = classic.compute(0.0, RobotState(q, v))
@@ -57,9 +68,46 @@ def test_robust_rows_are_classic_rows_minus_offsets(nom, active_state):
     np.testing.assert_allclose(orb.cp_rows_u, oc.cp_rows_u - orb.robust_offset, atol=1e-12)
     assert np.all(orb.robust_offset > 0.0) and np.all(oc.robust_offset == 0.0)
     assert len(orb.cp_polytope) >= 3
-    zero = make_controller("robust", nom, sc, 0.0, 0.0)
+    # the offsets, from the model's own quantities
+    d = nom.data()
+    pin.forwardKinematics(nom.model, d, q, v)
+    pin.updateFramePlacements(nom.model, d)
+    c = pin.centerOfMass(nom.model, d, q, v).copy()
+    cd = d.vcom[0].copy()
+    z = np.mean(oc.contact_points[:, 2])
+    alpha = sc.control_period + 1.0 / np.sqrt(9.81 / (c[2] - z))
+    n = len(nom.links)
+    pos, rot = np.zeros((n, 3)), np.zeros((n, 3, 3))
+    link_placements(nom, d, pos, rot)
+    a, g = np.zeros((n, 2)), np.zeros((n, 2, 3))
+    if name == "robust":
+        com_affine(pos, rot, a, g)
+        y = c[:2]
+    else:
+        lin, ang = np.zeros((n, 3)), np.zeros((n, 3))
+        link_velocities(nom, nom.model, d, lin, ang)
+        com_velocity_affine(pos, rot, lin, ang, alpha, a, g)
+        y = c[:2] + alpha * cd[:2]
+    want = RobustBound(nom, box_polytopes(nom, 10.0, COM_MM), "exact").offsets(a, g, y, oc.polygon_B)
+    np.testing.assert_allclose(orb.robust_offset, want, atol=1e-12)
+    zero = make_controller(name, nom, sc, 0.0, 0.0)
     zero.reset(RobotState(nom.q_ref.copy(), np.zeros(nom.nv)))
     np.testing.assert_allclose(zero.compute(0.0, RobotState(q, v)).robust_offset, 0.0, atol=1e-15)
+
+
+def test_robust_plus_offsets_grow_with_the_velocity(nom, active_state):
+    """At rest c + α ċ is c, so robust+ and robust bound the same point; moving, robust+ also bounds the
+    velocity term and its offsets differ."""
+    q, v, sc = active_state
+    outs = {}
+    for name in ("robust", "robust_plus"):
+        for vel in ("rest", "moving"):
+            c = make_controller(name, nom, sc, 20.0, COM_MM)
+            c.reset(RobotState(nom.q_ref.copy(), np.zeros(nom.nv)))
+            vv = np.zeros(nom.nv) if vel == "rest" else 5.0 * v
+            outs[name, vel] = c.compute(0.0, RobotState(q, vv)).robust_offset
+    np.testing.assert_allclose(outs["robust_plus", "rest"], outs["robust", "rest"], atol=1e-14)
+    assert np.max(np.abs(outs["robust_plus", "moving"] - outs["robust", "moving"])) > 1e-5
 
 
 def _predicted_cp(nom_model, q, v, dv, dt):
@@ -128,24 +176,38 @@ def test_every_vertex_capture_point_satisfies_the_polygon(nom, active_state):
     assert worst <= row_violation + 1e-9, (worst, row_violation)
 
 
-@pytest.mark.parametrize("controller,falls", [("classic", True), ("robust", False)])
-def test_far_target_worst_forward_coms(nom, controller, falls):
-    """Paper Test 1 in miniature: every link's CoM at the corner of its 10 mm box farthest forward.
-    The classic controller, trusting the nominal CoM, rides the edge with the real capture point beyond
-    it and falls; the robust controller (told the 10 mm bound) keeps the real capture point inside."""
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "scenario,controller,falls",
+    [
+        ("reach_far", "classic", True),
+        ("reach_far", "robust", False),
+        ("reach_far", "robust_plus", False),
+        ("reach_fast", "robust", False),
+        ("reach_fast", "robust_plus", False),
+    ],
+)
+def test_worst_case_robot(nom, scenario, controller, falls):
+    """Every moving link's CoM at the corner of its 20 mm box that points forward at half-sitting (the
+    whole-body CoM ~30 mm ahead of the estimate), masses nominal, the controllers told 0 % / 20 mm. The
+    classic controller, trusting the nominal CoM, falls in Test 1; the robust controllers stand through
+    the whole trial of both tests with the real capture point inside the polygon."""
     from tests.worst_case import forward_worst_errors
 
-    sc = load("scenarios/reach_far.toml", ["duration=3.0"])
-    e = forward_worst_errors(nom, 10.0)
-    r = run_trial(TrialSpec(sc, controller, 0.0, 10.0, errors=e))
+    sc = load(f"scenarios/{scenario}.toml")
+    e = forward_worst_errors(nom, 20.0)
+    r = run_trial(TrialSpec(sc, controller, 0.0, 20.0, errors=e))
     assert r["fell"] is falls, r
     if not falls:
+        assert r["steps"] == round(sc.duration / sc.control_period)
         assert r["max_cp_violation_real_mm"] == 0.0 and r["tip_time_s"] is None
 
 
-@pytest.mark.parametrize("controller", ["classic", "robust"])
-def test_far_target_zero_error_both_stand(controller):
-    sc = load("scenarios/reach_far.toml", ["duration=3.0"])
-    r = run_trial(TrialSpec(sc, controller, 0.0, 10.0, errors=InertialErrors.zero()))
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["reach_far", "reach_fast"])
+@pytest.mark.parametrize("controller", ["classic", "robust", "robust_plus"])
+def test_zero_error_all_stand(scenario, controller):
+    sc = load(f"scenarios/{scenario}.toml")
+    r = run_trial(TrialSpec(sc, controller, 10.0, 20.0, errors=InertialErrors.zero()))
     assert not r["fell"] and r["tip_time_s"] is None
     assert r["qp_failures"] == 0

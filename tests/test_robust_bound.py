@@ -1,5 +1,8 @@
-"""Robust CoM bound (paper eqs. 4–6) against independent oracles: the full 10N-variable LP, Pinocchio's CoM
-of the nominal model, and the CoM of perturbed Pinocchio models placed at polytope vertices."""
+"""Robust bounds (paper eqs. 4–6 and the exact worst case of the mass-weighted ratio) against independent
+oracles: LPs (the 10N-variable LP of eq. 5; a Charnes–Cooper LP of the linear-fractional program), brute
+force, robots sampled inside the bounds, and perturbed Pinocchio models."""
+
+import itertools
 
 import numpy as np
 import pinocchio as pin
@@ -10,13 +13,16 @@ from scipy.spatial import ConvexHull
 
 from controllers.robust_bound import (
     LinkPolytope,
+    RobustBound,
     RobustBoundError,
-    RobustCoMBound,
     box_polytopes,
+    com_affine,
+    com_velocity_affine,
     convex_hull_ccw,
     link_placements,
+    link_velocities,
 )
-from models.inertial import InertialErrors, LinkError, parse_urdf_inertials
+from models.inertial import InertialErrors, parse_urdf_inertials
 from models.nominal import build_nominal
 from tests.conftest import random_states
 
@@ -40,73 +46,58 @@ def arrays(placs):
     return pos, rot
 
 
-def full_F(nom, placs):
-    """Eq. (4): F = [F_1 … F_N], F_i = m_tot⁻¹ P [p_i R_i 0_3×6].  # (2, 10N)"""
-    P = np.eye(3)[:2]
-    blocks = [P @ np.hstack([M.translation[:, None], M.rotation, np.zeros((3, 6))]) for M in placs]
-    return np.hstack(blocks) / nom.total_mass
+def fd_velocities(nom, q, v, h=1e-6):
+    """Link frame linear and angular velocities (world axes) by central differences of the placements."""
+    qp = pin.integrate(nom.model, q, v * h)
+    qm = pin.integrate(nom.model, q, -v * h)
+    pp, rp = arrays(placements(nom, qp))
+    pm, rm = arrays(placements(nom, qm))
+    _, r0 = arrays(placements(nom, q))
+    lin = (pp - pm) / (2 * h)
+    rdot = (rp - rm) / (2 * h)  # Ṙ = [ω]× R
+    w = np.einsum("nab,ncb->nac", rdot, r0)  # [ω]×
+    ang = np.stack([w[:, 2, 1], w[:, 0, 2], w[:, 1, 0]], axis=1)
+    return lin, ang
 
 
-def nominal_inertia_entries(li):
-    i = li.rotation @ li.inertia @ li.rotation.T
-    return np.array([i[0, 0], i[0, 1], i[0, 2], i[1, 1], i[1, 2], i[2, 2]])
+def pin_velocities(nom, q, v):
+    """Link frame velocities (world axes) from Pinocchio's frame velocities."""
+    data = nom.data()
+    pin.forwardKinematics(nom.model, data, q, v)
+    vel = [pin.getFrameVelocity(nom.model, data, int(f), pin.LOCAL_WORLD_ALIGNED) for f in nom.link_frames]
+    return np.array([x.linear for x in vel]), np.array([x.angular for x in vel])
 
 
-def inertia_bounds(nom):
-    """A box on the 6 rotational-inertia entries of every link (they do not enter the CoM)."""
-    out = []
-    for li in nom.link_inertials:
-        e = nominal_inertia_entries(li)
-        out += [(None, None)] * 4 + [(x - 0.05, x + 0.05) for x in e]
-    return out
+def point_maps(pos, rot, lin=None, ang=None, alpha=0.0):
+    """a_i, G_i of y = c (lin None) or y = c + α ċ, written out with explicit cross products."""
+    if lin is None:
+        return pos[:, :2].copy(), rot[:, :2, :].copy()
+    cross = np.stack([np.cross(ang, rot[:, :, k]) for k in range(3)], axis=2)  # [ω]× R, column by column
+    return (pos + alpha * lin)[:, :2], (rot + alpha * cross)[:, :2, :]
 
 
-def lp_vrep(nom, F, polys, row):
-    """max B_j F φ over φ ∈ U_1 × … × U_N, variables (φ (10N), λ (Σ k_i)): φ_i^com = V_iᵀ λ_i, Σ λ_i = 1."""
-    n = len(polys)
-    ks = [len(p.vertices) for p in polys]
-    nl = sum(ks)
-    nphi = 10 * n
-    c = np.concatenate([-(row @ F), np.zeros(nl)])
-    A = sp.lil_matrix((5 * n, nphi + nl))
-    b = np.zeros(5 * n)
-    off = nphi
-    for i, (p, k) in enumerate(zip(polys, ks, strict=True)):
-        for a in range(4):
-            A[5 * i + a, 10 * i + a] = 1.0
-            A[5 * i + a, off : off + k] = -p.vertices[:, a]
-        A[5 * i + 4, off : off + k] = 1.0
-        b[5 * i + 4] = 1.0
-        off += k
-    bounds = inertia_bounds(nom) + [(0.0, None)] * nl
-    res = linprog(c, A_eq=A.tocsr(), b_eq=b, bounds=bounds, method="highs", options=HIGHS)
-    assert res.status == 0, res.message
-    return -res.fun
-
-
-def lp_hrep_box(nom, F, row, mass_pct, com_mm):
-    """Same LP for the box uncertainty in H-representation, in the 10N parameters φ only:
-    m̂(1−p) ≤ m ≤ m̂(1+p) and m (ĉ−δ) ≤ m c ≤ m (ĉ+δ) per axis (linear in (m, m c) since m > 0)."""
-    n = len(nom.links)
-    rows, rhs = [], []
-    d = com_mm / 1000.0
-    bounds = inertia_bounds(nom)
-    for i, li in enumerate(nom.link_inertials):
-        bounds[10 * i] = (li.mass * (1 - mass_pct / 100), li.mass * (1 + mass_pct / 100))
-        for a in range(3):
-            up = np.zeros(10 * n)  # h_a − m (ĉ_a + δ) ≤ 0
-            up[10 * i + 1 + a] = 1.0
-            up[10 * i] = -(li.com[a] + d)
-            lo = np.zeros(10 * n)  # −h_a + m (ĉ_a − δ) ≤ 0
-            lo[10 * i + 1 + a] = -1.0
-            lo[10 * i] = li.com[a] - d
-            rows += [up, lo]
-            rhs += [0.0, 0.0]
-    res = linprog(
-        -(row @ F), A_ub=np.array(rows), b_ub=np.array(rhs), bounds=bounds, method="highs", options=HIGHS
-    )
-    assert res.status == 0, res.message
-    return -res.fun
+def certain_links(nom, q, v=None, alpha=0.0):
+    """Mass M [kg] and the moment S of y [kg·m] of the links with certain inertia (fixed-joint links)."""
+    inertials = parse_urdf_inertials(nom.urdf_text)
+    fixed = [n for n, li in inertials.items() if n not in nom.links and li.mass > 0.0]
+    data = nom.data()
+    if v is None:
+        pin.framesForwardKinematics(nom.model, data, q)
+    else:
+        pin.forwardKinematics(nom.model, data, q, v)
+        pin.updateFramePlacements(nom.model, data)
+    s, m = np.zeros(3), 0.0
+    for n in fixed:
+        f = nom.frame_id(n)
+        M = data.oMf[f]
+        li = inertials[n]
+        x = M.translation + M.rotation @ li.com
+        if v is not None:
+            vel = pin.getFrameVelocity(nom.model, data, f, pin.LOCAL_WORLD_ALIGNED)
+            x = x + alpha * (vel.linear + np.cross(vel.angular, M.rotation @ li.com))
+        s += li.mass * x
+        m += li.mass
+    return s[:2], m
 
 
 def random_rows(rng, ns):
@@ -124,21 +115,89 @@ def random_polytopes(nom, rng):
     return out
 
 
-def first_moment_of(model, q):
-    """m_tot c of a Pinocchio model (its own masses)."""
-    data = model.createData()
-    c = pin.centerOfMass(model, data, q)
-    return c * data.mass[0]
+def nominal_point(nom, a, g, s_cert, m_cert):
+    """y(φ̂) from the maps and the certain links (the nominal masses and CoMs of the URDF)."""
+    num = s_cert + sum(li.mass * (a[i] + g[i] @ li.com) for i, li in enumerate(nom.link_inertials))
+    return num / (m_cert + sum(li.mass for li in nom.link_inertials))
 
 
-def errors_at_vertices(nom, polys, idx):
-    """InertialErrors placing each link at vertex idx[i] of its (box) polytope."""
-    links = {}
-    for name, li, p, k in zip(nom.links, nom.link_inertials, polys, idx, strict=True):
-        v = p.vertices[k]
-        c = v[1:] / v[0]
-        links[name] = LinkError(float(v[0] / li.mass), tuple(float(x) for x in c - li.com))
-    return InertialErrors(links)
+def lp_ratio_vrep(polys, a, g, s_cert, m_cert, row):
+    """max_φ B·y(φ) over vertex polytopes, by the Charnes–Cooper LP: variables μ_ik = t λ_ik ≥ 0, t ≥ 0;
+    Σ_k μ_ik = t; m_cert t + Σ_ik m_ik μ_ik = 1; objective (B·S) t + Σ_ik (B·(m a_i + G_i h)) μ_ik."""
+    ks = [len(p.vertices) for p in polys]
+    nl = sum(ks)
+    c = np.zeros(nl + 1)
+    norm = np.zeros(nl + 1)
+    A = sp.lil_matrix((len(polys) + 1, nl + 1))
+    off = 0
+    for i, (p, k) in enumerate(zip(polys, ks, strict=True)):
+        V = p.vertices
+        c[off : off + k] = -(V[:, 0] * (row @ a[i]) + V[:, 1:] @ (g[i].T @ row))
+        norm[off : off + k] = V[:, 0]
+        A[i, off : off + k] = 1.0
+        A[i, nl] = -1.0
+        off += k
+    c[nl] = -(row @ s_cert)
+    norm[nl] = m_cert
+    A[len(polys), :] = norm
+    b = np.zeros(len(polys) + 1)
+    b[-1] = 1.0
+    res = linprog(c, A_eq=A.tocsr(), b_eq=b, bounds=[(0.0, None)] * (nl + 1), method="highs", options=HIGHS)
+    assert res.status == 0, res.message
+    return -res.fun
+
+
+def lp_ratio_hrep_box(nom, a, g, s_cert, m_cert, row, pct, mm):
+    """Same for the box uncertainty in H-representation: variables (t, y_i = t (m_i, m_i c_i)):
+    t m̂(1−p) ≤ y_m ≤ t m̂(1+p), y_m (ĉ−δ) ≤ y_h ≤ y_m (ĉ+δ), m_cert t + Σ y_m = 1."""
+    n = len(nom.links)
+    d = mm / 1000.0
+    nv = 1 + 4 * n
+    c = np.zeros(nv)
+    c[0] = -(row @ s_cert)
+    rows, rhs = [], []
+    eq = np.zeros(nv)
+    eq[0] = m_cert
+    for i, li in enumerate(nom.link_inertials):
+        o = 1 + 4 * i
+        c[o] = -(row @ a[i])
+        c[o + 1 : o + 4] = -(g[i].T @ row)
+        eq[o] = 1.0
+        for sign, bound in ((1.0, li.mass * (1 + pct / 100)), (-1.0, li.mass * (1 - pct / 100))):
+            r = np.zeros(nv)  # sign (y_m − t bound) ≤ 0
+            r[o], r[0] = sign, -sign * bound
+            rows.append(r)
+            rhs.append(0.0)
+        for ax in range(3):
+            up = np.zeros(nv)  # y_h − y_m (ĉ + δ) ≤ 0
+            up[o + 1 + ax], up[o] = 1.0, -(li.com[ax] + d)
+            lo = np.zeros(nv)  # −y_h + y_m (ĉ − δ) ≤ 0
+            lo[o + 1 + ax], lo[o] = -1.0, li.com[ax] - d
+            rows += [up, lo]
+            rhs += [0.0, 0.0]
+    bounds = [(0.0, None)] + [(None, None)] * (4 * n)
+    res = linprog(
+        c,
+        A_ub=np.array(rows),
+        b_ub=np.array(rhs),
+        A_eq=eq[None],
+        b_eq=[1.0],
+        bounds=bounds,
+        method="highs",
+        options=HIGHS,
+    )
+    assert res.status == 0, res.message
+    return -res.fun
+
+
+def moved(q, dx=1.0, dy=-0.6, yaw=0.8):
+    """``q`` with the base moved by (dx, dy) and turned by ``yaw`` about the world z axis."""
+    out = q.copy()
+    rz = pin.utils.rotate("z", yaw)
+    base = pin.XYZQUATToSE3(q[:7])
+    new = pin.SE3(rz, np.array([dx, dy, 0.0])) * base
+    out[:7] = pin.SE3ToXYZQUAT(new)
+    return out, rz[:2, :2]
 
 
 @pytest.fixture(scope="module")
@@ -146,7 +205,19 @@ def configs(nom):
     return [pin.normalize(nom.model, q) for q, _ in random_states(nom, 20, seed=20170)]
 
 
+@pytest.fixture(scope="module")
+def states(nom):
+    """22 (q, v): the reference posture at rest, 20 random states, and a random state moved 1 m and
+    turned about z."""
+    out = [(nom.q_ref.copy(), np.zeros(nom.nv))]
+    out += [(pin.normalize(nom.model, q), 0.3 * v) for q, v in random_states(nom, 20, seed=7)]
+    q, v = out[3]
+    out.append((moved(q)[0], v.copy()))  # v is in the base frame: unchanged by the move
+    return out
+
+
 # ---------------------------------------------------------------------------------------------------------
+# polytopes and inputs
 
 
 def test_box_polytopes_shape_and_vertices(nom):
@@ -159,6 +230,9 @@ def test_box_polytopes_shape_and_vertices(nom):
         c = p.vertices[:, 1:] / m[:, None]
         np.testing.assert_allclose(np.abs(c - li.com), 0.02, rtol=1e-9)
         assert len({tuple(np.sign(np.round(x, 12))) for x in c - li.com}) == 8
+        assert p.box is not None
+        np.testing.assert_allclose(p.box[0], 0.9 * li.mass, rtol=1e-15)
+        np.testing.assert_allclose(np.array(p.box[3]) - p.box[2], 0.04, rtol=1e-12)
     assert not polys[0].vertices.flags.writeable
 
 
@@ -167,26 +241,32 @@ def test_invalid_inputs(nom):
         LinkPolytope("base_link", np.zeros((3, 3)))
     with pytest.raises(RobustBoundError, match="finite"):
         LinkPolytope("base_link", np.full((2, 4), np.nan))
+    with pytest.raises(RobustBoundError, match="mass must be > 0"):
+        LinkPolytope("base_link", np.zeros((2, 4)))
     polys = box_polytopes(nom, 10.0, 20.0)
     with pytest.raises(RobustBoundError, match="missing: \\['base_link'\\]"):
-        RobustCoMBound(nom, polys[1:])
+        RobustBound(nom, polys[1:])
     with pytest.raises(RobustBoundError, match="two polytopes"):
-        RobustCoMBound(nom, [*polys, polys[0]])
+        RobustBound(nom, [*polys, polys[0]])
     with pytest.raises(RobustBoundError, match="unknown: \\['nope'\\]"):
-        RobustCoMBound(nom, [*polys, LinkPolytope("nope", np.ones((1, 4)))])
-    rb = RobustCoMBound(nom, polys[::-1])  # any order
-    pos, rot = np.zeros((33, 3)), np.tile(np.eye(3), (33, 1, 1))
+        RobustBound(nom, [*polys, LinkPolytope("nope", np.ones((1, 4)))])
+    with pytest.raises(RobustBoundError, match="robust_bound = 'lp'"):
+        RobustBound(nom, polys, "lp")
+    rb = RobustBound(nom, polys[::-1])  # any order
+    n = rb.n_links
+    a, g = np.zeros((n, 2)), np.zeros((n, 2, 3))
     with pytest.raises(RobustBoundError, match="B must"):
-        rb.compute(pos, rot, np.zeros((4, 3)))
-    with pytest.raises(RobustBoundError, match="link_pos"):
-        rb.compute(pos[:-1], rot[:-1], np.zeros((4, 2)))
+        rb.offsets(a, g, np.zeros(2), np.zeros((4, 3)))
+    with pytest.raises(RobustBoundError, match="expected a"):
+        rb.offsets(a[:-1], g[:-1], np.zeros(2), np.zeros((4, 2)))
     with pytest.raises(RobustBoundError, match="n_dirs"):
-        rb.cp_polytope(np.zeros(2), pos, rot, n_dirs=0)
+        rb.polytope(a, g, np.zeros(2), n_dirs=0)
 
 
 def test_link_placements_match_pinocchio(nom, configs):
     data = nom.data()
-    pos, rot = np.empty((33, 3)), np.empty((33, 3, 3))
+    n = len(nom.links)
+    pos, rot = np.empty((n, 3)), np.empty((n, 3, 3))
     for q in configs[:3]:
         pin.framesForwardKinematics(nom.model, data, q)
         link_placements(nom, data, pos, rot)
@@ -195,101 +275,271 @@ def test_link_placements_match_pinocchio(nom, configs):
         np.testing.assert_array_equal(rot, r_ref)
 
 
-def test_enumeration_equals_full_lp_general_polytopes(nom, configs):
-    """Eq. (6) by enumeration == the 10N-variable LP of eq. (5) over random V-polytopes (V-representation)."""
-    rng = np.random.default_rng(1)
-    for q in configs:
-        polys = random_polytopes(nom, rng)
-        rb = RobustCoMBound(nom, polys)
-        placs = placements(nom, q)
-        pos, rot = arrays(placs)
-        F = full_F(nom, placs)
-        B = random_rows(rng, int(rng.integers(3, 9)))
-        max_val, nominal_val = rb.compute(pos, rot, B)
-        assert max_val.shape == nominal_val.shape == (len(B),)
-        phi_hat = np.concatenate(
-            [
-                np.concatenate([[li.mass], li.mass * li.com, nominal_inertia_entries(li)])
-                for li in nom.link_inertials
-            ]
-        )
-        np.testing.assert_allclose(nominal_val, B @ F @ phi_hat, atol=1e-13, rtol=0)
-        for j, row in enumerate(B):
-            assert max_val[j] == pytest.approx(lp_vrep(nom, F, polys, row), abs=1e-9, rel=0)
-
-
-def test_enumeration_equals_full_lp_box(nom, configs):
-    """Same with box_polytopes against the LP in H-representation (no vertices involved)."""
-    rng = np.random.default_rng(2)
-    rb = RobustCoMBound(nom, box_polytopes(nom, 20.0, 40.0))
-    for q in configs:
-        placs = placements(nom, q)
-        pos, rot = arrays(placs)
-        F = full_F(nom, placs)
-        B = random_rows(rng, int(rng.integers(3, 9)))
-        max_val, nominal_val = rb.compute(pos, rot, B)
-        assert np.all(max_val - nominal_val > 0.0)  # the nominal is inside every box
-        for j, row in enumerate(B):
-            assert max_val[j] == pytest.approx(lp_hrep_box(nom, F, row, 20.0, 40.0), abs=1e-9, rel=0)
-
-
-def test_zero_uncertainty_gives_nominal_and_pinocchio_com(nom, configs):
-    """0 % / 0 mm: max == nominal; nominal + certain (fixed) links == B · Pinocchio CoM."""
-    rng = np.random.default_rng(3)
-    rb = RobustCoMBound(nom, box_polytopes(nom, 0.0, 0.0))
-    inertials = parse_urdf_inertials(nom.urdf_text)
-    fixed = [n for n, li in inertials.items() if n not in nom.links and li.mass > 0.0]
-    assert "left_sole_link" in fixed
+def test_link_velocities_match_finite_differences(nom, states):
     data = nom.data()
-    for q in configs:
-        pos, rot = arrays(placements(nom, q))
-        B = random_rows(rng, 6)
-        max_val, nominal_val = rb.compute(pos, rot, B)
-        np.testing.assert_allclose(max_val, nominal_val, atol=1e-15, rtol=0)
-        pin.framesForwardKinematics(nom.model, data, q)
-        certain = np.zeros(3)
-        for n in fixed:
-            M = data.oMf[nom.frame_id(n)]
-            li = inertials[n]
-            certain += li.mass * (M.translation + M.rotation @ li.com)
-        com = pin.centerOfMass(nom.model, nom.data(), q)
-        np.testing.assert_allclose(
-            nominal_val + B @ certain[:2] / nom.total_mass, B @ com[:2], atol=1e-12, rtol=0
+    n = len(nom.links)
+    lin, ang = np.empty((n, 3)), np.empty((n, 3))
+    for q, v in states[1:5]:
+        pin.forwardKinematics(nom.model, data, q, v)
+        pin.updateFramePlacements(nom.model, data)
+        link_velocities(nom, nom.model, data, lin, ang)
+        lin_fd, ang_fd = fd_velocities(nom, q, v)
+        np.testing.assert_allclose(lin, lin_fd, atol=1e-7)
+        np.testing.assert_allclose(ang, ang_fd, atol=1e-7)
+
+
+def test_point_maps_give_the_perturbed_models_com_and_velocity(nom, states):
+    """y = (S + Σ m_i (a_i + G_i c_i)) / (M + Σ m_i) with the maps of com_affine / com_velocity_affine equals
+    c and c + α ċ of an independently built perturbed Pinocchio model (URDF edited)."""
+    alpha = 0.31
+    n = len(nom.links)
+    a, g = np.empty((n, 2)), np.empty((n, 2, 3))
+    for k, (q, v) in enumerate(states[1:4]):
+        e = InertialErrors.sample(nom.links, 20.0, 40.0, seed=100 + k)
+        true = build_nominal(nom.robot, e)
+        td = true.model.createData()
+        c_true = pin.centerOfMass(true.model, td, q, v).copy()
+        y_true = c_true[:2] + alpha * td.vcom[0][:2]
+        m = np.array(
+            [li.mass * e.links[nm].mass_scale for nm, li in zip(nom.links, nom.link_inertials, strict=True)]
         )
+        c = np.array(
+            [li.com + e.links[nm].com_offset for nm, li in zip(nom.links, nom.link_inertials, strict=True)]
+        )
+        pos, rot = arrays(placements(nom, q))
+        lin, ang = fd_velocities(nom, q, v)
+        for y_want, (lin_k, ang_k, alp) in ((c_true[:2], (None, None, 0.0)), (y_true, (lin, ang, alpha))):
+            if lin_k is None:
+                com_affine(pos, rot, a, g)
+            else:
+                com_velocity_affine(pos, rot, lin_k, ang_k, alp, a, g)
+            s_cert, m_cert = certain_links(nom, q, None if lin_k is None else v, alp)
+            y = (s_cert + np.einsum("n,na->a", m, a + np.einsum("nab,nb->na", g, c))) / (m_cert + m.sum())
+            np.testing.assert_allclose(y, y_want, atol=1e-7)
 
 
-def test_perturbed_models_never_exceed_bound_and_maximizer_attains_it(nom, configs):
-    """Perturbed Pinocchio models (URDF edited at polytope vertices, or sampled inside the box): the change
-    of B · first moment / m̂_tot never exceeds the robust offset; the per-row maximizing vertices attain it."""
-    rng = np.random.default_rng(4)
-    pct, mm = 20.0, 40.0
-    polys = box_polytopes(nom, pct, mm)
-    rb = RobustCoMBound(nom, polys)
-    for q in configs[:2]:
+# ---------------------------------------------------------------------------------------------------------
+# "paper": eqs. 4–6 exactly as written
+
+
+def full_F(nom, placs):
+    """Eq. (4): F = [F_1 … F_N], F_i = m_tot⁻¹ P [p_i R_i 0_3×6].  # (2, 10N)"""
+    P = np.eye(3)[:2]
+    blocks = [P @ np.hstack([M.translation[:, None], M.rotation, np.zeros((3, 6))]) for M in placs]
+    return np.hstack(blocks) / nom.total_mass
+
+
+def nominal_phi(nom):
+    return np.concatenate(
+        [np.concatenate([[li.mass], li.mass * li.com, np.zeros(6)]) for li in nom.link_inertials]
+    )
+
+
+def lp_linear_vrep(F, polys, row):
+    """max B_j F φ over φ ∈ U_1 × … × U_N (eq. 5), variables (φ (10N), λ): φ_i^com = V_iᵀ λ_i, Σ λ_i = 1."""
+    n = len(polys)
+    ks = [len(p.vertices) for p in polys]
+    nl = sum(ks)
+    c = np.concatenate([-(row @ F), np.zeros(nl)])
+    A = sp.lil_matrix((5 * n, 10 * n + nl))
+    b = np.zeros(5 * n)
+    off = 10 * n
+    for i, (p, k) in enumerate(zip(polys, ks, strict=True)):
+        for ax in range(4):
+            A[5 * i + ax, 10 * i + ax] = 1.0
+            A[5 * i + ax, off : off + k] = -p.vertices[:, ax]
+        A[5 * i + 4, off : off + k] = 1.0
+        b[5 * i + 4] = 1.0
+        off += k
+    bounds = ([(None, None)] * 4 + [(0.0, 0.0)] * 6) * n + [(0.0, None)] * nl
+    res = linprog(c, A_eq=A.tocsr(), b_eq=b, bounds=bounds, method="highs", options=HIGHS)
+    assert res.status == 0, res.message
+    return -res.fun
+
+
+@pytest.mark.parametrize("kind", ["box", "general"])
+def test_paper_bound_equals_the_lp_of_eq5(nom, configs, kind):
+    """Eq. (6) by enumeration == the 10N-variable LP of eq. (5), minus the nominal B F φ̂."""
+    rng = np.random.default_rng(1)
+    n = len(nom.links)
+    a, g = np.empty((n, 2)), np.empty((n, 2, 3))
+    for q in configs[:10]:
+        polys = box_polytopes(nom, 20.0, 40.0) if kind == "box" else random_polytopes(nom, rng)
+        rb = RobustBound(nom, polys, "paper")
         placs = placements(nom, q)
         pos, rot = arrays(placs)
-        B = random_rows(rng, 6)
-        max_val, nominal_val = rb.compute(pos, rot, B)
-        offset = max_val - nominal_val
-        h_nom = first_moment_of(nom.model, q)
-
-        def delta(errors, q=q, h_nom=h_nom):
-            model = build_nominal(nom.robot, errors).model
-            return (first_moment_of(model, q) - h_nom)[:2] / nom.total_mass
-
-        for _ in range(4):
-            idx = rng.integers(0, 16, len(nom.links))
-            assert np.all(B @ delta(errors_at_vertices(nom, polys, idx)) <= offset + 1e-12)
-        for s in range(4):
-            e = InertialErrors.sample(nom.links, pct, mm, seed=int(rng.integers(1 << 30)) + s)
-            assert np.all(B @ delta(e) <= offset + 1e-12)
-        F = full_F(nom, placs).reshape(2, len(nom.links), 10)[:, :, :4]  # (2, N, 4)
+        com_affine(pos, rot, a, g)
+        F = full_F(nom, placs)
+        B = random_rows(rng, int(rng.integers(3, 9)))
+        off = rb.offsets(a, g, np.zeros(2), B)
         for j, row in enumerate(B):
-            g = np.einsum("x,xnd->nd", row, F)  # (N, 4)
-            idx = [int(np.argmax(p.vertices @ g[i])) for i, p in enumerate(polys)]
-            assert row @ delta(errors_at_vertices(nom, polys, idx)) == pytest.approx(
-                offset[j], abs=1e-12, rel=0
-            )
+            want = lp_linear_vrep(F, polys, row) - row @ F @ nominal_phi(nom)
+            assert off[j] == pytest.approx(want, abs=1e-9, rel=0)
+
+
+def test_paper_bound_depends_on_where_the_robot_stands_and_exact_does_not(nom):
+    """The flaw of the paper's linearization: a mass error Δm_i moves B_j F φ by Δm_i B_j p_i / m_tot, with
+    p_i measured from the world origin, so moving the robot 1 m inflates the paper's offsets; the exact
+    offsets are unchanged."""
+    polys = box_polytopes(nom, 20.0, 40.0)
+    paper, exact = RobustBound(nom, polys, "paper"), RobustBound(nom, polys, "exact")
+    n = len(nom.links)
+    a, g = np.empty((n, 2)), np.empty((n, 2, 3))
+    B = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+    out = {}
+    for name, q in (("here", nom.q_ref), ("1 m away", moved(nom.q_ref, 1.0, 0.0, 0.0)[0])):
+        com_affine(*arrays(placements(nom, q)), a, g)
+        c = pin.centerOfMass(nom.model, nom.data(), q)[:2]
+        out[name] = (paper.offsets(a, g, c, B), exact.offsets(a, g, c, B))
+    assert out["1 m away"][0][0] > out["here"][0][0] + 0.1  # +x row: tens of mm → over 150 mm
+    np.testing.assert_allclose(out["1 m away"][1], out["here"][1], atol=1e-12, rtol=0)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# "exact": the worst case of the mass-weighted ratio
+
+
+def _maps(nom, q, v=None, alpha=0.0):
+    pos, rot = arrays(placements(nom, q))
+    if v is None:
+        a, g = point_maps(pos, rot)
+    else:
+        lin, ang = pin_velocities(nom, q, v)  # checked against finite differences below
+        a, g = point_maps(pos, rot, lin, ang, alpha)
+    s_cert, m_cert = certain_links(nom, q, v, alpha)
+    return a, g, s_cert, m_cert
+
+
+@pytest.mark.parametrize("point", ["com", "com+alpha*vcom"])
+def test_exact_bound_contains_every_sampled_robot(nom, states, point):
+    """2000 robots drawn inside the 20 % / 40 mm bounds (uniform, and at random vertices), at 22 states
+    (rest, random, and one moved 1 m and turned about z): every true B_j y lies within the exact bound,
+    and the maximiser the bound reports attains it."""
+    rng = np.random.default_rng(2)
+    pct, mm = 20.0, 40.0
+    rb = RobustBound(nom, box_polytopes(nom, pct, mm), "exact")
+    m_hat = np.array([li.mass for li in nom.link_inertials])
+    c_hat = np.array([li.com for li in nom.link_inertials])
+    n, r = len(nom.links), 2000
+    ms = m_hat * (1 + rng.uniform(-1, 1, (r, n)) * pct / 100)
+    cs = c_hat + rng.uniform(-1, 1, (r, n, 3)) * mm / 1000
+    corners = slice(0, r // 4)  # a quarter of the robots at vertices of their boxes
+    ms[corners] = m_hat * (1 + rng.choice([-1.0, 1.0], (r // 4, n)) * pct / 100)
+    cs[corners] = c_hat + rng.choice([-1.0, 1.0], (r // 4, n, 3)) * mm / 1000
+    alpha = 0.35
+    B = np.array([[np.cos(t), np.sin(t)] for t in np.linspace(0, 2 * np.pi, 9)[:-1]])
+    for q, v in states:
+        a, g, s_cert, m_cert = _maps(nom, q, None if point == "com" else v, alpha)
+        y_nom = nominal_point(nom, a, g, s_cert, m_cert)
+        off = rb.offsets(a, g, y_nom, B)
+        pts = a[None] + np.einsum("nab,rnb->rna", g, cs)  # (r, N, 2)
+        y = (s_cert + np.einsum("rn,rna->ra", ms, pts)) / (m_cert + ms.sum(axis=1))[:, None]
+        gap = (B @ y_nom + off)[None, :] - y @ B.T  # ≥ 0: the bound holds
+        assert gap.min() >= -1e-12, gap.min()
+        star = rb.support_points(a, g, y_nom, B)
+        np.testing.assert_allclose(np.einsum("ja,ja->j", star, B), B @ y_nom + off, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("kind", ["box", "general"])
+@pytest.mark.parametrize("point", ["com", "com+alpha*vcom"])
+def test_exact_bound_equals_a_linear_fractional_lp(nom, states, kind, point):
+    """The exact offsets equal the optimum of the linear-fractional program (Charnes–Cooper LP) to 1e-9;
+    box polytopes also against the LP in H-representation."""
+    rng = np.random.default_rng(3)
+    for q, v in states[::4]:
+        polys = box_polytopes(nom, 20.0, 40.0) if kind == "box" else random_polytopes(nom, rng)
+        rb = RobustBound(nom, polys, "exact")
+        assert rb.boxes is (kind == "box")
+        a, g, s_cert, m_cert = _maps(nom, q, None if point == "com" else v, 0.3)
+        y_nom = nominal_point(nom, a, g, s_cert, m_cert)
+        B = random_rows(rng, int(rng.integers(3, 9)))
+        off = rb.offsets(a, g, y_nom, B)
+        for j, row in enumerate(B):
+            lp = lp_ratio_vrep(polys, a, g, s_cert, m_cert, row)
+            assert off[j] + row @ y_nom == pytest.approx(lp, abs=1e-9, rel=0)
+            if kind == "box":
+                lp_h = lp_ratio_hrep_box(nom, a, g, s_cert, m_cert, row, 20.0, 40.0)
+                assert off[j] + row @ y_nom == pytest.approx(lp_h, abs=1e-9, rel=0)
+
+
+def test_exact_bound_equals_brute_force_on_three_links(nom, states):
+    """Three uncertain links (the others certain): every one of the 16³ vertex combinations, enumerated."""
+    pick = [nom.links.index(n) for n in ("arm_right_4_link", "torso_2_link", "leg_left_3_link")]
+    boxes = box_polytopes(nom, 20.0, 40.0)
+    box_only = [p if i in pick else box_polytopes(nom, 0.0, 0.0)[i] for i, p in enumerate(boxes)]
+    general = [
+        LinkPolytope(p.name, p.vertices if i in pick else p.vertices[:1]) for i, p in enumerate(box_only)
+    ]
+    rng = np.random.default_rng(4)
+    for q, v in states[1:4]:
+        a, g, s_cert, m_cert = _maps(nom, q, v, 0.3)
+        y_nom = nominal_point(nom, a, g, s_cert, m_cert)
+        B = random_rows(rng, 6)
+        # the non-picked links are certain: fold them into S and M
+        s = s_cert + sum(
+            li.mass * (a[i] + g[i] @ li.com) for i, li in enumerate(nom.link_inertials) if i not in pick
+        )
+        m0 = m_cert + sum(li.mass for i, li in enumerate(nom.link_inertials) if i not in pick)
+        best = np.full(len(B), -np.inf)
+        for combo in itertools.product(range(16), repeat=3):
+            num, den = s.copy(), m0
+            for i, k in zip(pick, combo, strict=True):
+                vert = boxes[i].vertices[k]
+                num = num + vert[0] * a[i] + g[i] @ vert[1:]
+                den += vert[0]
+            best = np.maximum(best, B @ (num / den))
+        for polys in (box_only, general):
+            off = RobustBound(nom, polys, "exact").offsets(a, g, y_nom, B)
+            np.testing.assert_allclose(off + B @ y_nom, best, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("kind", ["box", "general"])
+def test_exact_bound_is_unchanged_when_the_robot_moves_or_turns(nom, states, kind):
+    """The same state moved 1 m and turned 0.8 rad about z (with B turned alike): offsets equal to 1e-12,
+    for the CoM and for c + α ċ."""
+    rng = np.random.default_rng(5)
+    polys = box_polytopes(nom, 20.0, 40.0) if kind == "box" else random_polytopes(nom, rng)
+    rb = RobustBound(nom, polys, "exact")
+    B = random_rows(rng, 8)
+    for q, v in states[1:6]:
+        q2, rz = moved(q)
+        for vel in (None, v):
+            outs = []
+            for qq, rows in ((q, B), (q2, B @ rz.T)):
+                a, g, s_cert, m_cert = _maps(nom, qq, vel, 0.3)
+                outs.append(rb.offsets(a, g, nominal_point(nom, a, g, s_cert, m_cert), rows))
+            np.testing.assert_allclose(outs[1], outs[0], atol=1e-12, rtol=0)
+
+
+def test_zero_uncertainty_gives_zero_offsets(nom, states):
+    rng = np.random.default_rng(6)
+    for method in ("paper", "exact"):
+        rb = RobustBound(nom, box_polytopes(nom, 0.0, 0.0), method)
+        for q, v in states[:4]:
+            a, g, s_cert, m_cert = _maps(nom, q, v, 0.3)
+            off = rb.offsets(a, g, nominal_point(nom, a, g, s_cert, m_cert), random_rows(rng, 6))
+            np.testing.assert_allclose(off, 0.0, atol=1e-15)
+
+
+def test_mass_only_and_com_only_uncertainty(nom, states):
+    """0 % mass error: the exact bound equals the paper's (the ratio's denominator is certain); 0 mm CoM
+    error: the exact offsets are still positive (the masses alone move the CoM)."""
+    rng = np.random.default_rng(7)
+    for q, _ in states[1:4]:
+        a, g, s_cert, m_cert = _maps(nom, q)
+        y_nom = nominal_point(nom, a, g, s_cert, m_cert)
+        B = random_rows(rng, 6)
+        polys = box_polytopes(nom, 0.0, 20.0)
+        np.testing.assert_allclose(
+            RobustBound(nom, polys, "exact").offsets(a, g, y_nom, B),
+            RobustBound(nom, polys, "paper").offsets(a, g, y_nom, B),
+            atol=1e-13,
+        )
+        assert np.all(RobustBound(nom, box_polytopes(nom, 20.0, 0.0), "exact").offsets(a, g, y_nom, B) > 0)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the polygon drawn in replay
 
 
 def _support(poly, d):
@@ -302,38 +552,34 @@ def _check_ccw_convex(poly):
     assert np.all(cross > 0.0)
 
 
-def test_cp_polytope_support_equals_robust_offset(nom, configs):
-    rng = np.random.default_rng(5)
+@pytest.mark.parametrize("method", ["paper", "exact"])
+def test_polytope_is_an_inner_approximation_exact_along_its_directions(nom, states, method):
+    rng = np.random.default_rng(8)
     for polys in (box_polytopes(nom, 20.0, 40.0), random_polytopes(nom, rng)):
-        rb = RobustCoMBound(nom, polys)
-        for q in configs[:5]:
-            pos, rot = arrays(placements(nom, q))
-            center = rng.uniform(-1, 1, 2)
-            B = random_rows(rng, int(rng.integers(3, 9)))
-            max_val, nominal_val = rb.compute(pos, rot, B)
-            offset = max_val - nominal_val
-            poly = rb.cp_polytope(center, pos, rot, n_dirs=32, B=B)
+        rb = RobustBound(nom, polys, method)
+        for q, v in states[:4]:
+            a, g, s_cert, m_cert = _maps(nom, q, v, 0.3)
+            y_nom = nominal_point(nom, a, g, s_cert, m_cert)
+            poly = rb.polytope(a, g, y_nom, n_dirs=32)
             assert poly.ndim == 2 and poly.shape[1] == 2 and len(poly) >= 3
             _check_ccw_convex(poly)
-            for j, row in enumerate(B):
-                assert _support(poly - center, row) == pytest.approx(offset[j], abs=1e-12, rel=0)
-            # without B: an inner approximation, exact along the sampled directions (here ±x, ±y)
-            poly32 = rb.cp_polytope(center, pos, rot, n_dirs=32)
-            for d in rng.normal(size=(10, 2)):
-                mx, nv = rb.compute(pos, rot, d[None, :])
-                assert _support(poly32 - center, d) <= mx[0] - nv[0] + 1e-12
-            axes = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
-            mx, nv = rb.compute(pos, rot, axes)
-            for j, d in enumerate(axes):
-                assert _support(poly32 - center, d) == pytest.approx(mx[j] - nv[j], abs=1e-12, rel=0)
+            dirs = np.array([[np.cos(t), np.sin(t)] for t in np.arange(32) * (2 * np.pi / 32)])
+            off = rb.offsets(a, g, y_nom, dirs)
+            for j, d in enumerate(dirs):
+                assert _support(poly - y_nom, d) == pytest.approx(off[j], abs=1e-12, rel=0)
+            other = rng.normal(size=(10, 2))
+            off_o = rb.offsets(a, g, y_nom, other)
+            for j, d in enumerate(other):
+                assert _support(poly - y_nom, d) <= off_o[j] + 1e-12
 
 
-def test_cp_polytope_without_uncertainty_is_the_center(nom, configs):
-    rb = RobustCoMBound(nom, box_polytopes(nom, 0.0, 0.0))
-    pos, rot = arrays(placements(nom, configs[0]))
-    poly = rb.cp_polytope(np.array([0.3, -0.2]), pos, rot)
+def test_polytope_without_uncertainty_is_the_nominal_point(nom, states):
+    rb = RobustBound(nom, box_polytopes(nom, 0.0, 0.0), "exact")
+    a, g, s_cert, m_cert = _maps(nom, states[0][0])
+    y_nom = nominal_point(nom, a, g, s_cert, m_cert)
+    poly = rb.polytope(a, g, y_nom)
     assert poly.shape == (1, 2)
-    np.testing.assert_allclose(poly[0], [0.3, -0.2], atol=1e-15)
+    np.testing.assert_allclose(poly[0], y_nom, atol=1e-15)
 
 
 def test_convex_hull_matches_scipy():
@@ -349,81 +595,3 @@ def test_convex_hull_matches_scipy():
     )
     with pytest.raises(RobustBoundError):
         convex_hull_ccw(np.zeros((0, 2)))
-
-
-# ---------------------------------------------------------------------------------------------------------
-# cp_polytope and convex_hull_ccw against the plain formulation they were optimized from (bit for bit:
-# the vertices are logged)
-
-
-def _plain_hull(points):
-    """Andrew's monotone chain, written plainly (the original convex_hull_ccw)."""
-    uniq = sorted({(float(a), float(b)) for a, b in np.asarray(points, dtype=float)})
-    if len(uniq) <= 2:
-        return np.array(uniq)
-
-    def cross(o, a, b):
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    lower, upper = [], []
-    for p in uniq:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0.0:
-            lower.pop()
-        lower.append(p)
-    for p in reversed(uniq):
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0.0:
-            upper.pop()
-        upper.append(p)
-    return np.array(lower[:-1] + upper[:-1])
-
-
-def _plain_cp_polytope(rb, center, pos, rot, n_dirs, B):
-    """The original cp_polytope: fresh arrays, take_along_axis, sum, plain hull."""
-    theta = np.arange(n_dirs) * (2.0 * np.pi / n_dirs)
-    d = np.column_stack([np.cos(theta), np.sin(theta)])
-    if B is not None:
-        d = np.vstack([d, B])
-    x = rb._contributions(pos, rot).copy()
-    k = rb._k
-    xv = x[:k].transpose(2, 0, 1)
-    best = np.argmax(xv @ d.T, axis=1)
-    support = np.take_along_axis(xv, best[:, :, None], axis=1).sum(axis=0)
-    return _plain_hull(support - x[k].sum(axis=1) + np.asarray(center, dtype=float))
-
-
-def test_cp_polytope_is_bitwise_the_plain_formulation(nom, configs):
-    rng = np.random.default_rng(11)
-    cases = [box_polytopes(nom, 10.0, 20.0), box_polytopes(nom, 0.0, 20.0), random_polytopes(nom, rng)]
-    cases.append(box_polytopes(nom, 0.0, 0.0))
-    for polys in cases:
-        rb = RobustCoMBound(nom, polys)
-        for q in configs[:6]:
-            pos, rot = arrays(placements(nom, q))
-            for n_dirs in (1, 2, 3, 16, 32):
-                for B in (None, np.zeros((0, 2)), random_rows(rng, int(rng.integers(3, 9)))):
-                    center = rng.uniform(-1, 1, 2) if n_dirs % 2 else np.zeros(2)
-                    ref = _plain_cp_polytope(rb, center, pos, rot, n_dirs, B)
-                    for _ in range(2):  # the second call reuses the cached workspace
-                        got = rb.cp_polytope(center, pos, rot, n_dirs=n_dirs, B=B)
-                        assert got.dtype == ref.dtype and got.shape == ref.shape
-                        assert got.tobytes() == ref.tobytes()
-    # the result is a fresh array: changing it does not change the next call's
-    pos, rot = arrays(placements(nom, configs[0]))
-    rb = RobustCoMBound(nom, box_polytopes(nom, 10.0, 20.0))
-    first = rb.cp_polytope(np.zeros(2), pos, rot, n_dirs=16)
-    keep = first.copy()
-    first[:] = np.nan
-    np.testing.assert_array_equal(rb.cp_polytope(np.zeros(2), pos, rot, n_dirs=16), keep)
-
-
-def test_convex_hull_is_bitwise_the_plain_monotone_chain():
-    rng = np.random.default_rng(12)
-    sets = [rng.normal(size=(int(rng.integers(1, 40)), 2)) for _ in range(200)]
-    sets += [np.round(rng.normal(size=(30, 2)), 1) for _ in range(50)]  # duplicates, collinear runs
-    line = np.linspace(0.0, 1.0, 7)
-    sets += [np.column_stack([line, 2.0 * line]), np.array([[0.0, -0.0], [-0.0, 0.0], [1.0, 0.0]])]
-    sets += [np.zeros((5, 2)), np.array([[1.0, 2.0]]), np.array([[1.0, 2.0], [3.0, 4.0], [1.0, 2.0]])]
-    for pts in sets:
-        ref = _plain_hull(pts)
-        got = convex_hull_ccw(pts)
-        assert got.shape == ref.shape and got.tobytes() == ref.tobytes()
