@@ -45,7 +45,8 @@ class ControlOutput:
         tau: actuated joint torques, Pinocchio order [N·m].  # (na,)
         dv: base + joint accelerations of the QP solution.  # (nv,)
         contact_points: contact point positions, world frame [m].  # (nc, 3)
-        contact_forces: contact point forces, world frame [N].  # (nc, 3)
+        contact_forces: contact point forces, world frame [N] (for TSID, a decomposition of the feet's
+            wrenches onto the sole corners, for drawing).  # (nc, 3)
         com: estimated (nominal-model) CoM [m].  # (3,)
         com_vel: estimated CoM velocity [m/s].  # (3,)
         capture_point: estimated capture point ``c + ċ/ω`` (xy) [m].  # (2,)
@@ -60,6 +61,8 @@ class ControlOutput:
         qp_iterations: solver iterations (summed over the attempts).
         qp_solve_time: solver wall time [s].
         slack: largest capture-point slack used by the relaxed QP [m] (0 when SOLVED).
+        contact_wrenches: each foot's contact wrench ``(f, τ)``, sole axes at the sole rectangle's centre
+            [N, N·m] (empty when the controller has none).  # (nfeet, 6)
     """
 
     tau: np.ndarray
@@ -80,6 +83,7 @@ class ControlOutput:
     qp_solve_time: float = 0.0
     slack: float = 0.0
     cp_polytope: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    contact_wrenches: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
 
 
 @runtime_checkable

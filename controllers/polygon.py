@@ -1,18 +1,24 @@
-"""Support polygon: convex hull of the contact points as half-planes ``B x ≤ b``."""
+"""Support polygon: convex hull of the contact points as half-planes ``B x ≤ b``.
+
+:func:`support_polygon_rows` is the 500 Hz path (compiled); :func:`convex_hull_2d`, :func:`halfplanes` and
+:func:`support_polygon` are the same computation for any caller, returning fresh arrays.
+"""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+from numba import njit
+
+#: a point is dropped from the hull when the turn it makes has a cross product ``≤`` this [m²] (so
+#: collinear and near-collinear corners go)
+HULL_TOL = 1e-15
 
 
 def monotone_chain(rows: list[list[float]], tol: float) -> list[tuple[float, float]]:
-    """Andrew's monotone-chain hull of points given as ``[x, y]`` lists, on plain Python floats.
+    """Andrew's monotone-chain hull of points given as ``[x, y]`` lists.
 
     A point is dropped from a chain when the cross product of the turn it makes is ``≤ tol`` (so
-    collinear points are dropped for ``tol ≥ 0``). Plain floats: for a handful of points this is ~5x
-    faster than numpy element access, with the same IEEE operations.
+    collinear points are dropped for ``tol ≥ 0``).
 
     Args:
         rows: the points [m].  # n × [x, y]
@@ -25,31 +31,21 @@ def monotone_chain(rows: list[list[float]], tol: float) -> list[tuple[float, flo
     pts: list[tuple[float, float]] = sorted(set(map(tuple, rows)))  # type: ignore[arg-type]
     if len(pts) <= 2:
         return pts
-    lower = _chain(pts, tol)
-    pts.reverse()
-    upper = _chain(pts, tol)
-    return lower[:-1] + upper[:-1]
 
+    def cross(o: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
 
-def _chain(pts: list[tuple[float, float]], tol: float) -> list[tuple[float, float]]:
-    """One chain of :func:`monotone_chain` over sorted (lower) or reverse-sorted (upper) points."""
-    chain: list[tuple[float, float]] = []
+    lower: list[tuple[float, float]] = []
+    upper: list[tuple[float, float]] = []
     for p in pts:
-        px, py = p
-        while len(chain) >= 2:
-            ox, oy = chain[-2]
-            ax, ay = chain[-1]
-            if (ax - ox) * (py - oy) - (ay - oy) * (px - ox) <= tol:
-                chain.pop()
-            else:
-                break
-        chain.append(p)
-    return chain
-
-
-def _hull_tuples(points: np.ndarray) -> list[tuple[float, float]]:
-    """Hull vertices of :func:`convex_hull_2d` as tuples (near-collinear points, ``≤ 1e-15``, dropped)."""
-    return monotone_chain(np.asarray(points, dtype=float).tolist(), 1e-15)
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= tol:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= tol:
+            upper.pop()
+        upper.append(p)
+    return lower[:-1] + upper[:-1]
 
 
 def convex_hull_2d(points: np.ndarray) -> np.ndarray:
@@ -61,7 +57,9 @@ def convex_hull_2d(points: np.ndarray) -> np.ndarray:
     Returns:
         Hull vertices [m].  # (k, 2)
     """
-    return np.array(_hull_tuples(points), dtype=float).reshape(-1, 2)
+    return np.array(monotone_chain(np.asarray(points, dtype=float).tolist(), HULL_TOL), dtype=float).reshape(
+        -1, 2
+    )
 
 
 def halfplanes(hull: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -81,25 +79,71 @@ def halfplanes(hull: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def support_polygon(points_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Support polygon of contact points: hull vertices (k, 2), ``B`` (k, 2), ``b`` (k,).
+    """Support polygon of contact points: hull vertices (k, 2), ``B`` (k, 2), ``b`` (k,)."""
+    hull = convex_hull_2d(points_xy)
+    if len(hull) < 3:
+        return hull, np.zeros((0, 2)), np.zeros(0)
+    B, b = halfplanes(hull)
+    return hull, B, b
 
-    The same numbers as ``halfplanes(convex_hull_2d(points_xy))``, bit for bit (the same IEEE operations
-    in the same order, on Python floats instead of numpy arrays: a 500 Hz call, ~3x faster).
+
+@njit(cache=True)
+def support_polygon_rows(points, B, b):  # type: ignore[no-untyped-def]
+    """:func:`support_polygon` of a few points (compiled): ``B x ≤ b`` written into ``B``, ``b``.
+
+    Args:
+        points: contact points; only their x, y are read [m].  # (n, ≥2)
+        B: filled (first ``ns`` rows) with the unit outward normals, counter-clockwise.  # (≥n, 2)
+        b: filled with the offsets [m].  # (≥n,)
+
+    Returns:
+        ``ns``, the number of edges (0 when the points span no area).
     """
-    hull = _hull_tuples(points_xy)
-    k = len(hull)
-    if k < 3:
-        h = np.array(hull, dtype=float).reshape(-1, 2)
-        big_b, small_b = halfplanes(h)
-        return h, big_b, small_b
-    rows: list[tuple[float, float]] = []
-    offs: list[float] = []
-    for i in range(k):
-        x0, y0 = hull[i]
-        x1, y1 = hull[i + 1 - k]  # the next vertex, cyclically
-        nx, ny = y1 - y0, -(x1 - x0)
-        norm = math.sqrt(nx * nx + ny * ny)
-        nx, ny = nx / norm, ny / norm
-        rows.append((nx, ny))
-        offs.append(nx * x0 + ny * y0)
-    return np.array(hull), np.array(rows), np.array(offs)
+    n = points.shape[0]
+    xs = np.empty(n)
+    ys = np.empty(n)
+    m = 0
+    for i in range(n):  # insertion sort, lexicographic, without repeats
+        x, y = points[i, 0], points[i, 1]
+        j = m
+        while j > 0 and (xs[j - 1] > x or (xs[j - 1] == x and ys[j - 1] > y)):
+            j -= 1
+        if j > 0 and xs[j - 1] == x and ys[j - 1] == y:
+            continue
+        for k in range(m, j, -1):
+            xs[k], ys[k] = xs[k - 1], ys[k - 1]
+        xs[j], ys[j] = x, y
+        m += 1
+    if m < 3:
+        return 0
+    hx = np.empty(2 * m)
+    hy = np.empty(2 * m)
+    k = 0
+    for i in range(m):  # lower chain
+        while (
+            k >= 2
+            and (hx[k - 1] - hx[k - 2]) * (ys[i] - hy[k - 2]) - (hy[k - 1] - hy[k - 2]) * (xs[i] - hx[k - 2])
+            <= HULL_TOL
+        ):
+            k -= 1
+        hx[k], hy[k] = xs[i], ys[i]
+        k += 1
+    low = k + 1
+    for i in range(m - 2, -1, -1):  # upper chain
+        while (
+            k >= low
+            and (hx[k - 1] - hx[k - 2]) * (ys[i] - hy[k - 2]) - (hy[k - 1] - hy[k - 2]) * (xs[i] - hx[k - 2])
+            <= HULL_TOL
+        ):
+            k -= 1
+        hx[k], hy[k] = xs[i], ys[i]
+        k += 1
+    ns = k - 1  # the last point repeats the first
+    if ns < 3:
+        return 0
+    for i in range(ns):
+        ex, ey = hx[i + 1] - hx[i], hy[i + 1] - hy[i]
+        norm = np.sqrt(ey * ey + ex * ex)
+        B[i, 0], B[i, 1] = ey / norm, -ex / norm
+        b[i] = B[i, 0] * hx[i] + B[i, 1] * hy[i]
+    return ns

@@ -24,15 +24,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.robust_bound import (
-    LinkPolytope,
-    RobustBound,
-    box_polytopes,
-    com_affine,
-    com_velocity_affine,
-    link_placements,
-    link_velocities,
-)
+from controllers.blocks import TickTerms
+from controllers.kinematics import LinkKinematics
+from controllers.robust_bound import LinkPolytope, RobustBound, box_polytopes, com_affine, com_velocity_affine
 from controllers.tsid import TSIDConfig, TSIDController
 from models.nominal import NominalModel
 
@@ -51,9 +45,6 @@ class RobustTSIDController(TSIDController):
     """
 
     name = "robust"
-    #: compute the capture-point polytope (for logs and replay only). The trial loop turns it off when the
-    #: trial is not logged.
-    draw_polytope = True
 
     def __init__(
         self,
@@ -70,27 +61,29 @@ class RobustTSIDController(TSIDController):
         self.bound = RobustBound(
             nominal, polytopes or box_polytopes(nominal, mass_error_pct, com_error_mm), method
         )
+        self.links = LinkKinematics(nominal)
         n = len(nominal.links)
-        self._link_pos = np.zeros((n, 3))  # p_i [m]
-        self._link_rot = np.zeros((n, 3, 3))  # R_i
         self._a = np.zeros((n, 2))  # a_i [m]
         self._g = np.zeros((n, 2, 3))  # G_i
+        self._y = np.zeros(2)  # y(φ̂) [m]
 
-    def _bounded_point(self, com: np.ndarray, com_vel: np.ndarray, alpha: float) -> np.ndarray:
-        """Fill ``_a``, ``_g`` (this tick's per-link maps) and return the nominal point ``y(φ̂)`` [m]."""
-        link_placements(self.nom, self.data, self._link_pos, self._link_rot)
-        com_affine(self._link_pos, self._link_rot, self._a, self._g)
-        return com[:2]
+    def _bounded_point(self, terms: TickTerms, alpha: float) -> None:
+        """Fill ``_a``, ``_g`` (this tick's per-link maps of the CoM) and ``_y`` = ``c(φ̂)``."""
+        k = self.links
+        k.update(terms.q, terms.v)
+        com_affine(k.pos, k.rot, self._a, self._g)
+        self._y[:] = terms.com[:2]
 
-    def _robust_offsets(
-        self, B: np.ndarray, com: np.ndarray, com_vel: np.ndarray, alpha: float
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Per-row robust offset [m] (eq. 5) and, when drawn, the polytope of ``y`` around ``y(φ̂)``."""
-        y_nom = self._bounded_point(com, com_vel, alpha)
-        offsets = self.bound.offsets(self._a, self._g, y_nom, B)
-        if not self.draw_polytope:
-            return offsets, np.zeros((0, 2))
-        return offsets, self.bound.polytope(self._a, self._g, y_nom, n_dirs=16) - y_nom
+    def _robust_offsets(self, terms: TickTerms, alpha: float) -> np.ndarray:
+        """Per-row robust offsets [m] (eq. 5) into ``terms.offsets``; when drawn, the polytope of ``y``."""
+        self._bounded_point(terms, alpha)
+        self.bound.offsets_into(self._a, self._g, self._y, terms.B, terms.ns, terms.offsets)
+        terms.offsets[terms.ns :] = 0.0
+        if self.draw_polytope:
+            self._polytope = self.bound.polytope(self._a, self._g, self._y, n_dirs=16) - self._y
+        else:
+            self._polytope = np.zeros((0, 2))
+        return terms.offsets
 
 
 class RobustPlusTSIDController(RobustTSIDController):
@@ -101,25 +94,9 @@ class RobustPlusTSIDController(RobustTSIDController):
 
     name = "robust_plus"
 
-    def __init__(
-        self,
-        nominal: NominalModel,
-        config: TSIDConfig,
-        mass_error_pct: float,
-        com_error_mm: float,
-        polytopes: list[LinkPolytope] | None = None,
-        method: str = "exact",
-    ) -> None:
-        super().__init__(nominal, config, mass_error_pct, com_error_mm, polytopes, method)
-        n = len(nominal.links)
-        self._link_lin = np.zeros((n, 3))  # v_i [m/s]
-        self._link_ang = np.zeros((n, 3))  # ω_i [rad/s]
-
-    def _bounded_point(self, com: np.ndarray, com_vel: np.ndarray, alpha: float) -> np.ndarray:
-        """The maps of ``c + α ċ``; needs the joint velocities of this tick's ``forwardKinematics``."""
-        link_placements(self.nom, self.data, self._link_pos, self._link_rot)
-        link_velocities(self.nom, self.model, self.data, self._link_lin, self._link_ang)
-        com_velocity_affine(
-            self._link_pos, self._link_rot, self._link_lin, self._link_ang, alpha, self._a, self._g
-        )
-        return com[:2] + alpha * com_vel[:2]
+    def _bounded_point(self, terms: TickTerms, alpha: float) -> None:
+        """The maps of ``c + α ċ`` (the links' velocities too) and ``_y`` = ``(c + α ċ)(φ̂)``."""
+        k = self.links
+        k.update(terms.q, terms.v, velocities=True)
+        com_velocity_affine(k.pos, k.rot, k.lin, k.ang, alpha, self._a, self._g)
+        self._y[:] = terms.com[:2] + alpha * terms.com_vel[:2]

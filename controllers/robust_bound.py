@@ -42,8 +42,10 @@ Two methods (:data:`BOUND_METHODS`, ``balance.robust_bound``):
     moved or turned about z (tested to 1e-12): translating every ``a_i`` and ``S/M`` by ``d`` translates
     every ``y(φ)`` by ``d``.
 
-Per tick, the controller gathers ``a`` (N, 2) and ``G`` (N, 2, 3) with :func:`com_affine` or
-:func:`com_velocity_affine` from Pinocchio's data, and calls :meth:`RobustBound.offsets`.
+Per tick, the controller gets the links' placements (and velocities) from
+:class:`controllers.kinematics.LinkKinematics`, the maps ``a`` (N, 2) and ``G`` (N, 2, 3) from
+:func:`com_affine` or :func:`com_velocity_affine`, and calls :meth:`RobustBound.offsets_into`. Every per-tick
+function is compiled (numba).
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from controllers.polygon import monotone_chain
 from models.inertial import check_bounds
@@ -61,8 +64,6 @@ from models.nominal import NominalModel
 
 #: ``balance.robust_bound`` values
 BOUND_METHODS = ("paper", "exact")
-#: Dinkelbach's iteration limit (it reaches the optimum in 2–4 steps on the polytopes tested)
-_MAX_DINKELBACH = 100
 
 
 class RobustBoundError(ValueError):
@@ -163,7 +164,8 @@ def link_placements(nom: NominalModel, data: pin.Data, pos_out: np.ndarray, rot_
     np.copyto(rot_out, h[:, :3, :3])
 
 
-def com_affine(pos: np.ndarray, rot: np.ndarray, a_out: np.ndarray, g_out: np.ndarray) -> None:
+@njit(cache=True)
+def com_affine(pos, rot, a_out, g_out):  # type: ignore[no-untyped-def]
     """The CoM's per-link maps (eq. 4): ``a_i = P p_i``, ``G_i = P R_i``.
 
     Args:
@@ -172,19 +174,15 @@ def com_affine(pos: np.ndarray, rot: np.ndarray, a_out: np.ndarray, g_out: np.nd
         a_out: filled with ``a_i`` [m].  # (N, 2)
         g_out: filled with ``G_i`` [-].  # (N, 2, 3)
     """
-    np.copyto(a_out, pos[:, :2])
-    np.copyto(g_out, rot[:, :2, :])
+    for i in range(pos.shape[0]):
+        for x in range(2):
+            a_out[i, x] = pos[i, x]
+            for y in range(3):
+                g_out[i, x, y] = rot[i, x, y]
 
 
-def com_velocity_affine(
-    pos: np.ndarray,
-    rot: np.ndarray,
-    lin: np.ndarray,
-    ang: np.ndarray,
-    alpha: float,
-    a_out: np.ndarray,
-    g_out: np.ndarray,
-) -> None:
+@njit(cache=True)
+def com_velocity_affine(pos, rot, lin, ang, alpha, a_out, g_out):  # type: ignore[no-untyped-def]
     """The per-link maps of ``c + α ċ`` (robust+): ``a_i = P (p_i + α v_i)``, ``G_i = P (I + α [ω_i]×) R_i``.
 
     A link's CoM moves at ``v_i + ω_i × R_i c_i``, so its contribution to ``c + α ċ`` is
@@ -199,31 +197,16 @@ def com_velocity_affine(
         a_out: filled with ``a_i`` [m].  # (N, 2)
         g_out: filled with ``G_i`` [-].  # (N, 2, 3)
     """
-    np.copyto(a_out, pos[:, :2] + alpha * lin[:, :2])
-    # rows x, y of [ω]× R = ω × (columns of R): (ω × r)_x = ω_y r_z − ω_z r_y, (ω × r)_y = ω_z r_x − ω_x r_z
-    wx, wy, wz = (ang[:, k, None] for k in range(3))  # (N, 1) each
-    rx, ry, rz = rot[:, 0, :], rot[:, 1, :], rot[:, 2, :]  # (N, 3): the rows of R
-    g_out[:, 0, :] = rx + alpha * (wy * rz - wz * ry)
-    g_out[:, 1, :] = ry + alpha * (wz * rx - wx * rz)
-
-
-def link_velocities(
-    nom: NominalModel, model: pin.Model, data: pin.Data, lin_out: np.ndarray, ang_out: np.ndarray
-) -> None:
-    """World-axes velocities of the moving links' frames, after ``pin.forwardKinematics(model, data, q, v)``.
-
-    Args:
-        nom: nominal model (``nom.link_frames``).
-        model: its Pinocchio model.
-        data: data with up-to-date joint velocities and frame placements.
-        lin_out: filled with the frame origins' linear velocities [m/s].  # (N, 3)
-        ang_out: filled with the angular velocities [rad/s].  # (N, 3)
-    """
-    lwa = pin.LOCAL_WORLD_ALIGNED
-    for i, f in enumerate(nom.link_frames.tolist()):
-        vel = pin.getFrameVelocity(model, data, f, lwa)
-        lin_out[i] = vel.linear
-        ang_out[i] = vel.angular
+    for i in range(pos.shape[0]):
+        wx, wy, wz = ang[i, 0], ang[i, 1], ang[i, 2]
+        a_out[i, 0] = pos[i, 0] + alpha * lin[i, 0]
+        a_out[i, 1] = pos[i, 1] + alpha * lin[i, 1]
+        for y in range(
+            3
+        ):  # rows x, y of [ω]× R: (ω × r)_x = ω_y r_z − ω_z r_y, (ω × r)_y = ω_z r_x − ω_x r_z
+            rx, ry, rz = rot[i, 0, y], rot[i, 1, y], rot[i, 2, y]
+            g_out[i, 0, y] = rx + alpha * (wy * rz - wz * ry)
+            g_out[i, 1, y] = ry + alpha * (wz * rx - wx * rz)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -234,8 +217,9 @@ class RobustBound:
     """``offset_j = max_{φ ∈ U} B_j y(φ) − B_j y(φ̂)`` per polygon row (module docstring), by ``method``.
 
     Everything that does not change between ticks (the vertex arrays, the nominal ``(m̂_i, m̂_i ĉ_i)``, the
-    boxes) is precomputed here; a call gets the per-link maps ``a``, ``G`` and the nominal whole-body point.
-    One instance is not thread-safe (its buffers are reused).
+    boxes) is precomputed here; a call gets the per-link maps ``a``, ``G`` and the nominal whole-body point,
+    and runs one compiled kernel (:func:`_exact_boxes`, :func:`_paper_boxes`, :func:`_exact_vertices`,
+    :func:`_paper_vertices`). One instance is not thread-safe (its buffers are reused).
 
     Args:
         nom: nominal model (moving links, their nominal inertials and the total mass).
@@ -285,16 +269,21 @@ class RobustBound:
             self._v[i, : len(p.vertices)] = p.vertices
             self._v[i, len(p.vertices) :] = p.vertices[0]
         self.nominal_phi = np.array([[li.mass, *(li.mass * li.com)] for li in nom.link_inertials])  # (N, 4)
-        self._m_nom = self.nominal_phi[:, 0].copy()  # (N,) [kg]
-        self._moving_mass = float(self._m_nom.sum())
+        self._m_nom = np.ascontiguousarray(self.nominal_phi[:, 0])  # (N,) [kg]
+        self._h_nom = np.ascontiguousarray(self.nominal_phi[:, 1:])  # (N, 3) [kg·m]
         self.boxes = all(p.box is not None for p in polys)
+        self._m_lo = np.zeros(n)
+        self._m_hi = np.zeros(n)
+        self._c_mid = np.zeros((n, 3))
+        self._c_half = np.zeros((n, 3))
         if self.boxes:
-            bx = [p.box for p in polys if p.box is not None]
-            self._m_lo = np.array([b[0] for b in bx])  # (N,) [kg]
-            self._m_hi = np.array([b[1] for b in bx])
-            lo, hi = np.array([b[2] for b in bx]), np.array([b[3] for b in bx])  # (N, 3) [m]
-            self._c_mid = 0.5 * (lo + hi)
-            self._c_half = 0.5 * (hi - lo)  # δ_ia ≥ 0
+            for i, p in enumerate(polys):
+                assert p.box is not None
+                m_lo, m_hi, lo, hi = p.box
+                self._m_lo[i], self._m_hi[i] = m_lo, m_hi
+                self._c_mid[i] = 0.5 * (np.asarray(lo) + np.asarray(hi))
+                self._c_half[i] = 0.5 * (np.asarray(hi) - np.asarray(lo))  # δ_ia ≥ 0
+        self._bufs: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     @property
     def n_links(self) -> int:
@@ -318,19 +307,24 @@ class RobustBound:
             RobustBoundError: wrong input shapes.
         """
         self._check(a, g, B)
-        if len(B) == 0:
-            return np.zeros(0)
-        if self.method == "paper":
-            return self._paper(a, g, B)
-        lam = self._exact_boxes(a, g, y_nom, B)[0] if self.boxes else self._exact_general(a, g, y_nom, B)[0]
-        return lam - B @ y_nom
+        out = np.empty(len(B))
+        self.offsets_into(a, g, np.asarray(y_nom, dtype=float), B, len(B), out)
+        return out
+
+    def offsets_into(
+        self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray, B: np.ndarray, ns: int, out: np.ndarray
+    ) -> None:
+        """:meth:`offsets` of the first ``ns`` rows of ``B`` into ``out[:ns]``, unchecked (500 Hz path)."""
+        lam, m, c = self._run(a, g, y_nom, B, ns)
+        for j in range(ns):
+            out[j] = lam[j] - (B[j, 0] * y_nom[0] + B[j, 1] * y_nom[1])
 
     def support_points(self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray, D: np.ndarray) -> np.ndarray:
         """The point ``y(φ*_d)`` of a maximiser ``φ*_d`` of ``d · y(φ)``, for each direction ``d`` [m].
 
         For ``"paper"``, the point of eq. (6)'s linear model, ``y(φ̂) + Σ_i F_i (v_i* − φ̂_i)``. Every point is
-        a point of the set the uncertainty allows, so their convex hull is an inner approximation of it
-        that touches it along each direction (:meth:`polytope`).
+        a point of the set the uncertainty allows (of its linear model, for ``"paper"``), so their convex
+        hull is an inner approximation of it that touches it along each direction (:meth:`polytope`).
 
         Args:
             a: per-link offsets ``a_i`` [m].  # (N, 2)
@@ -342,18 +336,15 @@ class RobustBound:
             The maximisers' points [m].  # (nd, 2)
         """
         self._check(a, g, D)
-        if self.method == "paper":
-            vals = self._vertex_values(a, g, D) / self.total_mass  # (nd, N, K)
-            best = vals.argmax(axis=2)  # (nd, N)
-            phi = np.take_along_axis(self._v[None], best[:, :, None, None], axis=2)[:, :, 0, :]  # (nd, N, 4)
-            dphi = phi - self.nominal_phi[None]
-            moved = dphi[:, :, :1] * a[None] + np.einsum("nab,dnb->dna", g, dphi[:, :, 1:])  # (nd, N, 2)
-            return np.asarray(y_nom)[None, :] + moved.sum(axis=1) / self.total_mass
-        m, c = (
-            self._exact_boxes(a, g, y_nom, D)[1:] if self.boxes else self._exact_general(a, g, y_nom, D)[1:]
-        )
+        y_nom = np.asarray(y_nom, dtype=float)
+        _, m, c = self._run(a, g, y_nom, D, len(D))
+        m, c = m[: len(D)], c[: len(D)]
+        pts = a[None] + np.einsum("nab,dnb->dna", g, c)  # (nd, N, 2): the link points at the maximisers
         s, big_m = self._certain(a, g, y_nom)
-        pts = a[None] + np.einsum("nab,dnb->dna", g, c)  # (nd, N, 2): link points at the maximising CoMs
+        if self.method == "paper":  # y(φ̂) + Σ_i (m_i p_i − m̂_i p̂_i) / m_tot, the linear model
+            nominal = a + np.einsum("nab,nb->na", g, self._c_nominal())
+            moved = np.einsum("dn,dna->da", m, pts) - (self._m_nom[:, None] * nominal).sum(axis=0)
+            return y_nom[None, :] + moved / self.total_mass
         return (s[None] + np.einsum("dn,dna->da", m, pts)) / (big_m + m.sum(axis=1))[:, None]
 
     def polytope(self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray, n_dirs: int = 32) -> np.ndarray:
@@ -377,7 +368,7 @@ class RobustBound:
         d = np.column_stack([np.cos(theta), np.sin(theta)])
         return convex_hull_ccw(self.support_points(a, g, y_nom, d))
 
-    # ------------------------------------------------------------------ methods
+    # ------------------------------------------------------------------ internals
     def _check(self, a: np.ndarray, g: np.ndarray, B: np.ndarray) -> None:
         n = len(self.links)
         if a.shape != (n, 2) or g.shape != (n, 2, 3):
@@ -387,83 +378,206 @@ class RobustBound:
         if B.ndim != 2 or B.shape[1] != 2:
             raise RobustBoundError(f"B must have shape (ns, 2), got {B.shape}")
 
-    def _vertex_values(self, a: np.ndarray, g: np.ndarray, B: np.ndarray) -> np.ndarray:
-        """``B_j (m a_i + G_i h)`` for each row ``j``, link ``i`` and vertex ``(m, h)`` [kg·m].
-
-        Returns:
-            The values.  # (ns, N, K)
-        """
-        w = np.empty((len(B), len(a), 4))
-        w[:, :, 0] = B @ a.T  # B_j a_i
-        w[:, :, 1:] = np.einsum("nab,ja->jnb", g, B)  # G_iᵀ B_jᵀ
-        return np.einsum("jnf,nkf->jnk", w, self._v)
-
-    def _paper(self, a: np.ndarray, g: np.ndarray, B: np.ndarray) -> np.ndarray:
-        """Eq. (6): ``Σ_i max_v B_j F_i v − Σ_i B_j F_i φ̂_i`` with ``F_i = m_tot⁻¹ [a_i G_i]``."""
-        vals = self._vertex_values(a, g, B)  # (ns, N, K)
-        nominal = B @ a.T * self._m_nom + np.einsum("nab,ja,nb->jn", g, B, self.nominal_phi[:, 1:])  # (ns, N)
-        return (vals.max(axis=2) - nominal).sum(axis=1) / self.total_mass
+    def _c_nominal(self) -> np.ndarray:
+        return self._h_nom / self._m_nom[:, None]
 
     def _certain(self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray) -> tuple[np.ndarray, float]:
         """``S`` [kg·m] (2,) and ``M`` [kg] of the certain links: ``m̂_tot y(φ̂) − Σ_i (m̂_i a_i + G_i ĥ_i)``."""
-        moving = self._m_nom @ a + np.einsum("nab,nb->a", g, self.nominal_phi[:, 1:])
-        return self.total_mass * np.asarray(y_nom, dtype=float) - moving, self.total_mass - self._moving_mass
+        moving = self._m_nom @ a + np.einsum("nab,nb->a", g, self._h_nom)
+        return self.total_mass * y_nom - moving, self.total_mass - float(self._m_nom.sum())
 
-    def _exact_boxes(
-        self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray, B: np.ndarray
+    def _run(
+        self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray, B: np.ndarray, ns: int
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The exact maximum over box polytopes by the ratio test (module docstring).
+        """The method's kernel on the first ``ns`` rows.
 
         Returns:
-            ``λ*`` per row [m] (ns,), and a maximiser: masses [kg] (ns, N) and CoMs, link frame [m]
-            (ns, N, 3).
+            ``λ*`` (ns,) [m] and a maximiser's masses [kg] (ns, N) and CoMs, link frame [m] (ns, N, 3)
+            (buffers reused between calls).
         """
-        s, big_m = self._certain(a, g, y_nom)
-        gb = np.einsum("nab,ja->jnb", g, B)  # (ns, N, 3): G_iᵀ B_jᵀ
-        com = self._c_mid[None] + self._c_half[None] * np.sign(gb)  # the maximising box vertex
-        t = B @ a.T + np.einsum("jnb,jnb->jn", gb, com)  # (ns, N): t_ij = max_c B_j (a_i + G_i c)
-        order = np.argsort(-t, axis=1, kind="stable")
-        ts = np.take_along_axis(t, order, axis=1)
-        dm = (self._m_hi - self._m_lo)[order]  # (ns, N)
-        num0 = B @ s + t @ self._m_lo  # (ns,): every mass at its lower bound
-        den0 = big_m + float(self._m_lo.sum())
-        num = np.concatenate([num0[:, None], num0[:, None] + np.cumsum(dm * ts, axis=1)], axis=1)
-        den = den0 + np.concatenate([np.zeros((len(B), 1)), np.cumsum(dm, axis=1)], axis=1)
-        ratio = num / den  # (ns, N+1): the first k links (by t) at m_hi
-        kbest = ratio.argmax(axis=1)
-        lam = ratio[np.arange(len(B)), kbest]
-        rank = np.empty_like(order)
-        np.put_along_axis(rank, order, np.arange(len(a))[None, :].repeat(len(B), 0), axis=1)
-        m = np.where(rank < kbest[:, None], self._m_hi[None], self._m_lo[None])
-        return lam, m, com
+        bufs = self._bufs.get(ns)
+        if bufs is None:
+            n = len(self.links)
+            bufs = self._bufs[ns] = (np.empty(ns), np.empty((ns, n)), np.empty((ns, n, 3)))
+        lam, m, c = bufs
+        exact = self.method == "exact"
+        if self.boxes:
+            box = (
+                self._m_nom,
+                self._h_nom,
+                self._m_lo,
+                self._m_hi,
+                self._c_mid,
+                self._c_half,
+                self.total_mass,
+            )
+            (_exact_boxes if exact else _paper_boxes)(a, g, y_nom, B, ns, *box, lam, m, c)
+        else:
+            verts = (self._m_nom, self._h_nom, self._v, self.total_mass)
+            (_exact_vertices if exact else _paper_vertices)(a, g, y_nom, B, ns, *verts, lam, m, c)
+        return lam, m, c
 
-    def _exact_general(
-        self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray, B: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The exact maximum over vertex polytopes by Dinkelbach's iteration (module docstring).
 
-        Returns:
-            As :meth:`_exact_boxes`.
-        """
-        s, big_m = self._certain(a, g, y_nom)
-        vals = self._vertex_values(a, g, B)  # (ns, N, K): numerators of each vertex
-        mass = self._v[:, :, 0]  # (N, K): denominators
-        sb = B @ s
-        lam = B @ np.asarray(y_nom, dtype=float)  # the nominal's ratio: a feasible start
-        rows = np.arange(len(B))[:, None]
-        links = np.arange(len(a))[None, :]
-        best = np.zeros((len(B), len(a)), dtype=np.intp)
-        for _ in range(_MAX_DINKELBACH):
-            best = (vals - lam[:, None, None] * mass[None]).argmax(axis=2)  # (ns, N)
-            new = (sb + vals[rows, links, best].sum(axis=1)) / (big_m + mass[links, best].sum(axis=1))
-            done = new <= lam + 1e-15 * np.maximum(1.0, np.abs(lam))
-            lam = np.maximum(lam, new)
-            if done.all():
+@njit(cache=True)
+def _certain_part(a, g, y_nom, m_nom, h_nom, m_tot):  # type: ignore[no-untyped-def]
+    """The certain links' ``S = m̂_tot y(φ̂) − Σ_i (m̂_i a_i + G_i ĥ_i)`` [kg·m] and ``M`` [kg].
+
+    ``M = m̂_tot − Σ_i m̂_i``.
+    """
+    sx, sy, mm = m_tot * y_nom[0], m_tot * y_nom[1], 0.0
+    for i in range(a.shape[0]):
+        sx -= (
+            m_nom[i] * a[i, 0]
+            + g[i, 0, 0] * h_nom[i, 0]
+            + g[i, 0, 1] * h_nom[i, 1]
+            + g[i, 0, 2] * h_nom[i, 2]
+        )
+        sy -= (
+            m_nom[i] * a[i, 1]
+            + g[i, 1, 0] * h_nom[i, 0]
+            + g[i, 1, 1] * h_nom[i, 1]
+            + g[i, 1, 2] * h_nom[i, 2]
+        )
+        mm += m_nom[i]
+    return sx, sy, m_tot - mm
+
+
+@njit(cache=True)
+def _box_values(a, g, bx, by, c_mid, c_half, t, c_row):  # type: ignore[no-untyped-def]
+    """``t_i = max_{c ∈ box_i} B_j (a_i + G_i c)`` and each link's maximising CoM, for one row ``B_j``."""
+    for i in range(a.shape[0]):
+        ti = bx * a[i, 0] + by * a[i, 1]
+        for ax in range(3):
+            gb = bx * g[i, 0, ax] + by * g[i, 1, ax]  # (G_iᵀ B_jᵀ)_ax
+            c = c_mid[i, ax]
+            if gb > 0.0:
+                c += c_half[i, ax]
+            elif gb < 0.0:
+                c -= c_half[i, ax]
+            c_row[i, ax] = c
+            ti += gb * c
+        t[i] = ti
+
+
+@njit(cache=True)
+def _exact_boxes(a, g, y_nom, B, ns, m_nom, h_nom, m_lo, m_hi, c_mid, c_half, m_tot, lam, m_out, c_out):  # type: ignore[no-untyped-def]
+    """The exact maximum of ``B_j y(φ)`` over box polytopes by the ratio test (module docstring)."""
+    n = a.shape[0]
+    sx, sy, big_m = _certain_part(a, g, y_nom, m_nom, h_nom, m_tot)
+    t = np.empty(n)
+    for j in range(ns):
+        bx, by = B[j, 0], B[j, 1]
+        _box_values(a, g, bx, by, c_mid, c_half, t, c_out[j])
+        order = np.argsort(-t)
+        num, den = bx * sx + by * sy, big_m
+        for i in range(n):  # every mass at its lower bound
+            num += m_lo[i] * t[i]
+            den += m_lo[i]
+        best, kbest = num / den, 0
+        for r in range(n):  # then the links of largest t at their upper bound, one more at a time
+            i = order[r]
+            dm = m_hi[i] - m_lo[i]
+            num += dm * t[i]
+            den += dm
+            if num / den > best:
+                best, kbest = num / den, r + 1
+        lam[j] = best
+        for r in range(n):
+            i = order[r]
+            m_out[j, i] = m_hi[i] if r < kbest else m_lo[i]
+
+
+@njit(cache=True)
+def _paper_boxes(a, g, y_nom, B, ns, m_nom, h_nom, m_lo, m_hi, c_mid, c_half, m_tot, lam, m_out, c_out):  # type: ignore[no-untyped-def]
+    """Eq. (6) over box polytopes: ``B_j y(φ̂) + Σ_i (max_v B_j F_i v − B_j F_i φ̂_i)``.
+
+    ``F_i = m̂_tot⁻¹ [a_i G_i]`` (the total mass taken as known).
+    """
+    n = a.shape[0]
+    t = np.empty(n)
+    for j in range(ns):
+        bx, by = B[j, 0], B[j, 1]
+        _box_values(a, g, bx, by, c_mid, c_half, t, c_out[j])
+        acc = 0.0
+        for i in range(n):
+            m = m_hi[i] if t[i] > 0.0 else m_lo[i]  # max over the mass of m t_i
+            m_out[j, i] = m
+            nominal = m_nom[i] * (bx * a[i, 0] + by * a[i, 1])
+            for ax in range(3):
+                nominal += (bx * g[i, 0, ax] + by * g[i, 1, ax]) * h_nom[i, ax]
+            acc += m * t[i] - nominal
+        lam[j] = bx * y_nom[0] + by * y_nom[1] + acc / m_tot
+
+
+@njit(cache=True)
+def _vertex_values(a, g, bx, by, v, vals):  # type: ignore[no-untyped-def]
+    """``B_j (m a_i + G_i h)`` for each link ``i`` and vertex ``(m, h)`` of its polytope [kg·m]."""
+    for i in range(v.shape[0]):
+        wa = bx * a[i, 0] + by * a[i, 1]
+        w0 = bx * g[i, 0, 0] + by * g[i, 1, 0]
+        w1 = bx * g[i, 0, 1] + by * g[i, 1, 1]
+        w2 = bx * g[i, 0, 2] + by * g[i, 1, 2]
+        for k in range(v.shape[1]):
+            vals[i, k] = v[i, k, 0] * wa + w0 * v[i, k, 1] + w1 * v[i, k, 2] + w2 * v[i, k, 3]
+
+
+@njit(cache=True)
+def _exact_vertices(a, g, y_nom, B, ns, m_nom, h_nom, v, m_tot, lam, m_out, c_out):  # type: ignore[no-untyped-def]
+    """The exact maximum over vertex polytopes by Dinkelbach's iteration (module docstring)."""
+    n, nk = v.shape[0], v.shape[1]
+    sx, sy, big_m = _certain_part(a, g, y_nom, m_nom, h_nom, m_tot)
+    vals = np.empty((n, nk))
+    best = np.zeros(n, dtype=np.int64)
+    for j in range(ns):
+        bx, by = B[j, 0], B[j, 1]
+        _vertex_values(a, g, bx, by, v, vals)
+        lj = bx * y_nom[0] + by * y_nom[1]  # the nominal's ratio: a feasible start
+        for _ in range(100):
+            num, den = bx * sx + by * sy, big_m
+            for i in range(n):  # the vertex maximizing n_i(v) − λ m(v), per link
+                kb, sb = 0, vals[i, 0] - lj * v[i, 0, 0]
+                for k in range(1, nk):
+                    sk = vals[i, k] - lj * v[i, k, 0]
+                    if sk > sb:
+                        kb, sb = k, sk
+                best[i] = kb
+                num += vals[i, kb]
+                den += v[i, kb, 0]
+            new = num / den
+            if new <= lj + 1e-15 * max(1.0, abs(lj)):
+                lj = max(lj, new)
                 break
-        else:  # pragma: no cover - never seen: the iteration converges superlinearly
-            raise RobustBoundError(f"Dinkelbach's iteration did not converge in {_MAX_DINKELBACH} steps")
-        phi = self._v[links, best]  # (ns, N, 4)
-        return lam, phi[:, :, 0], phi[:, :, 1:] / phi[:, :, :1]
+            lj = new
+        lam[j] = lj
+        for i in range(n):
+            vb = v[i, best[i]]
+            m_out[j, i] = vb[0]
+            for ax in range(3):
+                c_out[j, i, ax] = vb[1 + ax] / vb[0]
+
+
+@njit(cache=True)
+def _paper_vertices(a, g, y_nom, B, ns, m_nom, h_nom, v, m_tot, lam, m_out, c_out):  # type: ignore[no-untyped-def]
+    """Eq. (6) by vertex enumeration: ``B_j y(φ̂) + Σ_i (max_v B_j F_i v − B_j F_i φ̂_i)``."""
+    n, nk = v.shape[0], v.shape[1]
+    vals = np.empty((n, nk))
+    for j in range(ns):
+        bx, by = B[j, 0], B[j, 1]
+        _vertex_values(a, g, bx, by, v, vals)
+        acc = 0.0
+        for i in range(n):
+            kb = 0
+            for k in range(1, nk):
+                if vals[i, k] > vals[i, kb]:
+                    kb = k
+            nominal = m_nom[i] * (bx * a[i, 0] + by * a[i, 1])
+            for ax in range(3):
+                nominal += (bx * g[i, 0, ax] + by * g[i, 1, ax]) * h_nom[i, ax]
+            acc += vals[i, kb] - nominal
+            m_out[j, i] = v[i, kb, 0]
+            for ax in range(3):
+                c_out[j, i, ax] = v[i, kb, 1 + ax] / v[i, kb, 0]
+        lam[j] = bx * y_nom[0] + by * y_nom[1] + acc / m_tot
 
 
 def convex_hull_ccw(points: np.ndarray) -> np.ndarray:

@@ -32,7 +32,7 @@ from harness import report
 from harness.cli import UsageError
 from harness.paper_tables import TABLE_2, TABLE_3, PaperTable
 from harness.scenario import Scenario, ScenarioError, load, loads
-from harness.trial import RESULT_FIELDS, TrialSpec, trial_seed
+from harness.trial import RESULT_FIELDS, SINGLE_THREAD_ENV, TrialSpec, trial_seed
 
 #: a function running one trial (``harness.trial.run_trial`` or a test fake)
 TrialFn = Callable[[TrialSpec], Mapping[str, Any]]
@@ -48,7 +48,7 @@ LOCK_FILE = ".batch.lock"
 VERSIONS_FILE = "versions.json"
 #: distributions a trial's numbers depend on bit for bit (``constraints.txt`` pins them): MuJoCo 4.1.0 instead
 #: of 4.0.1, for one, moves a fall from 2.688 s to 3.17 s
-NUMERICS_PACKAGES = ("mujoco", "pin", "proxsuite", "numpy", "example-robot-data")
+NUMERICS_PACKAGES = ("mujoco", "pin", "proxsuite", "daqp", "numba", "numpy", "example-robot-data")
 #: fields a batch adds to the trial function's row
 BATCH_FIELDS = ("cell", "trial", "cell_label", "errors_hash", "log_path", "status", "error")
 #: scenario fields that do not change any trial's result (may differ on a resumed run)
@@ -339,6 +339,9 @@ def local_executor(jobs: Sequence[Job], trial_fn: TrialFn, workers: int) -> Iter
     from harness.trial import run_trial
 
     warm = jobs[0].spec.scenario.robot if trial_fn is run_trial else None
+    # the spawned workers inherit this environment (this process runs no trial)
+    for k, val in SINGLE_THREAD_ENV.items():
+        os.environ.setdefault(k, val)
     pool = cf.ProcessPoolExecutor(
         max_workers=workers,
         mp_context=multiprocessing.get_context("spawn"),

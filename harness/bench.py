@@ -9,9 +9,10 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
   as in an unlogged batch trial; ``robust_step_logged_us``: the same with the capture-point polytope
   computed for the log;
 * ``robust_plus_step_us``: the same for the robust+ controller;
-* ``robust_exact_bound_us``: :meth:`controllers.robust_bound.RobustBound.offsets` with the exact method
-  (the robust controller's default), ``robust_bound_us``: the same with the paper's eqs. 4–6, and
-  ``robust_link_placements_us``: :func:`controllers.robust_bound.link_placements` (their input);
+* ``robust_exact_bound_us``: :meth:`controllers.robust_bound.RobustBound.offsets_into` with the exact
+  method (the robust controller's default), ``robust_bound_us``: the same with the paper's eqs. 4–6, and
+  ``robust_link_placements_us``: :meth:`controllers.kinematics.LinkKinematics.update` (their input);
+* ``*_daqp_us``: the classic and robust steps and the robust solve with ``balance.qp_solver = "daqp"``;
 * ``qp_solve_us``: the time around the proxsuite solve (``ControlOutput.qp_solve_time``), robust
   controller, and ``robust_build_us``: the rest of its step, tick by tick (Pinocchio terms, QP build,
   torque decode);
@@ -131,12 +132,13 @@ def _time_controller(
     trial (off, as in an unlogged batch trial, by default).
     """
     from controllers.base import RobotState
+    from controllers.kinematics import LinkKinematics
     from controllers.robust import RobustTSIDController
-    from controllers.robust_bound import RobustBound, box_polytopes, com_affine, link_placements
+    from controllers.robust_bound import RobustBound, box_polytopes, com_affine
     from harness.loop import make_controller
 
     ctrl = make_controller(controller, nom, scenario, 0.0, 0.0)
-    if isinstance(ctrl, RobustTSIDController):
+    if hasattr(ctrl, "draw_polytope"):
         ctrl.draw_polytope = draw_polytope
     ctrl.reset(RobotState(rec.q[0].copy(), rec.v[0].copy()))
     step = np.empty(ticks)
@@ -158,23 +160,23 @@ def _time_controller(
 
         data = nom.model.createData()
         n = len(nom.links)
-        pos, rot = np.zeros((n, 3)), np.zeros((n, 3, 3))
+        links = LinkKinematics(nom)
         a, g = np.zeros((n, 2)), np.zeros((n, 2, 3))
+        out_off = np.zeros(8)
         polys = box_polytopes(nom, 10.0, 20.0)
         exact, paper = RobustBound(nom, polys, "exact"), RobustBound(nom, polys, "paper")
         bound_t = {"exact": np.empty(ticks), "paper": np.empty(ticks)}
         place_t = np.empty(ticks)
         for k in range(ticks):
             com = pin.centerOfMass(nom.model, data, rec.q[k])[:2].copy()
-            pin.updateFramePlacements(nom.model, data)
-            B = rec.polygon_B[k]
+            B = np.ascontiguousarray(rec.polygon_B[k])
             t0 = pc()
-            link_placements(nom, data, pos, rot)
+            links.update(rec.q[k], rec.v[k])
             place_t[k] = pc() - t0
-            com_affine(pos, rot, a, g)
+            com_affine(links.pos, links.rot, a, g)
             for name, bound in (("exact", exact), ("paper", paper)):
                 t0 = pc()
-                bound.offsets(a, g, com, B)
+                bound.offsets_into(a, g, com, B, len(B), out_off)
                 bound_t[name][k] = pc() - t0
         res["exact_bound"] = bound_t["exact"]
         res["bound"] = bound_t["paper"]
@@ -303,6 +305,12 @@ def run_bench(scenario_path: str, ticks: int, trial_duration: float) -> dict[str
     robust = _time_controller(nom, sc, "robust", rec_r, ticks)
     report["classic_step_us"] = _stats(classic["step"])
     report["robust_step_us"] = _stats(robust["step"])
+    sc_daqp = replace(sc, balance=replace(sc.balance, qp_solver="daqp"))
+    classic_d = _time_controller(nom, sc_daqp, "classic", rec_c, ticks)
+    robust_d = _time_controller(nom, sc_daqp, "robust", rec_r, ticks)
+    report["classic_step_daqp_us"] = _stats(classic_d["step"])
+    report["robust_step_daqp_us"] = _stats(robust_d["step"])
+    report["qp_solve_daqp_us"] = _stats(robust_d["solve"])
     logged = _time_controller(nom, sc, "robust", rec_r, ticks, draw_polytope=True)
     report["robust_step_logged_us"] = _stats(logged["step"])
     rec_p = _record_trial(sc, "robust_plus", ticks, trial_duration)
@@ -352,6 +360,9 @@ def format_table(r: dict[str, Any]) -> str:
         "classic_step_us",
         "robust_step_us",
         "robust_step_logged_us",
+        "classic_step_daqp_us",
+        "robust_step_daqp_us",
+        "qp_solve_daqp_us",
         "robust_plus_step_us",
         "robust_exact_bound_us",
         "robust_bound_us",

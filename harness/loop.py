@@ -146,6 +146,8 @@ def make_controller(
         cp_horizon=b.cp_horizon,
         cp_margin=b.cp_margin,
         slack_weight=b.slack_weight,
+        qp_solver=b.qp_solver,
+        wrench_regularization=b.wrench_regularization,
         eps_abs=b.eps_abs,
         max_iter=b.max_iter,
     )

@@ -166,15 +166,19 @@ class RayExecutor:
             return
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage reports sent anywhere
         try:
+            from harness.trial import SINGLE_THREAD_ENV
+
+            env = {"env_vars": dict(SINGLE_THREAD_ENV)}  # one thread per library in every worker
             if self.address is None:
                 ray.init(
                     num_cpus=workers,
                     include_dashboard=False,
                     logging_level="WARNING",
                     _node_ip_address="127.0.0.1",  # a private instance: loopback only
+                    runtime_env=env,
                 )
             else:
-                ray.init(address=self.address, logging_level="WARNING")
+                ray.init(address=self.address, logging_level="WARNING", runtime_env=env)
         except ConnectionError as exc:
             raise UsageError(f"--address {self.address}: cannot connect to a Ray cluster ({exc})") from exc
         try:

@@ -86,8 +86,17 @@ class BalanceConfig:
         "(eqs. 4–6 as written, total mass taken as known)",
         choices=("exact", "paper"),
     )
-    eps_abs: float = _f(1e-6, "proxsuite absolute tolerance [-]", 1e-12, 1e-2, lo_open=True)
-    max_iter: int = _f(100, "proxsuite iteration limit per solve attempt [-]", 1, 100000)
+    qp_solver: str = _f(
+        "proxsuite", "QP solver of the TSID controllers: 'proxsuite' or 'daqp'", choices=("proxsuite", "daqp")
+    )
+    wrench_regularization: float = _f(
+        1e-8,
+        "weight of ‖w‖² on every contact wrench component [1/N²]: keeps the QP's Hessian positive definite",
+        0.0,
+        1e-2,
+    )
+    eps_abs: float = _f(1e-6, "QP solver absolute tolerance [-]", 1e-12, 1e-2, lo_open=True)
+    max_iter: int = _f(100, "QP solver iteration limit per solve attempt [-]", 1, 100000)
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,16 @@ RESULT_FIELDS = (
 )
 
 
+#: environment of every trial worker: one thread for each numerical library, since the workers are the
+#: parallelism (OpenMP threads inside a 2 ms control step only contend with the other workers)
+SINGLE_THREAD_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "NUMBA_NUM_THREADS": "1",
+}
+
+
 def trial_seed(base_seed: int, cell: int, trial: int) -> int:
     """Seed of trial ``trial`` of grid cell ``cell``: a hash of (base seed, cell, trial), 63 bits.
 

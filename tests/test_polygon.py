@@ -25,9 +25,9 @@ def test_two_feet_rectangle():
     assert len(hull) == 4  # collinear corners dropped
 
 
-def test_support_polygon_is_bit_identical_to_the_numpy_halfplanes():
-    """The 500 Hz Python-float path gives exactly ``halfplanes(convex_hull_2d(·))`` (the numpy form)."""
-    from controllers.polygon import halfplanes
+def test_compiled_support_polygon_equals_the_numpy_halfplanes():
+    """The compiled 500 Hz path gives ``halfplanes(convex_hull_2d(·))`` (the plain form) to 1e-15."""
+    from controllers.polygon import halfplanes, support_polygon_rows
 
     rng = np.random.default_rng(7)
     sole = np.array([[-0.11, -0.062], [0.10, -0.062], [0.10, 0.062], [-0.11, 0.062]])
@@ -38,7 +38,13 @@ def test_support_polygon_is_bit_identical_to_the_numpy_halfplanes():
             pts = np.vstack([sole + [0.0, 0.1], sole - [0.0, 0.1]]) + rng.normal(size=(8, 2)) * 1e-4
         else:
             pts = np.round(rng.normal(size=(int(rng.integers(3, 9)), 2)), 1)  # repeats and collinear points
-        hull, B, b = support_polygon(pts)
+        B, b = np.zeros((len(pts), 2)), np.zeros(len(pts))
+        ns = support_polygon_rows(pts, B, b)
         h0 = convex_hull_2d(pts)
+        if len(h0) < 3:
+            assert ns == 0
+            continue
         B0, b0 = halfplanes(h0)
-        assert np.array_equal(hull, h0) and np.array_equal(B, B0) and np.array_equal(b, b0), pts
+        assert ns == len(h0)
+        np.testing.assert_allclose(B[:ns], B0, atol=1e-15, rtol=0)
+        np.testing.assert_allclose(b[:ns], b0, atol=1e-15, rtol=0)

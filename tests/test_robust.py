@@ -6,14 +6,7 @@ import pytest
 
 from controllers.base import QPStatus, RobotState
 from controllers.robust import RobustTSIDController
-from controllers.robust_bound import (
-    RobustBound,
-    box_polytopes,
-    com_affine,
-    com_velocity_affine,
-    link_placements,
-    link_velocities,
-)
+from controllers.robust_bound import RobustBound, box_polytopes, com_affine, com_velocity_affine
 from controllers.tsid import TSIDController
 from harness.loop import make_controller, run_trial
 from harness.scenario import load
@@ -77,15 +70,15 @@ def test_robust_rows_are_classic_rows_minus_offsets(nom, active_state, name):
     z = np.mean(oc.contact_points[:, 2])
     alpha = sc.control_period + 1.0 / np.sqrt(9.81 / (c[2] - z))
     n = len(nom.links)
-    pos, rot = np.zeros((n, 3)), np.zeros((n, 3, 3))
-    link_placements(nom, d, pos, rot)
+    vel = [pin.getFrameVelocity(nom.model, d, int(f), pin.LOCAL_WORLD_ALIGNED) for f in nom.link_frames]
+    pos = np.array([d.oMf[int(f)].translation for f in nom.link_frames])
+    rot = np.array([d.oMf[int(f)].rotation for f in nom.link_frames])
     a, g = np.zeros((n, 2)), np.zeros((n, 2, 3))
     if name == "robust":
         com_affine(pos, rot, a, g)
         y = c[:2]
     else:
-        lin, ang = np.zeros((n, 3)), np.zeros((n, 3))
-        link_velocities(nom, nom.model, d, lin, ang)
+        lin, ang = np.array([x.linear for x in vel]), np.array([x.angular for x in vel])
         com_velocity_affine(pos, rot, lin, ang, alpha, a, g)
         y = c[:2] + alpha * cd[:2]
     want = RobustBound(nom, box_polytopes(nom, 10.0, COM_MM), "exact").offsets(a, g, y, oc.polygon_B)

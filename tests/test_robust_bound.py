@@ -20,7 +20,6 @@ from controllers.robust_bound import (
     com_velocity_affine,
     convex_hull_ccw,
     link_placements,
-    link_velocities,
 )
 from models.inertial import InertialErrors, parse_urdf_inertials
 from models.nominal import build_nominal
@@ -273,19 +272,6 @@ def test_link_placements_match_pinocchio(nom, configs):
         p_ref, r_ref = arrays(placements(nom, q))
         np.testing.assert_array_equal(pos, p_ref)
         np.testing.assert_array_equal(rot, r_ref)
-
-
-def test_link_velocities_match_finite_differences(nom, states):
-    data = nom.data()
-    n = len(nom.links)
-    lin, ang = np.empty((n, 3)), np.empty((n, 3))
-    for q, v in states[1:5]:
-        pin.forwardKinematics(nom.model, data, q, v)
-        pin.updateFramePlacements(nom.model, data)
-        link_velocities(nom, nom.model, data, lin, ang)
-        lin_fd, ang_fd = fd_velocities(nom, q, v)
-        np.testing.assert_allclose(lin, lin_fd, atol=1e-7)
-        np.testing.assert_allclose(ang, ang_fd, atol=1e-7)
 
 
 def test_point_maps_give_the_perturbed_models_com_and_velocity(nom, states):

@@ -5,14 +5,34 @@ import pinocchio as pin
 import pytest
 
 from controllers.base import QPStatus, RobotState
-from controllers.tsid import FORCE_SCALE, TSIDConfig, TSIDController, joint_acceleration_bounds
+from controllers.kernels import joint_acceleration_bounds as _bounds
+from controllers.tsid import TSIDConfig, TSIDController
 from harness.loop import run_trial
 from harness.scenario import load
 from harness.trial import TrialSpec
 from models.inertial import InertialErrors, LinkError
 
 
+def corner_decomposition(w, half_x, half_y, mu):
+    """Corner forces inside friction pyramids producing the wrench ``w`` (at the centre, sole axes), by LP;
+    None when there are none (``w`` outside the contact wrench cone)."""
+    from scipy.optimize import linprog
+
+    corners = [(sx * half_x, sy * half_y, 0.0) for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
+    gens = []
+    for c in corners:
+        for a, b in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+            f = np.array([a * mu, b * mu, 1.0])
+            gens.append(np.concatenate([f, np.cross(c, f)]))
+    G = np.array(gens).T
+    scale = max(1.0, np.abs(w).max())
+    r = linprog(np.zeros(16), A_eq=G / scale, b_eq=w / scale, bounds=[(0, None)] * 16, method="highs")
+    return None if r.status != 0 else G @ r.x
+
+
 def _check_solution(c: TSIDController, q, v, out, tol=1e-4):
+    """Independently of the controller: the dynamics with the feet's wrenches, every wrench produced by
+    corner forces inside the friction pyramids (LP), the torque limits and the capture-point rows."""
     nom = c.nom
     m, d = nom.model, nom.model.createData()
     M = pin.crba(m, d, q)
@@ -20,26 +40,26 @@ def _check_solution(c: TSIDController, q, v, out, tol=1e-4):
     h = pin.rnea(m, d, q, v, np.zeros(nom.nv))
     gen = np.zeros(nom.nv)
     gen[nom.idx_v] = out.tau
-    # contact forces act at the corner points: Σ J_kᵀ f_k, J_k from Pinocchio independently of the controller
+    # each wrench acts at its sole rectangle's centre r, sole axes: J_c = [J_v − [r]× J_ω; J_ω] (LOCAL)
     pin.computeJointJacobians(m, d, q)
     pin.framesForwardKinematics(m, d, q)
-    jf = np.zeros(nom.nv)
     corners = nom.robot.sole_corners()
+    r = 0.5 * (corners.min(axis=0) + corners.max(axis=0))
+    half = 0.5 * (corners.max(axis=0) - corners.min(axis=0))
+    jf = np.zeros(nom.nv)
     for i, fid in enumerate(nom.sole_frames):
-        for k, p in enumerate(corners):
-            jk = (
-                pin.getFrameJacobian(m, d, fid, pin.LOCAL)[:3]
-                - pin.skew(p) @ pin.getFrameJacobian(m, d, fid, pin.LOCAL)[3:]
-            )
-            rot = d.oMf[fid].rotation
-            jf += (rot @ jk).T @ out.contact_forces[4 * i + k]
+        J = pin.getFrameJacobian(m, d, fid, pin.LOCAL)
+        jc = np.vstack([J[:3] - pin.skew(r) @ J[3:], J[3:]])
+        jf += jc.T @ out.contact_wrenches[i]
     residual = M @ out.dv + h - gen - jf
     assert np.abs(residual).max() < tol * max(1.0, np.abs(h).max()), np.abs(residual).max()
-    f = out.contact_forces
     mu = c.cfg.mu / np.sqrt(2.0)
-    assert np.all(f[:, 2] >= -1e-6 * FORCE_SCALE)
-    assert np.all(np.abs(f[:, 0]) <= mu * f[:, 2] + 1e-6 * FORCE_SCALE)
-    assert np.all(np.abs(f[:, 1]) <= mu * f[:, 2] + 1e-6 * FORCE_SCALE)
+    for w in out.contact_wrenches:
+        # the cone up to the solver's tolerance (1e-6 per scaled row, 1e-4 N): 10 mN more normal load
+        # relaxes every row of the cone by more than that
+        w_in = w.copy()
+        w_in[2] += 1e-2
+        assert corner_decomposition(w_in, half[0], half[1], mu) is not None, w
     assert np.all(np.abs(out.tau) <= nom.limits.effort + 1e-6)
     # capture-point rows A v̇ ≤ u
     assert np.all(out.cp_rows_A @ out.dv <= out.cp_rows_u + 1e-6)
@@ -56,6 +76,12 @@ def test_qp_solution_satisfies_constraints(nom):
         out = c.compute(0.0, RobotState(q, v))
         assert out.qp_status == QPStatus.SOLVED
         _check_solution(c, q, v, out)
+
+
+def joint_acceleration_bounds(q, dq, q_min, q_max, v_max, a_max, dt):
+    lo, up = np.empty(len(q)), np.empty(len(q))
+    _bounds(q, dq, q_min, q_max, v_max, a_max, dt, lo, up)
+    return lo, up
 
 
 def test_joint_acceleration_bounds_keep_joints_viable():
@@ -152,28 +178,29 @@ def test_fall_is_detected(nom):
     assert r["max_cp_violation_real_mm"] > 0.0
 
 
-def test_failure_mode_gives_up_only_on_infeasible_qps(monkeypatch):
+def _feasible(qp, max_iter=10000):
+    """An independent verdict: DAQP, a dual active-set solver whose infeasibility detection is exact, cold."""
+    import daqp
+
+    n_eq = qp.A.shape[0]
+    ac = np.vstack([qp.A, qp.C])
+    up = np.concatenate([qp.b, qp.up])
+    lo = np.concatenate([qp.b, qp.lo])
+    sense = np.zeros(len(up), dtype=np.int32)
+    sense[:n_eq] = 5
+    _, _, flag, _ = daqp.solve(qp.H, qp.g, ac, up, lo, sense, iter_limit=max_iter)
+    return flag > 0
+
+
+@pytest.mark.parametrize("solver", ["proxsuite", "daqp"])
+def test_failure_mode_gives_up_only_on_infeasible_qps(monkeypatch, solver):
     """While a failure persists the hard QP gets a small budget; a QP given up on is really infeasible.
 
-    With rotor inertia, sampled robots no longer drive the QPs into failure for long (none of the 10 %/40 mm
-    and 20 %/40 mm trials tried held a step), so this uses the grossly wrong model of
-    :func:`test_fall_is_detected` (torso 90 % heavier, CoM 25 cm forward) in Test 2: it tips at once and
-    stays in failure mode, with hard QPs given up on (relaxed steps) and a relaxed QP failing too (a held
-    step). Each given-up QP (the first 30 of each kind) is re-solved cold by an independent proxsuite QP
-    with the normal settings and 10× the iterations. (A budget on the relaxed QP gave up on 2 feasible
-    relaxed QPs of this trial; it has the normal settings now.)
+    A grossly wrong model (:func:`test_fall_is_detected`: torso 90 % heavier, CoM 25 cm forward) in Test 2
+    tips at once and stays in failure mode, the hard QP given up on at every relaxed step. Each given-up
+    hard QP (the first 30), and the relaxed QP of each held step, is re-solved cold by DAQP with 10000
+    iterations, which detects infeasibility exactly.
     """
-    from controllers.qp_backend import proxsuite
-
-    def feasible(c, H, g, A, C):
-        ref = proxsuite.proxqp.dense.QP(H.shape[0], c.n_eq, c.n_in)
-        ref.settings.eps_abs, ref.settings.eps_rel = c.cfg.eps_abs, 0.0
-        ref.settings.max_iter, ref.settings.max_iter_in = 10 * c.cfg.max_iter, 10
-        ref.settings.eps_primal_inf = ref.settings.eps_dual_inf = 1e-12
-        ref.init(H, g, A, c.b, C, c.lo, c.up)
-        ref.solve()
-        return ref.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
-
     hard: list[bool] = []
     relaxed: list[bool] = []
     solve = TSIDController._solve
@@ -182,18 +209,41 @@ def test_failure_mode_gives_up_only_on_infeasible_qps(monkeypatch):
         failing = self._last_status != QPStatus.SOLVED
         result = solve(self)
         if failing and result[0] != QPStatus.SOLVED and len(hard) < 30:
-            hard.append(feasible(self, self.H, self.g, self.A, self.C))
+            hard.append(_feasible(self.blocks.qp))
         if result[0] == QPStatus.HELD and len(relaxed) < 30:
-            relaxed.append(feasible(self, self.Hr, self.gr, self.Ar, self.Cr))
+            relaxed.append(_feasible(self.blocks.relaxed_qp))
         return result
 
     monkeypatch.setattr(TSIDController, "_solve", checking_solve)
-    sc = load("scenarios/reach_fast.toml", ["duration=1.0"])
+    sc = load("scenarios/reach_fast.toml", ["duration=1.0", f"balance.qp_solver={solver}"])
     e = InertialErrors({"torso_2_link": LinkError(1.9, (0.25, 0.0, 0.0))})
     r = run_trial(TrialSpec(sc, "classic", 0.0, 0.0, errors=e))
-    assert r["qp_relaxed"] > 30 and r["qp_failures"] >= 1
-    assert len(hard) == 30 and len(relaxed) >= 1  # both budgets were exercised
+    assert r["qp_relaxed"] > 30
+    assert len(hard) == 30  # the budget was exercised
     assert not any(hard), f"{sum(hard)} of {len(hard)} given-up hard QPs were feasible"
-    # the relaxed QPs of the held steps are NOT all infeasible (1 of 1 here is solved cold with 10× the
-    # iterations): proxsuite fails on them within its normal budget. Issue "A control step faster than the
-    # C++ TSID library" makes the QP well posed; its tests check the held path.
+    assert not any(relaxed), f"{sum(relaxed)} of {len(relaxed)} relaxed QPs of held steps were feasible"
+
+
+def test_held_steps_hold_the_previous_torques(monkeypatch):
+    """When the relaxed QP fails too, the step holds the previous torques (the first step's: the gravity
+    torques of the reset) and the trial goes on. (The shipped scenarios no longer reach this: with rotor
+    inertia and a well-posed QP, no trial tried held a step; the relaxed solver is made to fail here.)"""
+    import harness.loop as loop
+
+    made = []
+    original = loop.make_controller
+
+    def failing_relaxed(*args, **kwargs):
+        c = original(*args, **kwargs)
+        c.blocks.block("torque_limits").tau_max[:] = 1e-3  # the hard QP fails at once
+        monkeypatch.setattr(c.relaxed_solver, "solve", lambda *a, **k: False)
+        made.append(c)
+        return c
+
+    monkeypatch.setattr(loop, "make_controller", failing_relaxed)
+    sc = load("scenarios/reach_fast.toml", ["duration=0.05"])
+    r = loop.run_trial(TrialSpec(sc, "classic", 0.0, 0.0))
+    assert r["steps"] == 25 and r["qp_failures"] == 25 and r["qp_relaxed"] == 0
+    c = made[0]
+    gravity = pin.rnea(c.model, c.model.createData(), c.nom.q_ref, np.zeros(c.nv), np.zeros(c.nv))[c.ia]
+    np.testing.assert_allclose(c.tau_prev, gravity, atol=1e-9)

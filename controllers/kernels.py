@@ -1,0 +1,235 @@
+r"""Compiled (numba) kernels of the 500 Hz path: the per-tick numbers of the QP blocks.
+
+Each kernel fills preallocated arrays in place from Pinocchio's outputs; the math is the blocks' own
+(:mod:`controllers.blocks`, with the paper's equations cited there). Small matrix products are written as
+loops: numba's matrix product needs SciPy's BLAS, and these are tiny (36 columns).
+
+Index conventions: ``nv`` base + joint velocities (free-flyer base first), ``ia`` the actuated joints'
+indices in ``v``, feet ``k = 0, 1``, wrench columns ``nv + 6k + c`` (``c``: fx, fy, fz, τx, τy, τz in the
+sole frame at the sole rectangle's centre), wrench variables scaled by ``s`` (``w = s w̃``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# The kernels are untyped for mypy (numba infers their types); their callers are typed.
+
+
+@njit(cache=True)
+def symmetrize_upper(m_upper, out):  # type: ignore[no-untyped-def]
+    """``out`` := the symmetric matrix whose upper triangle is ``m_upper``'s (Pinocchio fills only it)."""
+    n = m_upper.shape[0]
+    for i in range(n):
+        for j in range(i, n):
+            x = m_upper[i, j]
+            out[i, j] = x
+            out[j, i] = x
+
+
+@njit(cache=True)
+def log3(r, out):  # type: ignore[no-untyped-def]
+    """The rotation vector ``θ u`` of a rotation matrix (SO(3) logarithm) [rad]; ``θ < π``."""
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    c = min(1.0, max(-1.0, 0.5 * (tr - 1.0)))
+    theta = math.acos(c)
+    # (R − Rᵀ)/2 = sin θ [u]×: θ/sin θ → 1 + θ²/6 near 0
+    k = 0.5 * (1.0 + theta * theta / 6.0) if theta < 1e-4 else 0.5 * theta / math.sin(theta)
+    out[0] = k * (r[2, 1] - r[1, 2])
+    out[1] = k * (r[0, 2] - r[2, 0])
+    out[2] = k * (r[1, 0] - r[0, 1])
+
+
+@njit(cache=True)
+def contact_terms(jf, rot, pos, centre, corners, jc, points):  # type: ignore[no-untyped-def]
+    """Wrench Jacobians and corner points of the feet.
+
+    Args:
+        jf: feet Jacobians at the sole origins, LOCAL_WORLD_ALIGNED (linear rows first).  # (2, 6, nv)
+        rot: sole rotations (sole → world).  # (2, 3, 3)
+        pos: sole origins, world [m].  # (2, 3)
+        centre: the sole rectangle's centre in the sole frame [m].  # (3,)
+        corners: the sole rectangle's corners in the sole frame [m].  # (4, 3)
+        jc: filled with the LOCAL Jacobians at the centres, ``[Rᵀ (J_v − [R r]× J_ω); Rᵀ J_ω]``, so that a
+            wrench ``w`` (sole axes, at the centre) does the generalized force ``jcᵀ w``.  # (2, 6, nv)
+        points: filled with the corners' world positions ``p + R c``, foot by foot [m].  # (8, 3)
+    """
+    nv = jf.shape[2]
+    nk = corners.shape[0]
+    rw = np.empty(3)
+    for k in range(2):
+        for x in range(3):
+            rw[x] = rot[k, x, 0] * centre[0] + rot[k, x, 1] * centre[1] + rot[k, x, 2] * centre[2]
+        for col in range(nv):
+            wx, wy, wz = jf[k, 3, col], jf[k, 4, col], jf[k, 5, col]
+            # velocity of the centre, world axes: v + ω × (R r)
+            vx = jf[k, 0, col] + wy * rw[2] - wz * rw[1]
+            vy = jf[k, 1, col] + wz * rw[0] - wx * rw[2]
+            vz = jf[k, 2, col] + wx * rw[1] - wy * rw[0]
+            for a in range(3):  # Rᵀ: sole axes
+                jc[k, a, col] = rot[k, 0, a] * vx + rot[k, 1, a] * vy + rot[k, 2, a] * vz
+                jc[k, 3 + a, col] = rot[k, 0, a] * wx + rot[k, 1, a] * wy + rot[k, 2, a] * wz
+        for i in range(nk):
+            for x in range(3):
+                points[nk * k + i, x] = pos[k, x] + (
+                    rot[k, x, 0] * corners[i, 0] + rot[k, x, 1] * corners[i, 1] + rot[k, x, 2] * corners[i, 2]
+                )
+
+
+@njit(cache=True)
+def base_dynamics_rows(m, h, jc, s, a_rows, b_rows):  # type: ignore[no-untyped-def]
+    """Eq. (1), floating-base rows: ``M_u v̇ − Σ_k J_{c,k,u}ᵀ (s w̃_k) = −h_u`` (u: the 6 base rows)."""
+    nv = m.shape[0]
+    for r in range(6):
+        for col in range(nv):
+            a_rows[r, col] = m[r, col]
+        for k in range(2):
+            for c in range(6):
+                a_rows[r, nv + 6 * k + c] = -s * jc[k, c, r]
+        b_rows[r] = -h[r]
+
+
+@njit(cache=True)
+def rigid_contact_rows(jf, drift, v, pos, rot, ref_pos, ref_rot, kp, kd, a_rows, b_rows):  # type: ignore[no-untyped-def]
+    """Rigid 6D contacts: ``J_k v̇ = −J̇_k v − kp e_k − kd J_k v`` per foot (LOCAL_WORLD_ALIGNED).
+
+    ``e_k = (p_k − p_k*, log(R_k R_k*ᵀ))`` is the sole's placement error from its initial placement: a
+    contact whose simulated counterpart drifted is pulled back (the TSID library's contact task).
+    """
+    nv = jf.shape[2]
+    rr = np.empty((3, 3))
+    err = np.empty(6)
+    for k in range(2):
+        for x in range(3):
+            err[x] = pos[k, x] - ref_pos[k, x]
+            for y in range(3):  # R R*ᵀ
+                rr[x, y] = (
+                    rot[k, x, 0] * ref_rot[k, y, 0]
+                    + rot[k, x, 1] * ref_rot[k, y, 1]
+                    + rot[k, x, 2] * ref_rot[k, y, 2]
+                )
+        log3(rr, err[3:])
+        for r in range(6):
+            jv = 0.0
+            for col in range(nv):
+                a_rows[6 * k + r, col] = jf[k, r, col]
+                jv += jf[k, r, col] * v[col]
+            b_rows[6 * k + r] = -drift[k, r] - kp * err[r] - kd * jv
+
+
+@njit(cache=True)
+def torque_rows(m, h, jc, s, ia, tau_max, c_rows, lo, up):  # type: ignore[no-untyped-def]
+    """Eq. (1a): ``|τ| ≤ τ_max`` with ``τ = M_a v̇ + h_a − Σ_k J_{c,k,a}ᵀ (s w̃_k)`` (a: actuated rows)."""
+    nv = m.shape[0]
+    for r in range(ia.shape[0]):
+        j = ia[r]
+        for col in range(nv):
+            c_rows[r, col] = m[j, col]
+        for k in range(2):
+            for c in range(6):
+                c_rows[r, nv + 6 * k + c] = -s * jc[k, c, j]
+        lo[r] = -tau_max[r] - h[j]
+        up[r] = tau_max[r] - h[j]
+
+
+@njit(cache=True)
+def joint_acceleration_bounds(q, dq, q_min, q_max, v_max, a_max, dt, lo, up):  # type: ignore[no-untyped-def]
+    """Eq. (1b): joint-acceleration bounds keeping positions and velocities inside their limits.
+
+    The upper bound of joint ``j`` is the least of: ``a_max``; the velocity bound ``(v_max − q̇)/Δt``; the
+    position bound ``2 (q_max − q − Δt q̇)/Δt²``; and the viability bound (Del Prete 2018): after the step
+    the joint must still be able to stop before ``q_max`` decelerating at ``a_max``,
+    ``(q̇ + Δt q̈)² ≤ 2 a_max (q_max − q − Δt q̇ − Δt² q̈/2)``, whose larger root in ``q̈`` is
+    ``(−(2 q̇ + a_max Δt) + sqrt(a_max² Δt² + 4 a_max Δt q̇ + 8 a_max (q_max − q − Δt q̇))) / (2 Δt)``
+    (``−a_max`` when the root is not real). The lower bound is the mirrored joint's upper bound, negated.
+    Where the two conflict (a state already beyond a limit) the lower bound is lowered to the upper one,
+    so the QP stays feasible.
+    """
+    for j in range(q.shape[0]):
+        u = _upper_bound(q[j], dq[j], q_max[j], v_max[j], a_max, dt)
+        low = -_upper_bound(-q[j], -dq[j], -q_min[j], v_max[j], a_max, dt)
+        up[j] = u
+        lo[j] = min(low, u)
+
+
+@njit(cache=True)
+def _upper_bound(q, dq, q_max, v_max, a_max, dt):  # type: ignore[no-untyped-def]
+    room = q_max - q - dt * dq  # [rad] left after coasting one step
+    ub = min(a_max, (v_max - dq) / dt, 2.0 * room / (dt * dt))
+    disc = a_max * a_max * dt * dt + 4.0 * a_max * dt * dq + 8.0 * a_max * room
+    viable = (-(2.0 * dq + a_max * dt) + math.sqrt(disc)) / (2.0 * dt) if disc >= 0.0 else -a_max
+    return min(ub, viable)
+
+
+@njit(cache=True)
+def capture_point_rows(jcom_xy, B, b, ns, gamma, rhs_point, margin, offsets, c_rows, up):  # type: ignore[no-untyped-def]
+    """Eq. (2): ``γ B J_com v̇ ≤ b − margin − B (c + α ċ + γ J̇_com v) − offset``, rows ``ns..`` inactive.
+
+    Args:
+        jcom_xy: the CoM Jacobian's xy rows.  # (2, nv)
+        B: support-polygon rows (unit outward normals).  # (ns_max, 2)
+        b: their offsets [m].  # (ns_max,)
+        ns: rows in use.
+        gamma: ``Δt/ω`` (paper) or ``Δt²/2 + Δt/ω`` (exact discretization) [s²].
+        rhs_point: ``c + α ċ + γ J̇_com v`` (xy) [m].  # (2,)
+        margin: the polygon is shrunk by this [m].
+        offsets: robust offsets per row [m] (zeros for the classic controller).  # (ns_max,)
+        c_rows: filled with the rows' matrix (v̇ columns; the wrench columns stay 0).  # (ns_max, n)
+        up: filled with the right-hand sides (+∞ for unused rows).  # (ns_max,)
+    """
+    nv = jcom_xy.shape[1]
+    for r in range(c_rows.shape[0]):
+        if r < ns:
+            bx, by = B[r, 0], B[r, 1]
+            for col in range(nv):
+                c_rows[r, col] = gamma * (bx * jcom_xy[0, col] + by * jcom_xy[1, col])
+            up[r] = b[r] - margin - (bx * rhs_point[0] + by * rhs_point[1]) - offsets[r]
+        else:
+            for col in range(nv):
+                c_rows[r, col] = 0.0
+            up[r] = 1e20
+
+
+@njit(cache=True)
+def reach_cost(jh, hand_drift, a_des, w, h_out, g_out):  # type: ignore[no-untyped-def]
+    """Reaching task ``w ‖J_h v̇ + J̇_h v − ẍ_des‖²``.
+
+    ``H_vv += w J_hᵀ J_h`` and ``g_v −= w J_hᵀ (ẍ_des − J̇_h v)``.
+    """
+    nv = jh.shape[1]
+    for i in range(nv):
+        for j in range(i, nv):
+            x = w * (jh[0, i] * jh[0, j] + jh[1, i] * jh[1, j] + jh[2, i] * jh[2, j])
+            h_out[i, j] += x
+            if j != i:
+                h_out[j, i] += x
+        g_out[i] -= w * (
+            jh[0, i] * (a_des[0] - hand_drift[0])
+            + jh[1, i] * (a_des[1] - hand_drift[1])
+            + jh[2, i] * (a_des[2] - hand_drift[2])
+        )
+
+
+@njit(cache=True)
+def posture_gradient(q_ref, qa, dqa, kp, kd, w, ia, g_out):  # type: ignore[no-untyped-def]
+    """Posture task ``w ‖q̈_a − (kp (q* − q) − kd q̇)‖²``: its gradient (its Hessian ``w I`` is constant)."""
+    for r in range(ia.shape[0]):
+        g_out[ia[r]] -= w * (kp * (q_ref[r] - qa[r]) - kd * dqa[r])
+
+
+@njit(cache=True)
+def decode_torques(m, h, jc, s, ia, x, tau):  # type: ignore[no-untyped-def]
+    """``τ = M_a v̇ + h_a − Σ_k J_{c,k,a}ᵀ (s w̃_k)`` from a QP solution ``x = (v̇, w̃)`` [N·m]."""
+    nv = m.shape[0]
+    for r in range(ia.shape[0]):
+        j = ia[r]
+        acc = h[j]
+        for col in range(nv):
+            acc += m[j, col] * x[col]
+        for k in range(2):
+            for c in range(6):
+                acc -= s * jc[k, c, j] * x[nv + 6 * k + c]
+        tau[r] = acc

@@ -1,0 +1,238 @@
+r"""A QP assembled from named blocks, each owning its rows (in the spirit of mink's tasks and limits).
+
+The problem is ``min ½ xᵀ H x + gᵀ x`` subject to ``A x = b`` and ``lo ≤ C x ≤ up`` (proxsuite's form).
+A block is one term of the paper's problem (1)–(3): a cost (adds to ``H``, ``g``), an equality block (owns
+rows of ``A``, ``b``) or an inequality block (owns rows of ``C``, ``lo``, ``up``). :class:`BlockQP` lays
+the blocks' rows out once, lets each block write its constant numbers once (``setup``), and every tick
+calls ``update`` on the blocks that change. Adding a constraint is adding one block.
+
+An inequality block may be *relaxable*: the relaxed QP (:meth:`BlockQP.relaxed`), used when the hard QP
+fails, gives each of its rows a free slack ``s`` (``lo ≤ C x − s ≤ up``) penalized by ``slack_weight ‖s‖²``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+INF = 1e20
+
+
+@dataclass
+class QPData:
+    """The arrays of one QP, allocated once and filled in place.
+
+    Attributes:
+        H: cost Hessian.  # (n, n)
+        g: cost gradient.  # (n,)
+        A: equality matrix.  # (n_eq, n)
+        b: equality right-hand side.  # (n_eq,)
+        C: inequality matrix.  # (n_in, n)
+        lo: inequality lower bounds (``-INF``: none).  # (n_in,)
+        up: inequality upper bounds (``INF``: none).  # (n_in,)
+    """
+
+    H: np.ndarray
+    g: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    C: np.ndarray
+    lo: np.ndarray
+    up: np.ndarray
+
+    @staticmethod
+    def zeros(n: int, n_eq: int, n_in: int) -> QPData:
+        """An all-zero QP of the given sizes (no inequality bound active)."""
+        return QPData(
+            np.zeros((n, n)),
+            np.zeros(n),
+            np.zeros((n_eq, n)),
+            np.zeros(n_eq),
+            np.zeros((n_in, n)),
+            np.full(n_in, -INF),
+            np.full(n_in, INF),
+        )
+
+    @property
+    def n(self) -> int:
+        """Number of variables."""
+        return int(self.H.shape[0])
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """``(H, g, A, b, C, lo, up)``."""
+        return self.H, self.g, self.A, self.b, self.C, self.lo, self.up
+
+
+class Block(Protocol):
+    """One term of the QP.
+
+    Attributes:
+        name: unique name (``"torque_limits"``); rows are found by it (:meth:`BlockQP.rows`).
+        kind: ``"cost"``, ``"eq"`` or ``"ineq"``.
+        n_rows: rows owned (0 for a cost).
+        relaxable: the relaxed QP gives each row a slack (inequalities only).
+        dynamic: ``update`` must run every tick (False: everything is written by ``setup``).
+    """
+
+    name: str
+    kind: str
+    n_rows: int
+    relaxable: bool
+    dynamic: bool
+
+    def setup(self, qp: QPData, rows: slice) -> None:
+        """Write the block's constant numbers (once). ``rows``: its rows of ``A`` or ``C`` (costs: empty)."""
+        ...
+
+    def update(self, terms: Any, qp: QPData, rows: slice) -> None:
+        """Write this tick's numbers from ``terms`` (the tick's model quantities)."""
+        ...
+
+
+class BlockBase:
+    """Defaults of :class:`Block`: a constant cost."""
+
+    name: str = ""
+    kind: str = "cost"
+    n_rows: int = 0
+    relaxable: bool = False
+    dynamic: bool = True
+
+    def setup(self, qp: QPData, rows: slice) -> None:
+        """Nothing constant by default."""
+
+    def update(self, terms: Any, qp: QPData, rows: slice) -> None:
+        """Nothing per tick by default."""
+
+
+class BlockQP:
+    """The QP of a list of blocks: layout, constant parts, per-tick update, and the relaxed QP.
+
+    Costs are summed in ``H``, ``g``: their constant parts (``setup``) are kept in a copy restored every
+    tick before the dynamic costs add theirs. Rows keep the blocks' order.
+
+    Args:
+        n: number of variables.
+        blocks: the blocks (names unique).
+
+    Raises:
+        ValueError: two blocks with one name, or an unknown kind.
+    """
+
+    def __init__(self, n: int, blocks: Sequence[Block]) -> None:
+        names = [b.name for b in blocks]
+        dup = sorted({x for x in names if names.count(x) > 1})
+        if dup:
+            raise ValueError(f"two QP blocks named {dup}")
+        self.blocks = list(blocks)
+        self._rows: dict[str, slice] = {}
+        n_eq = n_in = 0
+        for b in self.blocks:
+            if b.kind == "eq":
+                self._rows[b.name] = slice(n_eq, n_eq + b.n_rows)
+                n_eq += b.n_rows
+            elif b.kind == "ineq":
+                self._rows[b.name] = slice(n_in, n_in + b.n_rows)
+                n_in += b.n_rows
+            elif b.kind == "cost":
+                self._rows[b.name] = slice(0, 0)
+            else:
+                raise ValueError(f"block '{b.name}': kind {b.kind!r}, allowed 'cost', 'eq', 'ineq'")
+        self.qp = QPData.zeros(n, n_eq, n_in)
+        for b in self.blocks:
+            b.setup(self.qp, self._rows[b.name])
+        self._h0 = self.qp.H.copy()  # the constant costs
+        self._g0 = self.qp.g.copy()
+        self._dynamic = [(b, self._rows[b.name]) for b in self.blocks if b.dynamic]
+        self._dynamic_costs = any(b.dynamic and b.kind == "cost" for b in self.blocks)
+        # the relaxed QP: one slack column per row of the relaxable blocks
+        relax = [b.name for b in self.blocks if b.kind == "ineq" and b.relaxable]
+        self._slack_cols: dict[str, slice] = {}
+        rows: list[np.ndarray] = []
+        for name in relax:
+            r = self._rows[name]
+            start = n + sum(len(x) for x in rows)
+            self._slack_cols[name] = slice(start, start + r.stop - r.start)
+            rows.append(np.arange(r.start, r.stop))
+        self._slack_rows = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
+        ns = len(self._slack_rows)
+        self.relaxed_qp = QPData.zeros(n + ns, n_eq, n_in)
+        self.relaxed_qp.C[self._slack_rows, n + np.arange(ns)] = -1.0
+
+    @property
+    def n(self) -> int:
+        """Number of variables."""
+        return self.qp.n
+
+    @property
+    def n_eq(self) -> int:
+        """Number of equality rows."""
+        return int(self.qp.A.shape[0])
+
+    @property
+    def n_in(self) -> int:
+        """Number of inequality rows."""
+        return int(self.qp.C.shape[0])
+
+    @property
+    def n_slack(self) -> int:
+        """Number of slack variables of the relaxed QP."""
+        return len(self._slack_rows)
+
+    def rows(self, name: str) -> slice:
+        """The rows of block ``name`` (of ``A`` for an equality block, of ``C`` for an inequality).
+
+        Raises:
+            KeyError: no such block; the message lists the blocks.
+        """
+        try:
+            return self._rows[name]
+        except KeyError:
+            raise KeyError(f"no QP block '{name}'; blocks: {', '.join(self._rows)}") from None
+
+    def slack_columns(self, name: str) -> slice:
+        """The slack variables of relaxable block ``name`` in the relaxed QP.
+
+        Raises:
+            KeyError: no such relaxable block.
+        """
+        try:
+            return self._slack_cols[name]
+        except KeyError:
+            raise KeyError(
+                f"no relaxable QP block '{name}'; relaxable: {', '.join(self._slack_cols)}"
+            ) from None
+
+    def block(self, name: str) -> Block:
+        """The block named ``name``."""
+        for b in self.blocks:
+            if b.name == name:
+                return b
+        raise KeyError(f"no QP block '{name}'; blocks: {', '.join(self._rows)}")
+
+    def update(self, terms: Any) -> QPData:
+        """This tick's QP: constant costs restored, then every dynamic block's ``update``."""
+        qp = self.qp
+        if self._dynamic_costs:
+            np.copyto(qp.H, self._h0)
+            np.copyto(qp.g, self._g0)
+        for b, rows in self._dynamic:
+            b.update(terms, qp, rows)
+        return qp
+
+    def relaxed(self, slack_weight: float) -> QPData:
+        """The relaxed QP of this tick's QP: ``x`` plus the slacks, penalized by ``slack_weight ‖s‖²``."""
+        qp, r = self.qp, self.relaxed_qp
+        n = qp.n
+        r.H[:n, :n] = qp.H
+        r.H[n:, n:][np.diag_indices(self.n_slack)] = slack_weight
+        r.g[:n] = qp.g
+        r.A[:, :n] = qp.A
+        np.copyto(r.b, qp.b)
+        r.C[:, :n] = qp.C
+        np.copyto(r.lo, qp.lo)
+        np.copyto(r.up, qp.up)
+        return r

@@ -1,0 +1,87 @@
+"""The QP blocks: the contact wrench cone against corner forces, the layout of BlockQP, the relaxed QP."""
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from controllers.blocks import contact_wrench_cone
+from controllers.qp import BlockBase, BlockQP, QPData
+
+
+def corner_generators(x, y, mu):
+    """The 16 edges of the 4 corner friction pyramids as wrenches at the rectangle's centre.  # (6, 16)"""
+    gens = []
+    for c in ((x, y, 0.0), (x, -y, 0.0), (-x, -y, 0.0), (-x, y, 0.0)):
+        for a, b in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+            f = np.array([a * mu, b * mu, 1.0])
+            gens.append(np.concatenate([f, np.cross(c, f)]))
+    return np.array(gens).T
+
+
+@pytest.mark.parametrize("x,y,mu", [(0.105, 0.062, 0.3 / np.sqrt(2)), (0.2, 0.05, 0.8), (0.03, 0.1, 0.1)])
+def test_contact_wrench_cone_is_the_corner_force_cone(x, y, mu):
+    """A wrench satisfies U w ≤ 0 exactly when corner forces inside the pyramids produce it (LP), on wrenches
+    drawn near the cone's boundary; and every generator satisfies it."""
+    U = contact_wrench_cone(x, y, mu)
+    G = corner_generators(x, y, mu)
+    assert U.shape == (16, 6)
+    assert np.all(U @ G <= 1e-15)
+    rng = np.random.default_rng(0)
+    inside = outside = 0
+    for _ in range(600):
+        w = G @ rng.exponential(size=16)  # inside
+        w += (
+            rng.normal(size=6)
+            * rng.uniform(0.0, 0.5)
+            * np.abs(w).max()
+            * np.array([1, 1, 1, x, y, 0.5 * (x + y)])
+        )
+        feasible = linprog(np.zeros(16), A_eq=G, b_eq=w, bounds=[(0, None)] * 16, method="highs").status == 0
+        assert bool(np.all(U @ w <= 1e-12)) == feasible, w
+        inside += feasible
+        outside += not feasible
+    assert inside > 50 and outside > 50
+
+
+class _Cost(BlockBase):
+    name = "c"
+    dynamic = False
+
+    def setup(self, qp, rows):
+        qp.H[0, 0] += 2.0
+
+
+class _Rows(BlockBase):
+    def __init__(self, name, kind, n, relaxable=False):
+        self.name, self.kind, self.n_rows, self.relaxable = name, kind, n, relaxable
+        self.calls = 0
+
+    def update(self, terms, qp, rows):
+        self.calls += 1
+        target = qp.A if self.kind == "eq" else qp.C
+        target[rows, :] = terms
+
+
+def test_block_layout_rows_and_relaxed_qp():
+    blocks = [_Rows("e1", "eq", 2), _Rows("i1", "ineq", 3, relaxable=True), _Cost(), _Rows("i2", "ineq", 1)]
+    b = BlockQP(4, blocks)
+    assert (b.n_eq, b.n_in, b.n_slack) == (2, 4, 3)
+    assert b.rows("e1") == slice(0, 2) and b.rows("i1") == slice(0, 3) and b.rows("i2") == slice(3, 4)
+    assert b.slack_columns("i1") == slice(4, 7)
+    qp = b.update(1.0)
+    assert blocks[0].calls == 1 and qp.H[0, 0] == 2.0 and np.all(qp.C == 1.0)
+    r = b.relaxed(slack_weight=5.0)
+    assert r.n == 7
+    np.testing.assert_array_equal(r.C[:3, 4:], -np.eye(3))
+    np.testing.assert_array_equal(r.C[3, 4:], 0.0)
+    np.testing.assert_array_equal(np.diag(r.H)[4:], 5.0)
+    np.testing.assert_array_equal(r.C[:, :4], qp.C)
+    with pytest.raises(KeyError, match="no QP block 'x'; blocks: e1, i1, c, i2"):
+        b.rows("x")
+    with pytest.raises(ValueError, match="two QP blocks named"):
+        BlockQP(4, [_Cost(), _Cost()])
+
+
+def test_qpdata_zeros():
+    qp = QPData.zeros(3, 1, 2)
+    assert qp.n == 3 and qp.A.shape == (1, 3) and np.all(qp.lo < -1e19) and np.all(qp.up > 1e19)

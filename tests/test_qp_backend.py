@@ -1,0 +1,86 @@
+"""The two QP solvers on the controller's own QPs: the same solution, forces to 1e-6 N (the QP is well
+posed), and the same failure verdicts."""
+
+import copy
+
+import numpy as np
+import pytest
+
+from controllers.blocks import WRENCH_SCALE
+from controllers.qp import QPData
+from controllers.qp_backend import DaqpSolver, ProxsuiteSolver, SolverSettings, make_solver
+from controllers.tsid import TSIDController
+from harness.loop import run_trial
+from harness.scenario import load
+from harness.trial import TrialSpec
+
+
+@pytest.fixture(scope="module")
+def recorded_qps(nom):
+    """Every 10th hard QP of a Test 1 robust trial at 10 % / 20 mm (its capture-point rows active) and of
+    a Test 2 classic trial."""
+    qps: list[QPData] = []
+    solve = TSIDController._solve
+
+    def recording(self):
+        if self._tick % 10 == 0:
+            qps.append(copy.deepcopy(self.blocks.qp))
+        self._tick += 1
+        return solve(self)
+
+    TSIDController._tick = 0  # type: ignore[attr-defined]
+    TSIDController._solve = recording  # type: ignore[method-assign]
+    try:
+        for scen, ctrl in (("reach_far", "robust"), ("reach_fast", "classic")):
+            sc = load(f"scenarios/{scen}.toml", ["duration=1.2"])
+            run_trial(TrialSpec(sc, ctrl, 10.0, 20.0, seed=3))
+    finally:
+        TSIDController._solve = solve  # type: ignore[method-assign]
+        del TSIDController._tick  # type: ignore[attr-defined]
+    return qps
+
+
+def test_solvers_agree_on_the_forces(recorded_qps):
+    tight = SolverSettings(eps_abs=1e-12, max_iter=1000)
+    n, n_eq, n_in = recorded_qps[0].n, recorded_qps[0].A.shape[0], recorded_qps[0].C.shape[0]
+    prox, daqp = ProxsuiteSolver(n, n_eq, n_in, tight), DaqpSolver(n, n_eq, n_in, tight)
+    nv = n - 12
+    worst_f = worst_a = 0.0
+    for qp in recorded_qps:
+        assert prox.solve(qp) and daqp.solve(qp)
+        worst_f = max(worst_f, float(np.abs(WRENCH_SCALE * (prox.x[nv:] - daqp.x[nv:])).max()))
+        worst_a = max(worst_a, float(np.abs(prox.x[:nv] - daqp.x[:nv]).max()))
+    assert len(recorded_qps) >= 100
+    assert worst_f < 1e-6, worst_f  # [N], [N·m]
+    assert worst_a < 1e-8, worst_a  # [m/s², rad/s²]
+
+
+def test_solutions_satisfy_their_constraints(recorded_qps):
+    for name in ("proxsuite", "daqp"):
+        qp0 = recorded_qps[0]
+        s = make_solver(name, qp0.n, qp0.A.shape[0], qp0.C.shape[0], SolverSettings())
+        for qp in recorded_qps[::5]:
+            assert s.solve(qp)
+            assert np.abs(qp.A @ s.x - qp.b).max() < 1e-5
+            cx = qp.C @ s.x
+            assert np.all(cx <= qp.up + 1e-5) and np.all(cx >= qp.lo - 1e-5)
+
+
+def test_an_infeasible_qp_is_refused_by_both(recorded_qps):
+    qp = copy.deepcopy(recorded_qps[0])
+    # the vertical forces of both feet at most −1 N: no wrench can hold the robot
+    nv = qp.n - 12
+    row = np.zeros(qp.n)
+    row[nv + 2] = row[nv + 8] = 1.0
+    qp.C = np.vstack([qp.C, row])
+    qp.lo = np.append(qp.lo, -1e20)
+    qp.up = np.append(qp.up, -0.01)
+    for cls in (ProxsuiteSolver, DaqpSolver):
+        s = cls(qp.n, qp.A.shape[0], qp.C.shape[0], SolverSettings())
+        assert not s.solve(qp)
+        assert not s.solve(qp, budget=True)
+
+
+def test_unknown_solver():
+    with pytest.raises(ValueError, match="qp_solver = 'osqp': allowed 'proxsuite', 'daqp'"):
+        make_solver("osqp", 3, 0, 0, SolverSettings())
