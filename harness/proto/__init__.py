@@ -1,5 +1,12 @@
-"""Protobuf schemas of the project's own MCAP messages (built at import, no generated code)."""
+"""Protobuf schemas of the project's own MCAP messages (built at import from a table, no ``protoc``)."""
 
-from harness.proto.step import QP_STATUS_NAMES, STEP_FIELDS, Step, StepField, step_file_descriptor
+from harness.proto.step import (
+    FIELDS_BY_NAME,
+    QP_STATUS_NAMES,
+    STEP_FIELDS,
+    Step,
+    StepField,
+    step_file_descriptor,
+)
 
-__all__ = ["QP_STATUS_NAMES", "STEP_FIELDS", "Step", "StepField", "step_file_descriptor"]
+__all__ = ["FIELDS_BY_NAME", "QP_STATUS_NAMES", "STEP_FIELDS", "Step", "StepField", "step_file_descriptor"]

@@ -1,9 +1,20 @@
-"""The ``balance_harness.Step`` protobuf message: everything one control step computed and measured.
+"""The ``balance_harness.Step`` protobuf message: what one control step computed and measured.
 
-The message is defined by the table :data:`STEP_FIELDS` (name, field number, type, unit, shape, meaning)
-and its descriptor is built from that table with ``descriptor_pb2.FileDescriptorProto`` at import time
-(no ``protoc``, no generated code). The same table drives the writer, the reader's reshaping of the
-flattened arrays and ``docs/log-format.md``.
+One table, :data:`STEP_FIELDS`, defines the message: the descriptor is built from it at import time with
+``descriptor_pb2.FileDescriptorProto`` (no ``protoc``; the class comes from ``message_factory``, the
+protobuf runtime's generated class), the recorder fills the fields it lists, the reader turns them back
+into arrays of their logical shapes, and ``docs/log-format.md`` documents each of them (a test checks
+that it does). A new logged signal is one entry here plus the code that produces it: for a controller
+diagnostic, the attribute (or function) of the controller's output the entry names.
+
+Two groups of fields:
+
+- ``harness``: owned by the trial loop, present at every step (time, measured state, the torques
+  applied, the true CoM and capture point, the hand and its target);
+- ``controller``: optional diagnostics read from the controller's output. A controller that does not
+  provide one (no such attribute, or ``None``) leaves it absent at that step: empty on the wire for a
+  repeated field, unset for a scalar (proto3 ``optional``, so that absence differs from zero). The reader
+  returns NaN for an absent step and leaves a field out when no step has it.
 
 Equivalent ``.proto`` text (proto3)::
 
@@ -13,30 +24,35 @@ Equivalent ``.proto`` text (proto3)::
       enum QPStatus { SOLVED = 0; RELAXED = 1; HELD = 2; }
       double t = 1;
       uint32 step = 2;
-      repeated double q = 3;
-      ...                      // see STEP_FIELDS
-      QPStatus qp_status = 24;
+      repeated float q = 3;
+      ...                                   // STEP_FIELDS
+      optional QPStatus qp_status = 16;
       ...
     }
 
-(``polygon_normals``/``polygon_offsets`` are ``ControlOutput.polygon_B``/``polygon_b``: proto3 forbids
-two fields whose JSON names differ only by case.) All repeated fields are packed doubles; matrices are
-flattened row-major. Their length is implicit (the repeated field's length); the logical shapes are
-given in :attr:`StepField.shape`.
+Arrays are ``repeated float`` (IEEE single precision, packed), matrices flattened row-major, their
+length implicit; the logical shapes are :attr:`StepField.shape`.
 """
 
 from __future__ import annotations
 
+import operator
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
+import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 PACKAGE = "balance_harness"
-FILE_NAME = "balance_harness/step.proto"
+#: the descriptor's file name (``/2``: the second log format; the first was ``balance_harness/step.proto``)
+FILE_NAME = "balance_harness/step_v2.proto"
 
 #: names of the ``Step.QPStatus`` enum values, indexed by value (same as ``controllers.base.QPStatus``)
 QP_STATUS_NAMES = ("SOLVED", "RELAXED", "HELD")
+
+Kind = Literal["double", "uint32", "float", "enum", "floats"]
+Group = Literal["harness", "controller"]
 
 
 @dataclass(frozen=True)
@@ -44,103 +60,155 @@ class StepField:
     """One field of the ``Step`` message.
 
     Attributes:
-        name: field name.
-        number: protobuf field number (never reused).
-        kind: ``"double"``, ``"uint32"``, ``"enum"`` (``Step.QPStatus``) or ``"repeated"`` (packed doubles).
-        unit: physical unit, for the documentation.
-        shape: logical shape of a repeated field (symbols: ``nq``, ``nv``, ``na``, ``nc`` contact points,
-            ``ns`` polygon rows, ``k`` polytope vertices); ``()`` for a scalar.
+        name: field name (also the key of ``TrialLog.steps``).
+        number: protobuf field number (never reused within a format).
+        kind: ``"double"``, ``"uint32"``, ``"float"`` (scalars), ``"enum"`` (``Step.QPStatus``) or
+            ``"floats"`` (``repeated float``, packed).
+        group: ``"harness"`` (always present) or ``"controller"`` (optional diagnostic).
+        unit: physical unit.
+        shape: logical shape of a ``floats`` field: symbols ``nq``, ``nv``, ``na``, ``nc`` (contact
+            points) fixed for a trial, ``ns`` (support-polygon rows) varying per step, or integers; ``()``
+            for a scalar.
         doc: meaning.
+        source: controller fields: the attribute of the controller's output holding the value (default:
+            ``name``), or a function of the output; the value may be missing or None (absent).
     """
 
     name: str
     number: int
-    kind: str
+    kind: Kind
+    group: Group
     unit: str
     shape: tuple[str | int, ...]
     doc: str
+    source: str | Callable[[Any], Any] = ""
+
+    @property
+    def optional(self) -> bool:
+        """Whether the field may be absent (a controller diagnostic)."""
+        return self.group == "controller"
+
+    @property
+    def variable(self) -> bool:
+        """Whether the first dimension varies per step (``ns`` rows)."""
+        return bool(self.shape) and self.shape[0] == "ns"
+
+    def reader(self) -> Callable[[Any], Any]:
+        """``output -> value or None`` for a controller field (missing attributes give None)."""
+        src = self.source or self.name
+        get = operator.attrgetter(src) if isinstance(src, str) else src
+
+        def read(out: Any) -> Any:
+            try:
+                return get(out)
+            except (AttributeError, TypeError, ValueError):
+                return None
+
+        return read
 
 
-def _r(name: str, number: int, unit: str, shape: tuple[str | int, ...], doc: str) -> StepField:
-    return StepField(name, number, "repeated", unit, shape, doc)
+def _cp_rows_slack(out: Any) -> np.ndarray | None:
+    """``u − A v̇`` of the capture-point rows ``A v̇ ≤ u`` the QP was given (None if not provided)."""
+    a, u, dv = out.cp_rows_A, out.cp_rows_u, out.dv
+    if a is None or u is None or dv is None:
+        return None
+    return np.asarray(u) - np.asarray(a) @ np.asarray(dv)
+
+
+def _h(name: str, number: int, kind: Kind, unit: str, shape: tuple[str | int, ...], doc: str) -> StepField:
+    return StepField(name, number, kind, "harness", unit, shape, doc)
+
+
+def _c(
+    name: str,
+    number: int,
+    kind: Kind,
+    unit: str,
+    shape: tuple[str | int, ...],
+    doc: str,
+    source: str | Callable[[Any], Any] = "",
+) -> StepField:
+    return StepField(name, number, kind, "controller", unit, shape, doc, source)
 
 
 #: the fields of ``balance_harness.Step``, in field-number order
 STEP_FIELDS: tuple[StepField, ...] = (
-    StepField("t", 1, "double", "s", (), "simulation time of the control step"),
-    StepField("step", 2, "uint32", "-", (), "control step index, from 0"),
-    _r("q", 3, "m, -, rad", ("nq",), "measured configuration, Pinocchio order [p_base, quat_xyzw, joints]"),
-    _r("v", 4, "m/s, rad/s", ("nv",), "measured velocity [v_base (base frame), ω_base (base frame), joints]"),
-    _r("dv", 5, "m/s², rad/s²", ("nv",), "base + joint accelerations of the QP solution"),
-    _r("tau", 6, "N·m", ("na",), "actuated joint torques, Pinocchio order"),
-    _r("contact_points", 7, "m", ("nc", 3), "contact point positions, world frame"),
-    _r("contact_forces", 8, "N", ("nc", 3), "contact point forces of the QP, world frame"),
-    _r("com_est", 9, "m", (3,), "estimated (nominal-model) CoM, world frame"),
-    _r("com_vel_est", 10, "m/s", (3,), "estimated CoM velocity"),
-    _r("cp_est", 11, "m", (2,), "estimated capture point c + ċ/ω (xy)"),
-    _r("com_real", 12, "m", (3,), "real (true-model) CoM"),
-    _r("com_vel_real", 13, "m/s", (3,), "real CoM velocity"),
-    _r("cp_real", 14, "m", (2,), "real capture point (xy)"),
-    _r("hand_pos", 15, "m", (3,), "hand frame position from the measured q (the kinematics are exact)"),
-    _r("hand_target", 16, "m", (3,), "hand target position"),
-    _r("polygon_normals", 17, "-", ("ns", 2), "support polygon half-planes B x ≤ b: B, unit outward normals"),
-    _r("polygon_offsets", 18, "m", ("ns",), "support polygon half-planes: b"),
-    _r(
-        "cp_rows_A",
-        19,
-        "m/(unit of v̇)",
-        ("ns", "nv"),
-        "imposed capture-point rows A v̇ ≤ u: matrix (A v̇ in m)",
+    _h("t", 1, "double", "s", (), "simulation time of the control step"),
+    _h("step", 2, "uint32", "-", (), "control step index, from 0"),
+    _h(
+        "q",
+        3,
+        "floats",
+        "m, -, rad",
+        ("nq",),
+        "measured configuration, Pinocchio order [p_base, quat_xyzw, joints]",
     ),
-    _r("cp_rows_u", 20, "m", ("ns",), "imposed capture-point rows: right-hand side u"),
-    _r("robust_offset", 21, "m", ("ns",), "per polygon row, max_U B_j F φ − B_j F φ̂ (zeros for classic)"),
-    _r("cp_polytope", 22, "m", ("k", 2), "capture-point polytope vertices (robust only; at most 64 kept)"),
-    StepField(
-        "cp_polytope_count",
-        23,
-        "uint32",
-        "-",
-        (),
-        "number of polytope vertices the controller computed (> len(cp_polytope)/2 if some were dropped)",
+    _h("v", 4, "floats", "m/s, rad/s", ("nv",), "measured velocity [v_base, ω_base (base frame), joints]"),
+    _h("tau", 5, "floats", "N·m", ("na",), "joint torques applied during the step, Pinocchio order"),
+    _h("com_real", 6, "floats", "m", (3,), "true CoM (simulator), world frame"),
+    _h("com_vel_real", 7, "floats", "m/s", (3,), "true CoM velocity"),
+    _h("cp_real", 8, "floats", "m", (2,), "true capture point c + ċ/ω, ω = √(g/c_z) (xy)"),
+    _h("hand_pos", 9, "floats", "m", (3,), "true hand frame position (simulator)"),
+    _h("hand_target", 10, "floats", "m", (3,), "hand target position"),
+    _c(
+        "contact_forces",
+        11,
+        "floats",
+        "N",
+        ("nc", 3),
+        "contact forces of the QP at the sole corners (4 per sole, RobotDescription order), world frame",
     ),
-    StepField("qp_status", 24, "enum", "-", (), "QP outcome: SOLVED, RELAXED (slack on CP rows), HELD"),
-    StepField("qp_iterations", 25, "uint32", "-", (), "solver iterations, summed over the attempts"),
-    StepField("qp_solve_time", 26, "double", "s", (), "solver wall time"),
-    StepField("slack", 27, "double", "m", (), "largest capture-point slack of the relaxed QP (0 if SOLVED)"),
-    StepField(
-        "cp_margin_real",
-        28,
-        "double",
+    _c("com_est", 12, "floats", "m", (3,), "estimated (nominal-model) CoM, world frame", "com"),
+    _c("com_vel_est", 13, "floats", "m/s", (3,), "estimated CoM velocity", "com_vel"),
+    _c("cp_est", 14, "floats", "m", (2,), "estimated capture point (xy)", "capture_point"),
+    _c(
+        "cp_rows_slack",
+        15,
+        "floats",
         "m",
-        (),
-        "min_j (b_j − B_j ξ_real): > 0 inside the support polygon, < 0 outside (NaN if ns = 0)",
+        ("ns",),
+        "u − A v̇ of each capture-point row A v̇ ≤ u given to the QP (< 0: violated, relaxed QP)",
+        _cp_rows_slack,
     ),
-    StepField("cp_margin_est", 29, "double", "m", (), "min_j (b_j − B_j ξ_est), same convention"),
+    _c("qp_status", 16, "enum", "-", (), "QP outcome: SOLVED, RELAXED (slack on CP rows), HELD"),
+    _c("qp_iterations", 17, "uint32", "-", (), "solver iterations, summed over the attempts"),
+    _c("qp_solve_time", 18, "float", "s", (), "solver wall time"),
+    _c("slack", 19, "float", "m", (), "largest capture-point slack of the relaxed QP (0 if SOLVED)"),
 )
+
+FIELDS_BY_NAME: dict[str, StepField] = {f.name: f for f in STEP_FIELDS}
 
 _TYPES = {
     "double": descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE,
-    "repeated": descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE,
+    "float": descriptor_pb2.FieldDescriptorProto.TYPE_FLOAT,
+    "floats": descriptor_pb2.FieldDescriptorProto.TYPE_FLOAT,
     "uint32": descriptor_pb2.FieldDescriptorProto.TYPE_UINT32,
     "enum": descriptor_pb2.FieldDescriptorProto.TYPE_ENUM,
 }
 
 
 def step_file_descriptor() -> descriptor_pb2.FileDescriptorProto:
-    """The ``FileDescriptorProto`` of ``balance_harness/step.proto``, built from :data:`STEP_FIELDS`."""
+    """The ``FileDescriptorProto`` of :data:`FILE_NAME`, built from :data:`STEP_FIELDS`."""
     fdp = descriptor_pb2.FileDescriptorProto(name=FILE_NAME, package=PACKAGE, syntax="proto3")
     msg = fdp.message_type.add(name="Step")
     enum = msg.enum_type.add(name="QPStatus")
     for value, name in enumerate(QP_STATUS_NAMES):
         enum.value.add(name=name, number=value)
+    label = descriptor_pb2.FieldDescriptorProto
+    scalars = [f for f in STEP_FIELDS if f.kind != "floats"]
+    # proto3 ``optional``: one synthetic oneof per optional scalar, declared after the real ones (none)
+    oneof_of = {f.name: i for i, f in enumerate(s for s in scalars if s.optional)}
     for f in STEP_FIELDS:
         fp = msg.field.add(name=f.name, number=f.number, type=_TYPES[f.kind], json_name=_json_name(f.name))
-        if f.kind == "repeated":
-            fp.label = descriptor_pb2.FieldDescriptorProto.LABEL_REPEATED
-        else:
-            fp.label = descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL
+        fp.label = label.LABEL_REPEATED if f.kind == "floats" else label.LABEL_OPTIONAL
         if f.kind == "enum":
             fp.type_name = f".{PACKAGE}.Step.QPStatus"
+        if f.name in oneof_of:
+            fp.proto3_optional = True
+            fp.oneof_index = oneof_of[f.name]
+    for f in scalars:
+        if f.name in oneof_of:
+            msg.oneof_decl.add(name=f"_{f.name}")
     return fdp
 
 

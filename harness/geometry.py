@@ -1,0 +1,180 @@
+"""Planar geometry for drawing a trial: polygons from half-planes, margins, arrow orientations.
+
+Used by the replay (:mod:`harness.replay`), the Foxglove export (:mod:`harness.foxglove`), the
+derivation of a log's pictures (:mod:`harness.derive`) and the capture-point plot
+(:func:`harness.report.plot_capture_points`). numpy only.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def halfplane_polygon(B: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Vertices of the bounded convex polygon ``{x : B x ≤ b}``, counter-clockwise.
+
+    Fast path: with the rows sorted by normal angle, the vertices are the intersections of consecutive
+    rows, valid when each satisfies every inequality (no redundant row). Otherwise every pair of lines is
+    intersected and the feasible intersections are kept (ns ≤ 8: at most 28 pairs).
+
+    Args:
+        B: row normals.  # (ns, 2)
+        b: offsets [m].  # (ns,)
+        tol: feasibility tolerance [m].
+
+    Returns:
+        Vertices [m], counter-clockwise, without repetition; empty if the set is empty or has fewer
+        than three rows (the set is assumed bounded).  # (k, 2)
+    """
+    B = np.asarray(B, dtype=float).reshape(-1, 2)
+    b = np.asarray(b, dtype=float).reshape(-1)
+    n = len(b)
+    if n < 3:
+        return np.zeros((0, 2))
+    fast = _consecutive_vertices(B.tolist(), b.tolist(), tol)
+    if fast is not None:
+        return np.array(fast) if len(fast) >= 3 else np.zeros((0, 2))
+    i, j = np.triu_indices(n, 1)
+    det = B[i, 0] * B[j, 1] - B[i, 1] * B[j, 0]
+    ok = np.abs(det) > 1e-12
+    i, j, det = i[ok], j[ok], det[ok]
+    pts = np.column_stack([(b[i] * B[j, 1] - B[i, 1] * b[j]) / det, (B[i, 0] * b[j] - b[i] * B[j, 0]) / det])
+    pts = pts[np.all(pts @ B.T <= b + tol, axis=1)]
+    if len(pts) < 3:
+        return np.zeros((0, 2))
+    pts = np.unique(np.round(pts, 9), axis=0)
+    return angular_order(pts) if len(pts) >= 3 else np.zeros((0, 2))
+
+
+def _consecutive_vertices(
+    B: list[list[float]], b: list[float], tol: float
+) -> list[tuple[float, float]] | None:
+    """Fast path of :func:`halfplane_polygon` in plain Python (ns ≤ 8); None if a row is redundant."""
+    rows = sorted(zip(B, b, strict=True), key=lambda r: math.atan2(r[0][1], r[0][0]))
+    n = len(rows)
+    pts: list[tuple[float, float]] = []
+    for k in range(n):
+        (a1, a2), c1 = rows[k]
+        (d1, d2), c2 = rows[(k + 1) % n]
+        det = a1 * d2 - a2 * d1
+        if det <= 1e-12:
+            return None
+        x, y = (c1 * d2 - a2 * c2) / det, (a1 * c2 - c1 * d1) / det
+        for (e1, e2), c in rows:
+            if e1 * x + e2 * y > c + tol:
+                return None
+        if not pts or abs(x - pts[-1][0]) > 1e-12 or abs(y - pts[-1][1]) > 1e-12:
+            pts.append((x, y))
+    if len(pts) > 1 and abs(pts[-1][0] - pts[0][0]) <= 1e-12 and abs(pts[-1][1] - pts[0][1]) <= 1e-12:
+        pts.pop()
+    return pts
+
+
+def angular_order(points: np.ndarray) -> np.ndarray:
+    """Points sorted counter-clockwise by angle around their centroid (a convex polygon's vertex order).
+
+    Args:
+        points: points [m].  # (k, 2)
+
+    Returns:
+        The same points, reordered.  # (k, 2)
+    """
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(p) < 3:
+        return p
+    c = p.mean(axis=0)
+    return p[np.argsort(np.arctan2(p[:, 1] - c[1], p[:, 0] - c[0]), kind="stable")]
+
+
+def support_values(points: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Support function of a point set: ``h(d) = max_p d · p`` for each direction.
+
+    Args:
+        points: the set's points (e.g. a polygon's vertices).  # (k, 2), k ≥ 1
+        directions: directions (any scale).  # (m, 2)
+
+    Returns:
+        ``h`` per direction (in the units of the points times those of the directions).  # (m,)
+    """
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    d = np.asarray(directions, dtype=float).reshape(-1, 2)
+    return (d @ p.T).max(axis=1)
+
+
+def capture_point_margin(B: np.ndarray, b: np.ndarray, rows: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """Margin of capture points in their support polygons: ``min_j (b_j − B_j ξ)``, per step.
+
+    Args:
+        B: row normals, rows beyond ``rows[k]`` ignored.  # (T, R, 2)
+        b: offsets [m].  # (T, R)
+        rows: valid rows per step.  # (T,)
+        xi: capture points [m] (NaN: no margin).  # (T, 2)
+
+    Returns:
+        Margin [m]: > 0 inside, < 0 outside; NaN for a step without rows or without a point.  # (T,)
+    """
+    B = np.nan_to_num(np.asarray(B, dtype=float))
+    r = np.einsum("trk,tk->tr", B, np.asarray(xi, dtype=float))
+    slack = np.nan_to_num(np.asarray(b, dtype=float)) - r
+    valid = np.arange(B.shape[1])[None, :] < np.asarray(rows)[:, None]
+    slack = np.where(valid, slack, np.inf)
+    m = slack.min(axis=1) if slack.shape[1] else np.full(len(rows), np.inf)
+    return np.where(np.isfinite(m), m, np.nan)
+
+
+def arrow_quaternions(d: np.ndarray) -> np.ndarray:
+    """Quaternions ``(x, y, z, w)`` rotating the +x axis onto each direction.
+
+    Args:
+        d: directions (need not be unit; zero gives identity).  # (n, 3)
+
+    Returns:
+        Unit quaternions, xyzw.  # (n, 4)
+    """
+    d = np.asarray(d, dtype=float).reshape(-1, 3)
+    nrm = np.linalg.norm(d, axis=1, keepdims=True)
+    u = np.divide(d, nrm, out=np.zeros_like(d), where=nrm > 0)
+    u[nrm[:, 0] == 0] = (1.0, 0.0, 0.0)
+    q = np.column_stack([np.zeros(len(u)), -u[:, 2], u[:, 1], 1.0 + u[:, 0]])
+    back = q[:, 3] < 1e-9  # d ≈ −x: half-turn about z
+    q[back] = (0.0, 0.0, 1.0, 0.0)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def matrix_to_quat_xyzw(rot: np.ndarray) -> np.ndarray:
+    """Rotation matrix to a unit quaternion ``(x, y, z, w)`` (Shepperd's method).
+
+    Args:
+        rot: rotation matrix.  # (3, 3)
+
+    Returns:
+        The quaternion.  # (4,)
+    """
+    m = np.asarray(rot, dtype=float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    a = np.array(q)
+    return a / np.linalg.norm(a)
+
+
+__all__ = [
+    "angular_order",
+    "arrow_quaternions",
+    "capture_point_margin",
+    "halfplane_polygon",
+    "matrix_to_quat_xyzw",
+    "support_values",
+]
