@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 
 from controllers.base import Controller, ControlOutput, QPStatus, RobotState
+from harness.recorder import StepRecorder
 from harness.scenario import Scenario
 from harness.trial import TrialSpec
 from models.bridge import StateBridge
@@ -171,14 +172,16 @@ def resolve_errors(spec: TrialSpec, nom: NominalModel) -> InertialErrors:
     return InertialErrors.sample(nom.links, spec.mass_error_pct, spec.com_error_mm, spec.seed)
 
 
-def run_trial(spec: TrialSpec, true_model: TrueModel | None = None, recorder: Any = None) -> dict[str, Any]:
+def run_trial(
+    spec: TrialSpec, true_model: TrueModel | None = None, recorder: StepRecorder | None = None
+) -> dict[str, Any]:
     """Run one trial (see the module docstring for the loop and the fall criterion).
 
     Args:
         spec: the trial.
         true_model: an already built true robot (e.g. from a log); None: build it from the spec's errors.
-        recorder: an object with ``record(...)``, ``flush()`` and ``close(summary)``
-            (:class:`harness.mcap_log.TrialRecorder`); None: build one when ``spec.log_path`` is set.
+        recorder: records every step (:class:`harness.recorder.StepRecorder`, e.g.
+            :class:`harness.mcap_log.TrialRecorder`); None: build one when ``spec.log_path`` is set.
 
     Returns:
         The result row (:data:`harness.trial.RESULT_FIELDS` plus ``cell``, ``trial``).
@@ -201,9 +204,9 @@ def run_trial(spec: TrialSpec, true_model: TrueModel | None = None, recorder: An
     substeps = sc.substeps
     if recorder is None and spec.log_path is not None:
         recorder = _make_recorder(spec, sim, nom, errors, n_steps)
-    flush_every = int(getattr(recorder, "flush_every", 250)) if recorder is not None else 0
+    flush_every = max(1, int(recorder.flush_every)) if recorder is not None else 0
     if hasattr(ctrl, "draw_polytope"):
-        ctrl.draw_polytope = recorder is not None  # drawing only: skip it when nothing is logged
+        ctrl.draw_polytope = False  # drawing only: the log's replay derives the polytope from q
 
     tq0 = sim.update_true_quantities()
     com_z0 = float(tq0.com[2])
@@ -249,8 +252,7 @@ def run_trial(spec: TrialSpec, true_model: TrueModel | None = None, recorder: An
                 if math.sqrt(dh.dot(dh)) <= sc.task.settle_tol:  # = np.linalg.norm, without its overhead
                     task_time = t
             if recorder is not None:
-                d = sim.data
-                recorder.record(t, state.q, state.v, out, tq.com, tq.com_vel, tq.cp, target, d.xpos, d.xquat)
+                recorder.record(t, state.q, state.v, out, tq.com, tq.com_vel, tq.cp, target, tq.hand)
                 if (k + 1) % flush_every == 0:
                     recorder.flush()
             sim.step(out.tau, substeps)
@@ -293,14 +295,13 @@ def run_trial(spec: TrialSpec, true_model: TrueModel | None = None, recorder: An
 
 def _make_recorder(
     spec: TrialSpec, sim: TrueRobot, nom: NominalModel, errors: InertialErrors, n_steps: int
-) -> Any:
+) -> StepRecorder:
     """The MCAP recorder of a trial with its metadata and attachments."""
     from harness.mcap_log import TrialRecorder
 
     if spec.log_path is None:
         raise ValueError("no log path")
     spec.log_path.parent.mkdir(parents=True, exist_ok=True)
-    m = sim.model
     metadata = {
         "scenario": spec.scenario.to_toml(),
         "controller": spec.controller,
@@ -315,7 +316,7 @@ def _make_recorder(
     attachments = {"true_robot.xml": sim.true.xml.encode(), "errors.json": errors.to_json().encode()}
     return TrialRecorder(
         spec.log_path,
-        body_names=[m.body(i).name for i in range(m.nbody)],
+        joint_names=list(nom.actuated_joints),
         n_steps_hint=n_steps,
         metadata=metadata,
         attachments=attachments,

@@ -92,7 +92,7 @@ class _Margins:
     def __init__(self):
         self.margin_est, self.com, self.hand, self.qp = [], [], [], []
 
-    def record(self, t, q, v, out, com, com_vel, cp, target, body_pos, body_quat):
+    def record(self, t, q, v, out, com, com_vel, cp, target, hand):
         self.margin_est.append(float(np.min(out.polygon_b - out.polygon_B @ out.capture_point)))
         self.com.append(com.copy())
         self.hand.append(out.hand_pos.copy())
