@@ -72,6 +72,31 @@ def _consecutive_vertices(
     return pts
 
 
+def drop_collinear(vertices: np.ndarray, tol: float) -> np.ndarray:
+    """A convex polygon without the vertices lying within ``tol`` of the line through their neighbours.
+
+    Args:
+        vertices: convex polygon, counter-clockwise [m].  # (k, 2)
+        tol: distance [m].
+
+    Returns:
+        The remaining vertices, in order (at least 3 if the polygon had 3 and is not degenerate).  # (m, 2)
+    """
+    v = [tuple(p) for p in np.asarray(vertices, dtype=float).reshape(-1, 2).tolist()]
+    changed = True
+    while changed and len(v) > 3:
+        changed = False
+        for i in range(len(v)):
+            (ax, ay), (px, py), (bx, by) = v[i - 1], v[i], v[(i + 1) % len(v)]
+            ex, ey = bx - ax, by - ay
+            length = math.hypot(ex, ey)
+            if length > 0 and abs(ex * (py - ay) - ey * (px - ax)) / length <= tol:
+                del v[i]
+                changed = True
+                break
+    return np.array(v, dtype=float).reshape(-1, 2)
+
+
 def angular_order(points: np.ndarray) -> np.ndarray:
     """Points sorted counter-clockwise by angle around their centroid (a convex polygon's vertex order).
 
@@ -174,6 +199,7 @@ __all__ = [
     "angular_order",
     "arrow_quaternions",
     "capture_point_margin",
+    "drop_collinear",
     "halfplane_polygon",
     "matrix_to_quat_xyzw",
     "support_values",

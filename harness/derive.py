@@ -1,0 +1,392 @@
+"""The pictures of a trial, derived from its log (nothing drawn is logged).
+
+Body poses, contact points, support polygon, margins, capture-point polytope and robust polygon.
+
+A log (:mod:`harness.mcap_log`) records what each control step computed and measured; everything drawn
+is computed here, at replay or export time, from the logged state ``q`` and the log's metadata:
+
+- body poses: forward kinematics of the simulated robot (the attached ``true_robot.xml``; the
+  kinematics do not depend on the inertial errors) at each logged ``q``;
+- contact points: the corners of each sole rectangle of the robot description at those poses (the
+  points of the QP's contact forces, 4 per sole in ``RobotDescription.sole_links`` order);
+- support polygon: their convex hull (``controllers.polygon.support_polygon``, the controllers' own);
+- capture-point polytope and robust polygon: :func:`capture_point_polytopes`, the one adapter to the
+  controllers' bound, from ``q`` and the uncertainty bounds of the ``trial`` metadata.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from harness.geometry import capture_point_margin, drop_collinear, halfplane_polygon, support_values
+from harness.mcap_log import TrialLog
+
+#: step indices: a sequence or an integer array (None: every step)
+Steps = Sequence[int] | np.ndarray | None
+
+#: directions sampled by the capture-point polytope (besides the support polygon's rows), as in the
+#: robust controller's own drawing
+POLYTOPE_DIRECTIONS = 16
+
+
+@dataclass
+class Kinematics:
+    """Body poses and contact points at every logged step.
+
+    Attributes:
+        body_names: simulator bodies (URDF links), ``world`` excluded.
+        body_pos: body positions, world frame [m].  # (T, nb, 3)
+        body_quat_wxyz: body orientations (w, x, y, z).  # (T, nb, 4)
+        contact_points: sole corners, world frame [m].  # (T, nc, 3)
+    """
+
+    body_names: list[str]
+    body_pos: np.ndarray
+    body_quat_wxyz: np.ndarray
+    contact_points: np.ndarray
+
+
+@dataclass
+class SupportPolygons:
+    """Support polygon of every step.
+
+    Attributes:
+        vertices: counter-clockwise vertices per step [m].  # T × (k, 2)
+        B: unit outward normals, rows beyond ``rows`` zero.  # (T, R, 2)
+        b: offsets [m].  # (T, R)
+        rows: rows per step.  # (T,)
+    """
+
+    vertices: list[np.ndarray]
+    B: np.ndarray
+    b: np.ndarray
+    rows: np.ndarray
+
+    def halfplanes(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(B, b)`` of step ``k``: (ns, 2), (ns,)."""
+        r = int(self.rows[k])
+        return self.B[k, :r], self.b[k, :r]
+
+
+def robot_name(log: TrialLog) -> str:
+    """The robot of a log (``trial`` metadata ``robot``, else its scenario's, else ``talos``)."""
+    import tomllib
+
+    name = log.trial.get("robot")
+    if name:
+        return name
+    try:
+        robot = tomllib.loads(log.trial.get("scenario", "")).get("robot")
+    except tomllib.TOMLDecodeError:
+        robot = None
+    return robot if isinstance(robot, str) else "talos"
+
+
+def _unit_quaternions(q: np.ndarray) -> np.ndarray:
+    """``q`` (T, nq) in float64 with its base quaternion (xyzw, entries 3:7) renormalized."""
+    q = np.array(q, dtype=np.float64)
+    quat = q[:, 3:7]
+    nrm = np.linalg.norm(quat, axis=1, keepdims=True)
+    q[:, 3:7] = np.divide(quat, nrm, out=np.tile([0.0, 0.0, 0.0, 1.0], (len(q), 1)), where=nrm > 0)
+    return q
+
+
+def kinematics(log: TrialLog, steps: Steps = None) -> Kinematics:
+    """Body poses and sole corners at every step (or at ``steps``), by forward kinematics of ``q``.
+
+    MuJoCo's ``mj_kinematics`` at each logged ``q``.
+
+    The model is the log's ``true_robot.xml`` attachment; without it (a log written outside the trial
+    loop), the robot description's zero-error MJCF (the same kinematics).
+
+    Raises:
+        harness.mcap_log.LogError: the attachment does not compile, or its joints do not match the robot.
+    """
+    import mujoco
+
+    from harness.mcap_log import LogError
+    from models.bridge import BridgeError, StateBridge
+    from models.nominal import nominal
+
+    nom = nominal(robot_name(log))
+    xml = log.attachments.get("true_robot.xml")
+    try:
+        if xml is not None:
+            model = mujoco.MjModel.from_xml_string(xml.decode())
+        else:
+            from models.mjcf import build_true_model
+
+            model = build_true_model(nom.robot).model
+        bridge = StateBridge(model, nom)
+    except (ValueError, BridgeError) as exc:
+        raise LogError(f"'{log.path}': cannot rebuild the robot's kinematics: {exc}") from exc
+    data = mujoco.MjData(model)
+    names = [model.body(i).name for i in range(1, model.nbody)]
+    soles = [model.body(n).id for n in nom.robot.sole_links]
+    corners = nom.robot.sole_corners()  # (4, 3), sole frame
+    idx = np.arange(log.n_steps) if steps is None else np.asarray(steps, dtype=np.int64)
+    n = len(idx)
+    pos = np.zeros((n, model.nbody - 1, 3))
+    quat = np.zeros((n, model.nbody - 1, 4))
+    q = _unit_quaternions(log.steps["q"][idx]) if n else np.zeros((0, nom.nq))
+    v0 = np.zeros(nom.nv)
+    rot = np.zeros((n, len(soles), 3, 3))
+    for k in range(n):
+        bridge.to_mujoco(q[k], v0, data.qpos, data.qvel)
+        mujoco.mj_kinematics(model, data)
+        pos[k] = data.xpos[1:]
+        quat[k] = data.xquat[1:]
+        rot[k] = data.xmat[soles].reshape(-1, 3, 3)
+    # corner c of sole i: p_i + R_i c
+    points = (pos[:, np.array(soles) - 1, None, :] + np.einsum("tirc,kc->tikr", rot, corners)).reshape(
+        n, -1, 3
+    )
+    return Kinematics(names, pos, quat, points)
+
+
+#: contact points that moved less than this since the last hull computed reuse it [m]
+POLYGON_REUSE_TOL = 1e-6
+#: a hull vertex closer than this to the line through its neighbours is dropped [m]: the float32
+#: rounding of the logged q leaves ~0.1 µm; the controllers' hull drops exactly collinear corners (the
+#: fronts of two parallel soles)
+HULL_TOL = 1e-6
+
+
+def support_polygons(contact_points: np.ndarray) -> SupportPolygons:
+    """The support polygon of each step: the convex hull of the contact points' xy.
+
+    The hull is ``controllers.polygon.support_polygon``'s, less the vertices within :data:`HULL_TOL`
+    of the line through their neighbours (the float32 rounding of the logged state makes collinear
+    corners slightly convex). A step whose contact points are within :data:`POLYGON_REUSE_TOL` of those
+    of the last hull computed reuses that hull.
+
+    Args:
+        contact_points: contact points [m].  # (T, nc, 3)
+    """
+    from controllers.polygon import halfplanes, support_polygon
+
+    n = len(contact_points)
+    width = max(3, contact_points.shape[1]) if n else 3
+    B, b = np.zeros((n, width, 2)), np.zeros((n, width))
+    rows = np.zeros(n, dtype=np.int64)
+    verts: list[np.ndarray] = []
+    xy = contact_points[:, :, :2]
+    ref: np.ndarray | None = None
+    last: tuple[np.ndarray, np.ndarray, np.ndarray, int] = (
+        np.zeros((0, 2)),
+        B[0] if n else B,
+        b[0] if n else b,
+        0,
+    )
+    for k in range(n):
+        if ref is None or np.abs(xy[k] - ref).max() > POLYGON_REUSE_TOL:
+            ref = xy[k]
+            v = drop_collinear(support_polygon(ref)[0], HULL_TOL)
+            if len(v) >= 3:
+                bk, ok = halfplanes(v)
+                last = (v, bk, ok, len(v))
+            else:
+                last = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), 0)
+        v, bk, ok, r = last
+        B[k, :r], b[k, :r], rows[k] = bk, ok, r
+        verts.append(v)
+    return SupportPolygons(verts, B, b, rows)
+
+
+def margins(log: TrialLog, polygons: SupportPolygons, steps: Steps = None) -> dict[str, np.ndarray]:
+    """Capture-point margins ``min_j (b_j − B_j ξ)`` [m] per step (the polygons', at ``steps``).
+
+    Returns:
+        ``real``, and ``estimated`` when the controller logged its estimate (NaN where absent).  # (n,)
+    """
+    idx = np.arange(log.n_steps) if steps is None else np.asarray(steps, dtype=np.int64)
+    out = {"real": capture_point_margin(polygons.B, polygons.b, polygons.rows, log.steps["cp_real"][idx])}
+    if log.has("cp_est"):
+        xi = log.steps["cp_est"][idx]
+        out["estimated"] = capture_point_margin(polygons.B, polygons.b, polygons.rows, xi)
+    return out
+
+
+def capture_point_polytopes(
+    controller: str,
+    nom: Any,
+    mass_error_pct: float,
+    com_error_mm: float,
+    q: np.ndarray,
+    v: np.ndarray,
+    centers: np.ndarray,
+    directions: Sequence[np.ndarray],
+) -> list[np.ndarray | None] | None:
+    """The capture-point polytope a controller's bound implies, at given states: THE adapter.
+
+    Replay, export and plots get the polytope only through this function. For a controller whose name
+    starts with ``robust``, it is the CoM polytope of :class:`controllers.robust_bound.RobustCoMBound`
+    over the box polytopes of the bounds (the polygon the robust rows of eq. 6 bound), shifted onto each
+    step's estimated capture point, with the support-polygon rows among its directions (so that its
+    support along row ``j`` is that row's robust offset); for any other controller, nothing.
+
+    Args:
+        controller: the controller's name.
+        nom: the nominal model (``models.nominal.NominalModel``).
+        mass_error_pct: mass bound the controller assumed [%].
+        com_error_mm: CoM bound the controller assumed [mm].
+        q: configurations, Pinocchio order (unit base quaternions).  # (n, nq)
+        v: velocities (unused by the CoM polytope; for bounds of c + α ċ).  # (n, nv)
+        centers: estimated capture points, the polytope's centres [m].  # (n, 2)
+        directions: per state, the support-polygon rows to include.  # n × (ns, 2)
+
+    Returns:
+        Per state, the polytope's vertices, counter-clockwise [m] (k, 2), None where a centre is NaN;
+        None for a controller without a polytope.
+    """
+    if not controller.startswith("robust"):
+        return None
+    import pinocchio as pin
+
+    from controllers.robust_bound import RobustCoMBound, box_polytopes, link_placements
+
+    del v  # the CoM polytope depends on the configuration only
+    bound = RobustCoMBound(nom, box_polytopes(nom, mass_error_pct, com_error_mm))
+    data = nom.model.createData()
+    nl = len(nom.links)
+    pos, rot = np.zeros((nl, 3)), np.zeros((nl, 3, 3))
+    out: list[np.ndarray | None] = []
+    for qk, ck, dk in zip(q, centers, directions, strict=True):
+        if not np.all(np.isfinite(ck)):
+            out.append(None)
+            continue
+        pin.framesForwardKinematics(nom.model, data, qk)
+        link_placements(nom, data, pos, rot)
+        B = np.ascontiguousarray(dk, dtype=float).reshape(-1, 2)
+        out.append(bound.cp_polytope(ck, pos, rot, n_dirs=POLYTOPE_DIRECTIONS, B=B if len(B) else None))
+    return out
+
+
+def log_polytopes(
+    log: TrialLog, polygons: SupportPolygons, steps: Steps = None
+) -> list[np.ndarray | None] | None:
+    """The capture-point polytope of the log's controller at its logged steps (all, or ``steps``).
+
+    Args:
+        log: the log.
+        polygons: the support polygons of the same steps (entry ``i`` for step ``steps[i]``).
+        steps: step indices (default: every step).
+
+    Returns:
+        One entry per requested step (see :func:`capture_point_polytopes`); None when the controller has
+        no polytope, or did not log an estimated capture point (the centre).
+    """
+    if not log.has("cp_est") or log.n_steps == 0:
+        return None
+    from models.nominal import nominal
+
+    try:
+        mass, com = float(log.trial["mass_error_pct"]), float(log.trial["com_error_mm"])
+    except (KeyError, ValueError):
+        return None
+    idx = np.arange(log.n_steps) if steps is None else np.asarray(steps, dtype=np.int64)
+    q = _unit_quaternions(log.steps["q"][idx])
+    return capture_point_polytopes(
+        log.controller,
+        nominal(robot_name(log)),
+        mass,
+        com,
+        q,
+        log.steps["v"][idx],
+        log.steps["cp_est"][idx],
+        [polygons.halfplanes(i)[0] for i in range(len(idx))],
+    )
+
+
+def robust_polygons(
+    polytopes: Sequence[np.ndarray | None], centers: np.ndarray, polygons: SupportPolygons
+) -> list[np.ndarray | None]:
+    """The robust polygon ``{x : B x ≤ b − o}`` per step.
+
+    ``o_j`` is the polytope's support along row ``j`` relative to its centre: the robust offset of eq. 6.
+
+    Args:
+        polytopes: per step, the capture-point polytope (None: no polygon).
+        centers: the polytopes' centres [m].  # (n, 2)
+        polygons: the support polygons of the same steps.
+
+    Returns:
+        Per step, counter-clockwise vertices [m], or None (empty set, or no polytope).
+    """
+    out: list[np.ndarray | None] = []
+    for k, (poly, c) in enumerate(zip(polytopes, centers, strict=True)):
+        B, b = polygons.halfplanes(k)
+        if poly is None or len(B) < 3:
+            out.append(None)
+            continue
+        off = support_values(np.asarray(poly) - c, B)
+        v = halfplane_polygon(B, b - off)
+        out.append(v if len(v) >= 3 else None)
+    return out
+
+
+@dataclass
+class Pictures:
+    """Everything drawn from a log that the log does not hold, at its steps ``steps``.
+
+    Attributes:
+        steps: the log's step indices of the pictures.  # (n,)
+        kin: body poses and contact points at ``steps``.
+        polygons: support polygons at ``steps``.
+        margins: capture-point margins at ``steps`` [m] (``real``, ``estimated``).  # (n,) each
+        polytope_at: positions in ``steps`` of the polytopes (every ``polytope_stride``-th, and the last).
+        polytopes: capture-point polytope at ``steps[polytope_at]`` (None: the controller has none).
+        robust: robust polygon at ``steps[polytope_at]`` (None: no polytope).
+    """
+
+    steps: np.ndarray
+    kin: Kinematics
+    polygons: SupportPolygons
+    margins: dict[str, np.ndarray]
+    polytope_at: np.ndarray
+    polytopes: list[np.ndarray | None] | None
+    robust: list[np.ndarray | None] | None
+
+
+def pictures(log: TrialLog, steps: Steps = None, polytope_stride: int = 1) -> Pictures:
+    """Derive the pictures of a log at every step (or at ``steps``), see :class:`Pictures`.
+
+    Args:
+        log: the log.
+        steps: step indices (default: every step).
+        polytope_stride: compute the capture-point polytope and the robust polygon at every
+            ``polytope_stride``-th of those steps only (and at the last): they cost ~0.1 ms a step.
+    """
+    idx = np.arange(log.n_steps) if steps is None else np.asarray(steps, dtype=np.int64)
+    kin = kinematics(log, idx)
+    polygons = support_polygons(kin.contact_points)
+    at = np.arange(0, len(idx), max(1, int(polytope_stride)), dtype=np.int64)
+    if len(idx) and at[-1] != len(idx) - 1:
+        at = np.append(at, len(idx) - 1)
+    sub = SupportPolygons(
+        [polygons.vertices[i] for i in at], polygons.B[at], polygons.b[at], polygons.rows[at]
+    )
+    polytopes = log_polytopes(log, sub, idx[at])
+    robust = None
+    if polytopes is not None:
+        robust = robust_polygons(polytopes, log.steps["cp_est"][idx[at]], sub)
+    return Pictures(idx, kin, polygons, margins(log, polygons, idx), at, polytopes, robust)
+
+
+__all__ = [
+    "Kinematics",
+    "Pictures",
+    "SupportPolygons",
+    "capture_point_polytopes",
+    "kinematics",
+    "log_polytopes",
+    "margins",
+    "pictures",
+    "robot_name",
+    "robust_polygons",
+    "support_polygons",
+]
