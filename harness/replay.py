@@ -1,8 +1,11 @@
 """``balance-harness replay``: a trial's MCAP log in the rerun viewer (or an ``.rrd`` file).
 
-``replay TRIAL.mcap [--save OUT.rrd | --serve]`` reads the log (:func:`harness.mcap_log.read_trial`) and
-sends it to rerun column by column (``rr.send_columns``, one call per entity for the whole trial) on the
-``sim_time`` timeline, with an embedded blueprint: a 3D view of ``world`` and time series.
+``replay TRIAL.mcap [--save OUT.rrd | --serve]`` reads the log (:func:`harness.mcap_log.read_trial`),
+derives its pictures (:mod:`harness.derive`: body poses from the logged ``q``, support polygon,
+capture-point polytope and robust polygon for the robust controllers) and sends everything to rerun
+column by column (``rr.send_columns``, one call per entity for the whole trial) on the ``sim_time``
+timeline, with an embedded blueprint: a 3D view of ``world``, a top view of the feet and time series.
+What the controller did not log (an optional diagnostic absent from the log) is not drawn.
 
 ``replay DIR [--fell]`` lists the trials of a batch directory (``DIR/<cell_label>/<controller>-<k>.mcap``,
 with ``DIR/results.jsonl`` when present); ``replay DIR --trial CELL_LABEL/CONTROLLER-K`` replays one.
@@ -10,11 +13,12 @@ with ``DIR/results.jsonl`` when present); ``replay DIR --trial CELL_LABEL/CONTRO
 Entities (see ``docs/log-format.md``):
 
 - ``world/floor`` (static box), ``world/robot/<link>``: per-step ``Transform3D`` of every body, with the
-  URDF visuals (STL meshes, boxes, cylinders, spheres; visual origin applied) as static children;
-- ``world/support_polygon`` (``LineStrips3D`` at z = 0, per step), ``world/support_polygon/robust``
-  (``b − robust offset``, robust controller only), ``world/capture_point/{real,estimated}``
-  (``Points3D``) and their ``.../trail`` (the last second), ``world/capture_point/polytope`` (robust
-  only), ``world/com/{real,estimated}``, ``world/contact_forces`` (``Arrows3D``, 1 mm per N),
+  URDF visuals as static children (``Asset3D`` of the mesh files, boxes, cylinders, spheres; visual
+  origin and scale as their static ``Transform3D``);
+- ``world/support_polygon`` (``LineStrips3D``, per step), ``world/support_polygon/robust``
+  (robust controllers), ``world/capture_point/{real,estimated}`` (``Points3D``) and their ``.../trail``
+  (the last second), ``world/capture_point/polytope`` (robust controllers),
+  ``world/com/{real,estimated}``, ``world/contact_forces`` (``Arrows3D``, 1 mm per N),
   ``world/hand/{position,target}``;
 - ``plots/cp_margin/{real,estimated}`` [m], ``plots/com_error/{x,y,z}`` (real − estimated) [m],
   ``plots/hand_error`` [m], ``plots/tau/<joint>`` [N·m], ``plots/qp/{solve_time_ms,iterations,status,slack}``.
@@ -23,9 +27,7 @@ Entities (see ``docs/log-format.md``):
 from __future__ import annotations
 
 import argparse
-import functools
 import json
-import math
 import os
 import shutil
 import sys
@@ -39,17 +41,9 @@ from typing import Any
 
 import numpy as np
 
-from harness.mcap_log import (
-    FORCE_ARROW_SCALE,
-    MD_RESULT,
-    LogError,
-    TrialLog,
-    angular_order,
-    decode_result,
-    halfplane_polygon,
-    read_metadata,
-    read_trial,
-)
+from harness import derive
+from harness.geometry import matrix_to_quat_xyzw
+from harness.mcap_log import MD_RESULT, LogError, TrialLog, decode_result, read_metadata, read_trial
 from models.inertial import rpy_to_matrix
 
 TIMELINE = "sim_time"
@@ -62,6 +56,11 @@ Z_PLANAR = 0.002  # planar overlays drawn this high above the floor [m]
 #: height of the top view's eye above the feet [m] (the sole polygon, ~0.3 m wide, fills the view)
 TOP_VIEW_HEIGHT = 0.35
 TOP_VIEW_CP_RADIUS = 0.004  # [m]
+#: the capture-point polytope and the robust polygon are drawn at every POLYTOPE_STRIDE-th step (100 Hz),
+#: held in between by the viewer: each costs ~0.1 ms to compute
+POLYTOPE_STRIDE = 5
+#: length of a contact-force arrow per newton [m/N]
+FORCE_ARROW_SCALE = 1e-3
 
 _GREEN = (25, 190, 65, 255)
 _ORANGE = (255, 140, 0, 255)
@@ -73,10 +72,16 @@ _GOLD = (255, 190, 0, 255)
 _CYAN = (0, 205, 205, 255)
 _LINK = (190, 190, 200, 255)
 _FLOOR = (120, 120, 125, 255)
+_MESH_TYPES = {
+    ".stl": "model/stl",
+    ".obj": "text/plain",
+    ".glb": "model/gltf-binary",
+    ".gltf": "model/gltf+json",
+}
 
 
 # ---------------------------------------------------------------------------------------------------------
-# meshes
+# URDF visuals
 
 
 @dataclass(frozen=True)
@@ -144,75 +149,16 @@ def urdf_visuals(urdf_text: str, resolve: Any) -> list[Visual]:
     return out
 
 
-@functools.lru_cache(maxsize=512)
-def load_stl(path: str) -> tuple[np.ndarray, np.ndarray]:
-    """Read a binary or ASCII STL file; shared vertices are merged (cached per process).
+def robot_visuals(log: TrialLog) -> list[Visual]:
+    """The URDF visuals of the log's robot ([] with a warning when its description cannot be read)."""
+    from models.robot import RobotError, get_robot
 
-    Args:
-        path: the file.
-
-    Returns:
-        Vertices [file units] (n, 3) float32 and triangle indices (m, 3) uint32.
-
-    Raises:
-        LogError: unreadable or malformed file.
-    """
     try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise LogError(f"cannot read mesh '{path}': {exc.strerror}") from exc
-    n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
-    if n >= 0 and len(data) == 84 + 50 * n:
-        dt = np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
-        tri = np.frombuffer(data, dtype=dt, count=n, offset=84)["v"].reshape(-1, 3)
-    else:
-        try:
-            words = data.decode("ascii", errors="strict").split()
-        except UnicodeDecodeError as exc:
-            raise LogError(f"mesh '{path}' is neither a binary nor an ASCII STL") from exc
-        idx = [i for i, w in enumerate(words) if w == "vertex"]
-        try:
-            tri = np.array([[float(words[i + 1]), float(words[i + 2]), float(words[i + 3])] for i in idx])
-        except (ValueError, IndexError) as exc:
-            raise LogError(f"mesh '{path}': malformed ASCII STL ({exc})") from exc
-        if len(tri) % 3:
-            raise LogError(f"mesh '{path}': {len(tri)} vertices is not a whole number of triangles")
-        tri = tri.astype(np.float32)
-    key = np.ascontiguousarray(tri, dtype=np.float32).view(np.dtype((np.void, 12))).ravel()
-    _, first, inv = np.unique(key, return_index=True, return_inverse=True)
-    verts = np.ascontiguousarray(tri[first], dtype=np.float32)
-    return verts, inv.reshape(-1, 3).astype(np.uint32)
-
-
-def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals, shape (n, 3)."""
-    v = verts.astype(np.float64)
-    fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
-    vn = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(vn, faces[:, k], fn)
-    nrm = np.linalg.norm(vn, axis=1, keepdims=True)
-    return (vn / np.where(nrm > 0, nrm, 1.0)).astype(np.float32)
-
-
-def _quat_xyzw(rot: np.ndarray) -> np.ndarray:
-    """Rotation matrix to a unit quaternion (x, y, z, w)."""
-    m = rot
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    a = np.array(q)
-    return a / np.linalg.norm(a)
+        robot = get_robot(derive.robot_name(log))
+        return urdf_visuals(robot.urdf_path.read_text(), robot.mesh_path)
+    except (RobotError, OSError, ET.ParseError) as exc:
+        print(f"warning: no robot meshes ({exc}); showing the bodies' poses only", file=sys.stderr)
+        return []
 
 
 def _scenario(log: TrialLog) -> dict[str, Any]:
@@ -221,14 +167,6 @@ def _scenario(log: TrialLog) -> dict[str, Any]:
         return tomllib.loads(log.trial.get("scenario", ""))
     except tomllib.TOMLDecodeError:
         return {}
-
-
-def _robot_name(log: TrialLog) -> str:
-    name = log.trial.get("robot")
-    if name:
-        return name
-    robot = _scenario(log).get("robot")
-    return robot if isinstance(robot, str) else "talos"
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -243,7 +181,7 @@ class ReplayStats:
         steps: control steps.
         entities: entity paths logged.
         meshes: link visuals logged.
-        seconds: wall time of reading + logging [s].
+        seconds: wall time of reading, deriving and logging [s].
     """
 
     steps: int
@@ -252,12 +190,17 @@ class ReplayStats:
     seconds: float
 
 
-def build_blueprint(log: TrialLog) -> Any:
-    """The replay's blueprint: 3D view of ``world`` and a top view of the feet, beside the time series."""
+def build_blueprint(log: TrialLog, kin: derive.Kinematics | None = None, polytope: bool = False) -> Any:
+    """The replay's blueprint: 3D view of ``world`` and a top view of the feet, beside the time series.
+
+    Args:
+        log: the trial log.
+        kin: its kinematics (computed if None): the top view looks down on the first step's contacts.
+        polytope: the capture-point polytope is drawn (named in the 3D view's title).
+    """
     import rerun as rr
     import rerun.blueprint as rrb
 
-    robust = bool(np.any(log.counts.get("cp_polytope", np.zeros(1)) > 0))
     title = _title(log)
     plots: list[Any] = [
         rrb.TimeSeriesView(name="capture-point margin min(b − Bξ) [m]", origin="plots/cp_margin"),
@@ -269,7 +212,8 @@ def build_blueprint(log: TrialLog) -> Any:
         ),
     ]
     # the paper's Fig. 1: support polygon, capture points and polytope seen from above the feet
-    feet = log.steps["contact_points"]
+    kin = derive.kinematics(log) if kin is None else kin
+    feet = kin.contact_points
     cx, cy = (feet[0, :, :2].mean(axis=0) if len(feet) else np.zeros(2)).tolist()
     top = rrb.Spatial3DView(
         name="support polygon and capture points, top view",
@@ -284,7 +228,7 @@ def build_blueprint(log: TrialLog) -> Any:
             position=(cx, cy, TOP_VIEW_HEIGHT), look_target=(cx, cy, 0.0), eye_up=(1.0, 0.0, 0.0)
         ),
     )
-    robot = rrb.Spatial3DView(name=f"{title}{' (robust: polytope shown)' if robust else ''}", origin="world")
+    robot = rrb.Spatial3DView(name=f"{title}{' (polytope shown)' if polytope else ''}", origin="world")
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
@@ -316,13 +260,16 @@ def _title(log: TrialLog) -> str:
     return f"{head}, mass ±{mass:g} %, CoM ±{com:g} mm ({seed})"
 
 
-def log_to_rerun(log: TrialLog, rec: Any, *, meshes: bool = True) -> ReplayStats:
+def log_to_rerun(
+    log: TrialLog, rec: Any, *, meshes: bool = True, pics: derive.Pictures | None = None
+) -> ReplayStats:
     """Send a trial log to a rerun recording, column by column.
 
     Args:
         log: the trial log.
         rec: a ``rerun.RecordingStream`` with a sink set.
         meshes: also log the robot's URDF visuals (static).
+        pics: the log's derived pictures (computed if None).
 
     Returns:
         What was sent.
@@ -330,13 +277,14 @@ def log_to_rerun(log: TrialLog, rec: Any, *, meshes: bool = True) -> ReplayStats
     import rerun as rr
 
     t0 = time.perf_counter()
+    pics = derive.pictures(log, polytope_stride=POLYTOPE_STRIDE) if pics is None else pics
     st = log.steps
     n = log.n_steps
     times = rr.TimeColumn(TIMELINE, duration=log.t)
     sent: list[str] = []
 
-    def send(path: str, columns: Any) -> None:
-        rr.send_columns(path, indexes=[times], columns=columns, recording=rec)
+    def send(path: str, columns: Any, index: Any = None) -> None:
+        rr.send_columns(path, indexes=[times if index is None else index], columns=columns, recording=rec)
         sent.append(path)
 
     def static(path: str, archetype: Any) -> None:
@@ -352,67 +300,60 @@ def log_to_rerun(log: TrialLog, rec: Any, *, meshes: bool = True) -> ReplayStats
     sent.append("world/floor")
 
     # robot: per-step body poses, static visuals
-    n_vis = 0
-    for j, body in enumerate(log.body_names):
-        pos = log.body_pos[:, j]
-        wxyz = log.body_quat_wxyz[:, j]
-        ok = np.all(np.isfinite(pos), axis=1) & np.all(np.isfinite(wxyz), axis=1)
-        if not np.any(ok):
-            continue
-        quat = np.column_stack([wxyz[:, 1:], wxyz[:, :1]])
+    kin = pics.kin
+    for j, body in enumerate(kin.body_names):
+        wxyz = kin.body_quat_wxyz[:, j]
         cols = rr.Transform3D.columns(
-            translation=np.where(ok[:, None], pos, 0.0),
-            quaternion=np.where(ok[:, None], quat, [0.0, 0.0, 0.0, 1.0]),
+            translation=kin.body_pos[:, j], quaternion=np.column_stack([wxyz[:, 1:], wxyz[:, :1]])
         )
         send(f"world/robot/{body}", cols)
-    if meshes:
-        n_vis = _log_visuals(log, rec)
+    n_vis = _log_visuals(log, rec, set(kin.body_names)) if meshes else 0
 
-    # support polygon (per step; cached while it does not change) and the robust polygon
-    B, b = st["polygon_normals"], st["polygon_offsets"]
-    nrows = np.minimum(log.counts["polygon_normals"], log.counts["polygon_offsets"])
-    support = _polygons(B, b, nrows)
+    # support polygon, robust polygon
+    support = [_closed(v) if len(v) >= 3 else None for v in pics.polygons.vertices]
     send("world/support_polygon", _strips_columns(support))
     static("world/support_polygon", rr.LineStrips3D.from_fields(colors=[_GREEN], radii=[0.004]))
-    off = st["robust_offset"]
-    if np.any(np.nan_to_num(off) != 0.0):
-        robust = _polygons(B, b - np.nan_to_num(off), nrows)
-        send("world/support_polygon/robust", _strips_columns(robust))
+    poly_times = rr.TimeColumn(TIMELINE, duration=log.t[pics.steps[pics.polytope_at]])
+    if pics.robust is not None:
+        loops = [None if v is None else _closed(v) for v in pics.robust]
+        send("world/support_polygon/robust", _strips_columns(loops), poly_times)
         static("world/support_polygon/robust", rr.LineStrips3D.from_fields(colors=[_ORANGE], radii=[0.003]))
 
     # capture points, trails
     z = np.full((n, 1), Z_PLANAR)
     for name, key, color in (("real", "cp_real", _RED), ("estimated", "cp_est", _BLUE)):
-        xy = st[key]
-        pts = np.hstack([xy, z])
-        send(f"world/capture_point/{name}", rr.Points3D.columns(positions=pts))
+        if not log.has(key):
+            continue
+        pts = np.hstack([st[key], z])
+        send(f"world/capture_point/{name}", _points_columns(pts))
         static(f"world/capture_point/{name}", rr.Points3D.from_fields(colors=[color], radii=[0.015]))
         send(f"world/capture_point/{name}/trail", _strips_columns(_trails(pts, log.t)))
         static(
             f"world/capture_point/{name}/trail", rr.LineStrips3D.from_fields(colors=[color], radii=[0.002])
         )
 
-    # capture-point polytope (robust only)
-    kp = log.counts["cp_polytope"]
-    if np.any(kp > 0):
-        poly = st["cp_polytope"]
-        loops = [_closed(angular_order(poly[i, : kp[i]])) if kp[i] >= 3 else None for i in range(n)]
-        send("world/capture_point/polytope", _strips_columns(loops, z=Z_PLANAR + 0.001))
+    # capture-point polytope (robust controllers)
+    if pics.polytopes is not None:
+        loops = [None if p is None or len(p) < 3 else _closed(p) for p in pics.polytopes]
+        send("world/capture_point/polytope", _strips_columns(loops, z=Z_PLANAR + 0.001), poly_times)
         static("world/capture_point/polytope", rr.LineStrips3D.from_fields(colors=[_PURPLE], radii=[0.003]))
 
     # CoM, contact forces, hand
     for name, key, color in (("real", "com_real", _RED), ("estimated", "com_est", _BLUE)):
-        send(f"world/com/{name}", rr.Points3D.columns(positions=st[key]))
-        static(f"world/com/{name}", rr.Points3D.from_fields(colors=[color], radii=[0.02]))
-    cpts, cf = st["contact_points"], st["contact_forces"]
-    nc = cpts.shape[1]
-    send(
-        "world/contact_forces",
-        rr.Arrows3D.columns(
-            origins=cpts.reshape(-1, 3), vectors=(cf * FORCE_ARROW_SCALE).reshape(-1, 3)
-        ).partition(np.full(n, nc)),
-    )
-    static("world/contact_forces", rr.Arrows3D.from_fields(colors=[_YELLOW], radii=[0.003]))
+        if log.has(key):
+            send(f"world/com/{name}", _points_columns(st[key]))
+            static(f"world/com/{name}", rr.Points3D.from_fields(colors=[color], radii=[0.02]))
+    cpts = kin.contact_points
+    if log.has("contact_forces") and st["contact_forces"].shape[1:] == cpts.shape[1:]:
+        cf = np.nan_to_num(st["contact_forces"])
+        nc = cpts.shape[1]
+        send(
+            "world/contact_forces",
+            rr.Arrows3D.columns(
+                origins=cpts.reshape(-1, 3), vectors=(cf * FORCE_ARROW_SCALE).reshape(-1, 3)
+            ).partition(np.full(n, nc)),
+        )
+        static("world/contact_forces", rr.Arrows3D.from_fields(colors=[_YELLOW], radii=[0.003]))
     send("world/hand/position", rr.Points3D.columns(positions=st["hand_pos"]))
     static("world/hand/position", rr.Points3D.from_fields(colors=[_CYAN], radii=[0.015]))
     send("world/hand/target", rr.Points3D.columns(positions=st["hand_target"]))
@@ -425,11 +366,13 @@ def log_to_rerun(log: TrialLog, rec: Any, *, meshes: bool = True) -> ReplayStats
         send(path, rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
         static(path, rr.SeriesLines(names=[name], colors=[color] if color else None))
 
-    series("plots/cp_margin/real", st["cp_margin_real"], "real", _RED)
-    series("plots/cp_margin/estimated", st["cp_margin_est"], "estimated", _BLUE)
-    err = st["com_real"] - st["com_est"]
-    for k, ax in enumerate("xyz"):
-        series(f"plots/com_error/{ax}", err[:, k], ax)
+    for name, color in (("real", _RED), ("estimated", _BLUE)):
+        if name in pics.margins:
+            series(f"plots/cp_margin/{name}", pics.margins[name], name, color)
+    if log.has("com_est"):
+        err = st["com_real"] - st["com_est"]
+        for k, ax in enumerate("xyz"):
+            series(f"plots/com_error/{ax}", err[:, k], ax)
     series("plots/hand_error", np.linalg.norm(st["hand_pos"] - st["hand_target"], axis=1), "|hand − target|")
     tau = st["tau"]
     names = (
@@ -439,35 +382,37 @@ def log_to_rerun(log: TrialLog, rec: Any, *, meshes: bool = True) -> ReplayStats
     )
     for k, jn in enumerate(names):
         series(f"plots/tau/{jn}", tau[:, k], jn)
-    series("plots/qp/solve_time_ms", st["qp_solve_time"] * 1e3, "solve time [ms]")
-    series("plots/qp/iterations", st["qp_iterations"], "iterations")
-    series("plots/qp/status", st["qp_status"], "status (0 solved, 1 relaxed, 2 held)")
-    series("plots/qp/slack", st["slack"], "slack [m]")
+    for key, path, scale, label in (
+        ("qp_solve_time", "plots/qp/solve_time_ms", 1e3, "solve time [ms]"),
+        ("qp_iterations", "plots/qp/iterations", 1.0, "iterations"),
+        ("qp_status", "plots/qp/status", 1.0, "status (0 solved, 1 relaxed, 2 held)"),
+        ("slack", "plots/qp/slack", 1.0, "slack [m]"),
+    ):
+        if log.has(key):
+            series(path, st[key] * scale, label)
     return ReplayStats(steps=n, entities=sent, meshes=n_vis, seconds=time.perf_counter() - t0)
+
+
+def _points_columns(pts: np.ndarray) -> Any:
+    """A partitioned ``Points3D`` column: one point per step, none where the point is not finite."""
+    import rerun as rr
+
+    ok = np.all(np.isfinite(pts), axis=1)
+    return rr.Points3D.columns(positions=pts[ok]).partition(ok.astype(np.int64))
 
 
 def _closed(xy: np.ndarray) -> np.ndarray:
     return np.vstack([xy, xy[:1]]) if len(xy) else xy
 
 
-def _polygons(B: np.ndarray, b: np.ndarray, rows: np.ndarray) -> list[np.ndarray | None]:
-    """Closed support-polygon loops per step (None when empty); consecutive equal inputs reuse the result."""
-    out: list[np.ndarray | None] = []
-    last_key: bytes | None = None
-    last: np.ndarray | None = None
-    for i in range(len(rows)):
-        r = int(rows[i])
-        Bi, bi = B[i, :r], b[i, :r]
-        key = Bi.tobytes() + bi.tobytes()
-        if key != last_key:
-            v = halfplane_polygon(Bi, bi)
-            last, last_key = (_closed(v) if len(v) >= 3 else None), key
-        out.append(last)
-    return out
-
-
 def _strips_columns(loops: Sequence[np.ndarray | None], z: float = Z_PLANAR) -> Any:
-    """A partitioned ``LineStrips3D`` column: one strip per step (none where the loop is None)."""
+    """A partitioned ``LineStrips3D`` column: one strip per step (none where the loop is None).
+
+    The strips are handed to rerun as one Arrow array of its ``LineStrip3D`` type (its documented
+    pass-through for data already in the component's type): converting thousands of small strips one
+    by one is most of a replay's time otherwise.
+    """
+    import pyarrow as pa
     import rerun as rr
 
     strips = []
@@ -479,7 +424,13 @@ def _strips_columns(loops: Sequence[np.ndarray | None], z: float = Z_PLANAR) -> 
             lp = np.column_stack([lp, np.full(len(lp), z)])
         strips.append(lp)
         lengths[i] = 1
-    return rr.LineStrips3D.columns(strips=strips).partition(lengths)
+    offsets = np.zeros(len(strips) + 1, dtype=np.int32)
+    np.cumsum([len(s) for s in strips], out=offsets[1:])
+    flat = np.concatenate(strips).astype(np.float32).ravel() if strips else np.zeros(0, dtype=np.float32)
+    dtype = rr.components.LineStrip3DBatch._ARROW_DATATYPE
+    inner = pa.FixedSizeListArray.from_arrays(pa.array(flat, type=pa.float32()), type=dtype.value_type)
+    arrow = pa.ListArray.from_arrays(pa.array(offsets, type=pa.int32()), inner, type=dtype)
+    return rr.LineStrips3D.columns(strips=arrow).partition(lengths)
 
 
 def _trails(pts: np.ndarray, t: np.ndarray) -> list[np.ndarray | None]:
@@ -487,51 +438,47 @@ def _trails(pts: np.ndarray, t: np.ndarray) -> list[np.ndarray | None]:
     n = len(pts)
     if n < 2:
         return [None] * n
-    dt = float(np.median(np.diff(t))) if n > 1 else 0.002
+    dt = float(np.median(np.diff(t)))
     span = max(1, int(round(TRAIL_SECONDS / max(dt, 1e-9) / TRAIL_STRIDE)))
     offs = np.arange(span, -1, -1) * TRAIL_STRIDE  # oldest first
+    idx = np.arange(n)[:, None] - offs[None, :]  # (n, span + 1)
+    finite = np.all(np.isfinite(pts), axis=1)
     out: list[np.ndarray | None] = []
     for i in range(n):
-        idx = i - offs
-        idx = idx[idx >= 0]
-        out.append(pts[idx] if len(idx) >= 2 else None)
+        row = idx[i][idx[i] >= 0]
+        out.append(pts[row] if len(row) >= 2 and finite[row].all() else None)
     return out
 
 
-def _log_visuals(log: TrialLog, rec: Any) -> int:
-    """Log the URDF visuals of the logged bodies, static, under ``world/robot/<link>/visual_<i>``."""
+def _log_visuals(log: TrialLog, rec: Any, bodies: set[str]) -> int:
+    """Log the URDF visuals of the logged bodies, static, under ``world/robot/<link>/visual_<i>``.
+
+    Meshes are ``rr.Asset3D`` of their files (the viewer decodes them), placed by a static
+    ``Transform3D`` (visual origin, scale); primitives are ``Boxes3D``/``Cylinders3D``/``Ellipsoids3D``.
+    """
     import rerun as rr
 
-    from models.robot import RobotError, get_robot
-
-    try:
-        robot = get_robot(_robot_name(log))
-        visuals = urdf_visuals(robot.urdf_path.read_text(), robot.mesh_path)
-    except (RobotError, OSError, ET.ParseError) as exc:
-        print(f"warning: no robot meshes ({exc}); showing the bodies' poses only", file=sys.stderr)
-        return 0
-    bodies = set(log.body_names)
     count: dict[str, int] = {}
     n = 0
-    for vis in visuals:
+    for vis in robot_visuals(log):
         if vis.link not in bodies:
             continue
         k = count.get(vis.link, 0)
         count[vis.link] = k + 1
         path = f"world/robot/{vis.link}/visual_{k}"
-        q = _quat_xyzw(vis.rotation)
+        q = matrix_to_quat_xyzw(vis.rotation)
         if vis.kind == "mesh" and vis.path is not None:
-            try:
-                verts, faces = load_stl(str(vis.path))
-            except LogError as exc:
-                print(f"warning: {exc}", file=sys.stderr)
+            if not vis.path.is_file():
+                print(f"warning: mesh '{vis.path}' not found", file=sys.stderr)
                 continue
-            v = (verts.astype(np.float64) * np.asarray(vis.scale)) @ vis.rotation.T + vis.translation
-            arch: Any = rr.Mesh3D(
-                vertex_positions=v.astype(np.float32),
-                triangle_indices=faces,
-                vertex_normals=_cached_normals(str(vis.path), vis.rotation.tobytes(), tuple(vis.scale)),
-                albedo_factor=_LINK,
+            media = _MESH_TYPES.get(vis.path.suffix.lower())
+            arch: Any = rr.Asset3D(path=vis.path, media_type=media, albedo_factor=_LINK)
+            rec.log(
+                path,
+                rr.Transform3D(
+                    translation=vis.translation, quaternion=rr.Quaternion(xyzw=q), scale=vis.scale
+                ),
+                static=True,
             )
         elif vis.kind in ("box", "cylinder", "sphere"):
             placed: dict[str, Any] = {"centers": [vis.translation], "colors": [_LINK], "fill_mode": "solid"}
@@ -550,14 +497,6 @@ def _log_visuals(log: TrialLog, rec: Any) -> int:
         rec.log(path, arch, static=True)
         n += 1
     return n
-
-
-@functools.lru_cache(maxsize=512)
-def _cached_normals(path: str, rot: bytes, scale: tuple[float, float, float]) -> np.ndarray:
-    verts, faces = load_stl(path)
-    r = np.frombuffer(rot).reshape(3, 3)
-    v = (verts.astype(np.float64) * np.asarray(scale)) @ r.T
-    return vertex_normals(v, faces)
 
 
 def _spawn_viewer(rec: Any, blueprint: Any) -> None:
@@ -609,8 +548,9 @@ def replay(path: Path, *, save: Path | None = None, serve: bool = False, out: An
         )
     if log.n_steps == 0:
         raise LogError(f"'{path}' holds no control step (the trial stopped before its first flush)")
+    pics = derive.pictures(log, polytope_stride=POLYTOPE_STRIDE)
     rec = rr.RecordingStream(APP_ID, recording_id=f"{path.stem}-{log.trial.get('seed', '')}")
-    bp = build_blueprint(log)
+    bp = build_blueprint(log, pics.kin, polytope=pics.polytopes is not None)
     url = None
     if save is not None:
         save.parent.mkdir(parents=True, exist_ok=True)
@@ -620,7 +560,7 @@ def replay(path: Path, *, save: Path | None = None, serve: bool = False, out: An
     else:
         _spawn_viewer(rec, bp)
     rec.send_recording_name(_title(log))
-    stats = log_to_rerun(log, rec)
+    stats = log_to_rerun(log, rec, pics=pics)
     rec.flush(timeout_sec=60.0)
     stats.seconds = time.perf_counter() - t0
     res = log.result
@@ -786,6 +726,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fell", action="store_true", help="batch directory: list only the trials that fell")
     p.set_defaults(func=cmd_replay)
 
+    from harness.foxglove import register as register_foxglove
+
+    register_foxglove(sub)
+
 
 __all__ = [
     "BatchTrial",
@@ -793,7 +737,6 @@ __all__ = [
     "batch_trials",
     "build_blueprint",
     "cmd_replay",
-    "load_stl",
     "log_to_rerun",
     "register",
     "replay",

@@ -926,6 +926,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def plot_capture_points(log: Any, path: str | Path, title: str = "") -> None:
     """One trial's real and estimated capture points over the support polygon (the paper's Fig. 1, top view).
 
+    The support polygons (first and last step) and the capture-point polytope (last step, robust
+    controllers) are derived from the log (:mod:`harness.derive`); the estimated capture point is drawn
+    when the controller logged it.
+
     Args:
         log: a :class:`harness.mcap_log.TrialLog`.
         path: output PNG.
@@ -937,32 +941,34 @@ def plot_capture_points(log: Any, path: str | Path, title: str = "") -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from harness.mcap_log import halfplane_polygon
+    from harness import derive
+    from harness.mcap_log import LogError
 
+    if log.n_steps == 0:
+        raise LogError(f"'{log.path}' holds no control step (the trial stopped before its first flush)")
     st = log.steps
-    cp_est, cp_real = np.asarray(st["cp_est"]), np.asarray(st["cp_real"])
-    normals, offsets = np.asarray(st["polygon_normals"]), np.asarray(st["polygon_offsets"])
+    last = log.n_steps - 1
+    pics = derive.pictures(log, [0, last] if last > 0 else [0], polytope_stride=1)
     fig, ax = plt.subplots(figsize=(6.4, 5.2))
-    last = len(cp_est) - 1
     styles: list[tuple[int, dict[str, Any]]] = [
         (0, {"color": "0.6", "ls": "--", "label": "support polygon (start)"}),
-        (last, {"color": "k", "ls": "-", "label": "support polygon (end)"}),
+        (len(pics.steps) - 1, {"color": "k", "ls": "-", "label": "support polygon (end)"}),
     ]
-    for k, style in styles:
-        rows = ~np.isnan(offsets[k])
-        poly = halfplane_polygon(normals[k][rows], offsets[k][rows])
+    for i, style in styles:
+        poly = pics.polygons.vertices[i]
         if len(poly):
             closed = np.vstack([poly, poly[:1]])
             ax.plot(closed[:, 0], closed[:, 1], **style)
-    if "cp_polytope" in st and np.isfinite(np.asarray(st["cp_polytope"])[last]).any():
-        pt = np.asarray(st["cp_polytope"])[last]
-        pt = pt[np.isfinite(pt[:, 0])]
-        if len(pt) >= 3:
-            ax.fill(pt[:, 0], pt[:, 1], color="tab:green", alpha=0.25, label="capture-point polytope (end)")
-    ax.plot(cp_est[:, 0], cp_est[:, 1], color="tab:blue", lw=1.2, label="estimated capture point")
+    pt = pics.polytopes[-1] if pics.polytopes else None
+    if pt is not None and len(pt) >= 3:
+        ax.fill(pt[:, 0], pt[:, 1], color="tab:green", alpha=0.25, label="capture-point polytope (end)")
+    cp_real = np.asarray(st["cp_real"])
+    if log.has("cp_est"):
+        cp_est = np.asarray(st["cp_est"])
+        ax.plot(cp_est[:, 0], cp_est[:, 1], color="tab:blue", lw=1.2, label="estimated capture point")
+        ax.plot(*cp_est[-1], "o", color="tab:blue")
     ax.plot(cp_real[:, 0], cp_real[:, 1], color="tab:red", lw=1.2, label="real capture point")
     ax.plot(*cp_real[-1], "o", color="tab:red")
-    ax.plot(*cp_est[-1], "o", color="tab:blue")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")

@@ -10,11 +10,19 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
+from harness import derive
 from harness.cli import main
 from harness.mcap_log import read_trial
-from harness.replay import TOP_VIEW_HEIGHT, _title, batch_trials, build_blueprint, load_stl, urdf_visuals
+from harness.replay import (
+    POLYTOPE_STRIDE,
+    TOP_VIEW_HEIGHT,
+    _title,
+    batch_trials,
+    build_blueprint,
+    urdf_visuals,
+)
 from models.nominal import nominal
-from tests.test_mcap_log import synthetic_trial, write_log
+from tests.test_mcap_log import f32, synthetic_trial, write_log, write_v1_log
 
 N = 120
 
@@ -59,6 +67,35 @@ def _column(chunks: list[Any], entity: str, component: str) -> list[Any]:
     return [v for _, v in sorted(out, key=lambda tv: tv[0])]
 
 
+PER_STEP = [
+    "world/robot/base_link",
+    "world/robot/left_sole_link",
+    "world/robot/arm_right_7_link",
+    "world/support_polygon",
+    "world/capture_point/real",
+    "world/capture_point/real/trail",
+    "world/com/real",
+    "world/hand/position",
+    "world/hand/target",
+    "plots/cp_margin/real",
+    "plots/hand_error",
+]
+DIAGNOSTICS = [
+    "world/capture_point/estimated",
+    "world/capture_point/estimated/trail",
+    "world/com/estimated",
+    "world/contact_forces",
+    "plots/cp_margin/estimated",
+    "plots/com_error/x",
+    "plots/com_error/z",
+    "plots/qp/solve_time_ms",
+    "plots/qp/iterations",
+    "plots/qp/status",
+    "plots/qp/slack",
+]
+POLYTOPE = ["world/capture_point/polytope", "world/support_polygon/robust"]
+
+
 def test_replay_to_rrd_has_every_entity_with_one_row_per_step(
     mcap: Path, trial: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -68,64 +105,79 @@ def test_replay_to_rrd_has_every_entity_with_one_row_per_step(
     reader = RrdReader(out)
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
     rows, static, chunks = _rrd_rows(out)
-    per_step = [
-        "world/robot/base_link",
-        "world/robot/left_sole_link",
-        "world/robot/arm_right_7_link",
-        "world/support_polygon",
-        "world/support_polygon/robust",
-        "world/capture_point/real",
-        "world/capture_point/estimated",
-        "world/capture_point/real/trail",
-        "world/capture_point/estimated/trail",
-        "world/capture_point/polytope",
-        "world/com/real",
-        "world/com/estimated",
-        "world/contact_forces",
-        "world/hand/position",
-        "world/hand/target",
-        "plots/cp_margin/real",
-        "plots/cp_margin/estimated",
-        "plots/com_error/x",
-        "plots/com_error/z",
-        "plots/hand_error",
-        "plots/qp/solve_time_ms",
-        "plots/qp/iterations",
-        "plots/qp/status",
-        "plots/qp/slack",
-    ] + [f"plots/tau/{j}" for j in nominal("talos").actuated_joints]
-    for ep in per_step:
+    for ep in PER_STEP + DIAGNOSTICS + [f"plots/tau/{j}" for j in nominal("talos").actuated_joints]:
         assert rows.get(ep) == N, ep
-    bodies = [b for b in trial["body_names"] if b != "world"]
-    assert {f"world/robot/{b}" for b in bodies} <= set(rows)
-    # static: floor, view coordinates, link meshes (the feet, the torso) with the visual origin applied
+    n_poly = len(range(0, N, POLYTOPE_STRIDE)) + (0 if (N - 1) % POLYTOPE_STRIDE == 0 else 1)
+    for ep in POLYTOPE:
+        assert rows.get(ep) == n_poly, ep  # drawn every POLYTOPE_STRIDE steps (and at the last)
+    log = read_trial(mcap)
+    kin = derive.kinematics(log)
+    assert {f"world/robot/{b}" for b in kin.body_names} <= set(rows)
+    # static: floor, view coordinates, link meshes as Asset3D (the feet, the torso) with their placement
     assert "world/floor" in static and "world" in static
-    assert any(
-        "Mesh3D:vertex_positions" in c
-        for ep, c in static.items()
-        if ep.startswith("world/robot/leg_left_6_link/")
-    )
-    n_mesh = sum(
-        1 for ep, c in static.items() if ep.startswith("world/robot/") and "Mesh3D:vertex_positions" in c
-    )
+    feet = {ep: c for ep, c in static.items() if ep.startswith("world/robot/leg_left_6_link/")}
+    assert any("Asset3D:blob" in c and "Asset3D:media_type" in c for c in feet.values())
+    assert any("Transform3D:translation" in c for c in feet.values())
+    n_mesh = sum(1 for ep, c in static.items() if ep.startswith("world/robot/") and "Asset3D:blob" in c)
     assert n_mesh >= 30
 
-    # values: the base pose, the capture points, the polygon and the arrows of step k
-    j = trial["body_names"].index("base_link")
+    # values: the base pose is the logged q, the capture points, polygon and arrows of the steps
     tr = np.array(_column(chunks, "world/robot/base_link", "Transform3D:translation"))[:, 0]
-    np.testing.assert_allclose(tr, np.stack([s["body_pos"][j] for s in trial["steps"]]), atol=1e-6)
+    np.testing.assert_allclose(tr, f32([s["q"][:3] for s in trial["steps"]]), atol=1e-6)
     qx = np.array(_column(chunks, "world/robot/base_link", "Transform3D:quaternion"))[:, 0]
-    wxyz = np.stack([s["body_quat_wxyz"][j] for s in trial["steps"]])
-    np.testing.assert_allclose(qx, np.column_stack([wxyz[:, 1:], wxyz[:, :1]]), atol=1e-6)
+    q = f32([s["q"][3:7] for s in trial["steps"]])
+    np.testing.assert_allclose(qx, q / np.linalg.norm(q, axis=1, keepdims=True), atol=1e-6)
     cpr = np.array(_column(chunks, "world/capture_point/real", "Points3D:positions"))[:, 0, :2]
-    np.testing.assert_allclose(cpr, np.stack([s["cp_real"] for s in trial["steps"]]), atol=1e-6)
+    np.testing.assert_allclose(cpr, f32([s["cp"] for s in trial["steps"]]), atol=1e-6)
     strips = _column(chunks, "world/support_polygon", "LineStrips3D:strips")
-    assert len(strips[0][0]) == 5 and len(strips[-1][0]) == 7  # rectangle, hexagon (closed loops)
+    polygons = derive.support_polygons(kin.contact_points)
+    for k in (0, N - 1):  # the hull of the sole corners at the logged q, closed
+        loop = np.array(strips[k][0])
+        v = polygons.vertices[k]
+        np.testing.assert_allclose(loop[:, :2], np.vstack([v, v[:1]]), atol=1e-6)
+        d = np.linalg.norm(v[:, None] - kin.contact_points[k][None, :, :2], axis=2)
+        assert d.min(axis=1).max() < 1e-12  # every vertex is a sole corner
     arrows = _column(chunks, "world/contact_forces", "Arrows3D:vectors")
     f = trial["steps"][2]["out"].contact_forces
     np.testing.assert_allclose(np.array(arrows[2]), f * 1e-3, atol=1e-6)
+    origins = _column(chunks, "world/contact_forces", "Arrows3D:origins")
+    np.testing.assert_allclose(np.array(origins[2]), kin.contact_points[2], atol=1e-6)
     margin = np.array(_column(chunks, "plots/cp_margin/real", "Scalars:scalars"))[:, 0]
-    np.testing.assert_allclose(margin, read_trial(mcap).steps["cp_margin_real"])
+    np.testing.assert_allclose(margin, derive.margins(log, polygons)["real"])
+    # the estimated capture point is absent at some steps: no point drawn there
+    est = _column(chunks, "world/capture_point/estimated", "Points3D:positions")
+    missing = [k for k, s in enumerate(trial["steps"]) if s["out"].capture_point is None]
+    assert missing and all(est[k] == [] for k in missing) and len(est[0]) == 1
+    poly = _column(chunks, "world/capture_point/polytope", "LineStrips3D:strips")
+    assert len(poly) == n_poly and len(poly[0]) == 1 and len(poly[0][0]) >= 4
+
+
+def test_classic_and_torque_only_controllers_draw_what_they_provide(tmp_path: Path) -> None:
+    classic = tmp_path / "classic-0.mcap"
+    write_log(classic, synthetic_trial(30, seed=1, robust=False), flush_every=10)
+    out = tmp_path / "classic.rrd"
+    assert main(["replay", str(classic), "--save", str(out)]) == 0
+    rows, _, _ = _rrd_rows(out)
+    assert all(rows.get(ep) == 30 for ep in PER_STEP + DIAGNOSTICS)
+    assert not set(POLYTOPE) & set(rows)  # no polytope for a controller without one
+    minimal = tmp_path / "mine-0.mcap"
+    write_log(minimal, synthetic_trial(30, seed=1, robust=False, minimal=True), flush_every=10)
+    out = tmp_path / "minimal.rrd"
+    assert main(["replay", str(minimal), "--save", str(out)]) == 0
+    rows, _, _ = _rrd_rows(out)
+    assert all(rows.get(ep) == 30 for ep in PER_STEP), rows
+    assert not (set(DIAGNOSTICS) | set(POLYTOPE)) & set(rows)
+
+
+def test_first_format_log_replays(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    p = tmp_path / "robust-v1.mcap"
+    write_v1_log(p, synthetic_trial(40, seed=2))
+    out = tmp_path / "v1.rrd"
+    assert main(["replay", str(p), "--save", str(out)]) == 0
+    assert "40 steps" in capsys.readouterr().out
+    rows, _, _ = _rrd_rows(out)
+    assert all(rows.get(ep) == 40 for ep in PER_STEP + DIAGNOSTICS)
+    assert rows["world/capture_point/polytope"] > 0
 
 
 def test_recording_title_names_the_trial(mcap: Path) -> None:
@@ -146,7 +198,7 @@ def test_blueprint_has_a_top_view_of_the_feet(mcap: Path) -> None:
     assert robot_view.origin == top.origin == "world"
     assert top.contents == ["+ world/support_polygon/**", "+ world/capture_point/**"]  # no robot meshes
     eye = top.properties["EyeControls3D"]
-    centre = log.steps["contact_points"][0, :, :2].mean(axis=0)
+    centre = derive.kinematics(log, [0]).contact_points[0, :, :2].mean(axis=0)
     pos = eye.position.as_arrow_array().to_pylist()[0]
     target = eye.look_target.as_arrow_array().to_pylist()[0]
     np.testing.assert_allclose(pos, [*centre, TOP_VIEW_HEIGHT], atol=1e-6)  # float32 in rerun
@@ -243,31 +295,6 @@ def test_batch_directory_lists_and_replays(
     assert main(["replay", str(empty)]) == 2
 
 
-def test_stl_reader_binary_and_ascii(tmp_path: Path) -> None:
-    tri = np.array(
-        [
-            [[0, 0, 0], [1, 0, 0], [0, 1, 0]],
-            [[0, 0, 0], [0, 1, 0], [0, 0, 1]],
-            [[0, 0, 0], [0, 0, 1], [1, 0, 0]],
-        ],
-        dtype=np.float32,
-    )
-    rec = np.zeros(3, dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
-    rec["v"] = tri
-    binary = tmp_path / "t.stl"
-    binary.write_bytes(b"solid but binary".ljust(80, b" ") + np.uint32(3).tobytes() + rec.tobytes())
-    lines = ["solid t"]
-    for t in tri:
-        lines += ["facet normal 0 0 0", "outer loop"] + [f"vertex {x} {y} {z}" for x, y, z in t]
-        lines += ["endloop", "endfacet"]
-    ascii_ = tmp_path / "a.stl"
-    ascii_.write_text("\n".join(lines + ["endsolid t"]))
-    for p in (binary, ascii_):
-        v, f = load_stl(str(p))
-        assert v.shape == (4, 3) and f.shape == (3, 3)  # shared vertices merged
-        np.testing.assert_array_equal(v[f], tri)
-
-
 def test_urdf_visuals_resolve_every_talos_mesh() -> None:
     robot = nominal("talos").robot
     vis = urdf_visuals(robot.urdf_path.read_text(), robot.mesh_path)
@@ -293,9 +320,10 @@ def test_real_short_trial_logs_and_replays(tmp_path: Path) -> None:
     assert log.result["errors_hash"] == row["errors_hash"]
     assert b"<mujoco" in log.attachments["true_robot.xml"]
     np.testing.assert_allclose(log.t, np.arange(log.n_steps) * 0.002)
-    assert np.all(np.isfinite(log.steps["tau"])) and np.all(np.isfinite(log.body_pos))
+    assert np.all(np.isfinite(log.steps["tau"])) and np.all(np.isfinite(log.steps["cp_est"]))
     # the real capture point is logged next to the estimate, and both lie in the support polygon here
-    assert np.all(log.steps["cp_margin_est"] > -0.01)
+    m = derive.margins(log, derive.support_polygons(derive.kinematics(log).contact_points))
+    assert np.all(m["estimated"] > -0.01) and np.all(m["real"] > -0.01)
     out = tmp_path / "real.rrd"
     assert main(["replay", str(p), "--save", str(out)]) == 0
     assert _rrd_rows(out)[0]["world/robot/base_link"] == log.n_steps
