@@ -1,0 +1,140 @@
+"""``export-foxglove``: the export decodes with the standard stack and holds frames, joints and scenes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from harness import derive
+from harness.cli import main
+from harness.foxglove import export_foxglove, export_steps
+from harness.mcap_log import read_raw_steps, read_trial
+from models.nominal import nominal
+from tests.test_mcap_log import synthetic_trial, write_log
+
+N = 60
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("fox")
+    out = {}
+    for name, robust in (("robust", True), ("classic", False)):
+        p = d / f"{name}-1.mcap"
+        write_log(p, synthetic_trial(N, seed=8, robust=robust), flush_every=20)
+        out[name] = p
+    return out
+
+
+def _decoded(path: Path) -> tuple[Any, dict[str, list[tuple[Any, Any]]]]:
+    with open(path, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        by: dict[str, list[tuple[Any, Any]]] = {}
+        for _s, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
+            by.setdefault(channel.topic, []).append((message, decoded))
+    return summary, by
+
+
+def test_export_has_frames_joints_scene_and_robot(logs: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "robust.foxglove.mcap"
+    stats = export_foxglove(logs["robust"], out, rate=100.0)
+    log = read_trial(logs["robust"])
+    idx = export_steps(log, 100.0)
+    assert idx.tolist() == list(range(0, N, 5)) + [N - 1]
+    summary, by = _decoded(out)
+    schemas = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert schemas == {
+        "/step": "balance_harness.Step",
+        "/tf": "foxglove.FrameTransforms",
+        "/joint_states": "foxglove.JointStates",
+        "/scene": "foxglove.SceneUpdate",
+        "/robot": "foxglove.SceneUpdate",
+    }
+    counts = {t: len(v) for t, v in by.items()}
+    assert counts == {"/step": N, "/tf": len(idx), "/joint_states": len(idx), "/scene": len(idx), "/robot": 1}
+    assert stats.messages == counts
+    # /step is copied byte for byte
+    raw = read_raw_steps(logs["robust"]).messages
+    assert [bytes(m.data) for m, _ in by["/step"]] == [d for _, _, d in raw]
+    # metadata and attachments come along (run --from-log works on the export too)
+    assert read_trial(out).trial == log.trial
+    assert read_trial(out).attachments["true_robot.xml"] == log.attachments["true_robot.xml"]
+
+    kin = derive.kinematics(log, idx)
+    polygons = derive.support_polygons(kin.contact_points)
+    for i, ((msg, tf), (_, js), (_, sc)) in enumerate(
+        zip(by["/tf"], by["/joint_states"], by["/scene"], strict=True)
+    ):
+        k = int(idx[i])
+        assert msg.log_time == round(log.t[k] * 1e9)
+        children = [t.child_frame_id for t in tf.transforms]
+        assert children == kin.body_names and {t.parent_frame_id for t in tf.transforms} == {"world"}
+        base = tf.transforms[children.index("base_link")]
+        np.testing.assert_allclose(
+            [base.translation.x, base.translation.y, base.translation.z], log.steps["q"][k, :3], atol=1e-12
+        )
+        assert [j.name for j in js.joints] == list(nominal("talos").actuated_joints)
+        np.testing.assert_allclose([j.effort for j in js.joints], log.steps["tau"][k])
+        np.testing.assert_allclose([j.position for j in js.joints], log.steps["q"][k, 7:])
+        ents = {e.id: e for e in sc.entities}
+        assert all(e.frame_id == "world" for e in sc.entities)
+        line = ents["support_polygon"].lines[0]
+        assert line.type == LinePrimitive.LINE_LOOP
+        pts = np.array([(p.x, p.y) for p in line.points])
+        B, b = polygons.halfplanes(i)
+        assert np.all(pts @ B.T <= b + 1e-9) and len(pts) == len(b)
+        assert {"capture_point_real", "com", "contact_forces", "hand"} <= set(ents)
+        cpr = ents["capture_point_real"].spheres[0].pose.position
+        np.testing.assert_allclose([cpr.x, cpr.y], log.steps["cp_real"][k])
+        if np.all(np.isfinite(log.steps["cp_est"][k])):
+            assert {"cp_polytope", "robust_polygon", "capture_point_estimated"} <= set(ents)
+        else:  # no estimated capture point logged at this step: no polytope around it
+            assert not {"cp_polytope", "robust_polygon", "capture_point_estimated"} & set(ents)
+        f = np.nan_to_num(log.steps["contact_forces"][k])
+        assert len(ents["contact_forces"].arrows) == int(np.sum(np.linalg.norm(f, axis=1) > 1e-9))
+        arrow = ents["contact_forces"].arrows[0]
+        assert arrow.shaft_length + arrow.head_length == pytest.approx(np.linalg.norm(f[0]) * 1e-3)
+
+    ((_, robot),) = by["/robot"]
+    frames = {e.frame_id for e in robot.entities}
+    assert frames <= set(kin.body_names) and all(e.frame_locked for e in robot.entities)
+    models = [m for e in robot.entities for m in e.models]
+    assert len(models) >= 30 and all(m.media_type == "model/stl" and len(m.data) > 84 for m in models)
+
+
+def test_classic_export_draws_no_polytope(logs: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "classic.foxglove.mcap"
+    export_foxglove(logs["classic"], out)
+    _, by = _decoded(out)
+    ids = {e.id for _, sc in by["/scene"] for e in sc.entities}
+    assert "support_polygon" in ids and not {"cp_polytope", "robust_polygon"} & ids
+
+
+def test_cli_exports_a_truncated_log_and_refuses_bad_input(
+    logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = logs["robust"].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.8)])
+    held = read_trial(cut).n_steps
+    assert 0 < held < N
+    out = tmp_path / "cut.foxglove.mcap"
+    assert main(["export-foxglove", str(cut), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "wrote" in printed and "truncated" in printed
+    _, by = _decoded(out)
+    assert len(by["/step"]) == held
+    assert main(["export-foxglove", str(cut)]) == 0  # default output beside the log
+    assert cut.with_suffix(".foxglove.mcap").is_file()
+    capsys.readouterr()
+    assert main(["export-foxglove", str(tmp_path / "nope.mcap")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert main(["export-foxglove", str(cut), "--rate", "0"]) == 2
+    assert "--rate" in capsys.readouterr().err
