@@ -20,6 +20,11 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
 Whole trials (robust controller, ``--trial-duration``): ``trial_realtime_factor`` (simulated time / wall
 time, no log) and ``trial_realtime_factor_logged`` (with the MCAP log of ``TrialSpec.log_path``).
 
+Logging (:func:`log_bench`, on ``--log-scenario``, reach_far by default: the robust controller at 20 % /
+20 mm, seed 0, 5 s): ``log_size_mb`` (the trial's MCAP log), ``logged_wall_ratio`` (wall time of the
+logged trial / the same trial unlogged, the best of ``LOG_REPEATS`` alternating runs of each) and
+``replay_s`` (``replay --save`` of that log: reading, deriving the pictures, sending to rerun).
+
 ``targets`` compares the report with the project's speed targets (:data:`TARGETS`): it says whether each
 is met on this machine; nothing fails when one is not.
 
@@ -51,7 +56,16 @@ TARGETS: tuple[tuple[str, str, float], ...] = (
     ("robust_step_us", "max", 250.0),
     ("robust_bound_us", "max", 10.0),
     ("trial_realtime_factor_logged", "min", 5.0),
+    ("log_size_mb", "max", 2.0),
+    ("logged_wall_ratio", "max", 1.15),
+    ("replay_s", "max", 2.0),
 )
+#: scenario of the logging bench (a 5 s reach_far trial is the logging targets' reference)
+LOG_SCENARIO = "scenarios/reach_far.toml"
+#: the logging bench's trial: controller, mass and CoM bounds [%, mm], seed (stands for 5 s)
+LOG_TRIAL = ("robust", 20.0, 20.0, 0)
+#: logged and unlogged runs of the logging bench, alternating (the best of each is kept)
+LOG_REPEATS = 2
 
 
 @dataclass
@@ -77,7 +91,7 @@ class _StateRecorder:
         self.tau: list[np.ndarray] = []
         self.B: list[np.ndarray] = []
 
-    def record(self, t: float, q: np.ndarray, v: np.ndarray, out: Any, *args: Any) -> None:
+    def record(self, t: float, q: np.ndarray, v: np.ndarray, out: Any, /, *args: Any) -> None:
         self.t.append(t)
         self.q.append(q.copy())
         self.v.append(v.copy())
@@ -87,7 +101,7 @@ class _StateRecorder:
     def flush(self) -> None:
         pass
 
-    def close(self, summary: dict[str, Any]) -> None:
+    def close(self, summary: Any = None, /) -> None:
         pass
 
     def result(self) -> _Recorded:
@@ -230,6 +244,75 @@ def _trial_rtf(scenario: Any, duration: float, logged: bool) -> float:
     return simulated / wall
 
 
+def log_bench(scenario_path: str, duration: float = 5.0, repeats: int = LOG_REPEATS) -> dict[str, Any]:
+    """Cost of logging one trial (:data:`LOG_TRIAL` of ``scenario_path``), its log's size, its replay.
+
+    The log and replay modules are imported first (a batch worker imports them once for all its trials).
+
+    Args:
+        scenario_path: scenario TOML file.
+        duration: simulated duration of the trial [s].
+        repeats: logged and unlogged runs, alternating; the best wall time of each is kept.
+
+    Returns:
+        ``log_size_mb`` [MB = 10⁶ bytes], ``logged_wall_ratio``, ``replay_s`` [s], and ``log_trial``: the
+        trial, its steps, the wall [s] and CPU [s] times of every run, the CPU-time ratio, the log's bytes
+        per simulated second, and the Foxglove export's size [MB] and time [s] (information only).
+    """
+    import io
+
+    import harness.foxglove
+    import harness.mcap_log
+    import harness.replay  # noqa: F401 (imports paid before timing)
+    from harness import scenario as sc_mod
+    from harness.loop import run_trial
+    from harness.trial import TrialSpec
+
+    sc = replace(sc_mod.load(scenario_path, []), duration=duration)
+    controller, mass, com, seed = LOG_TRIAL
+    walls: dict[str, list[float]] = {"unlogged": [], "logged": []}
+    cpus: dict[str, list[float]] = {"unlogged": [], "logged": []}
+    with tempfile.TemporaryDirectory(prefix="bench-log-") as tmp:
+        log = Path(tmp) / f"{controller}-{seed}.mcap"
+        steps = 0
+        for _ in range(max(1, repeats)):
+            for kind in ("unlogged", "logged"):
+                spec = TrialSpec(
+                    sc, controller, mass, com, seed=seed, log_path=log if kind == "logged" else None
+                )
+                t0, c0 = time.perf_counter(), time.process_time()
+                r = run_trial(spec)
+                walls[kind].append(time.perf_counter() - t0)
+                cpus[kind].append(time.process_time() - c0)
+                steps = int(r["steps"])
+        size = log.stat().st_size
+        t0 = time.perf_counter()
+        harness.replay.replay(log, save=Path(tmp) / "replay.rrd", out=io.StringIO())
+        replay_s = time.perf_counter() - t0
+        export = harness.foxglove.export_foxglove(log, Path(tmp) / "foxglove.mcap")
+    simulated = steps * sc.control_period
+    return {
+        "log_size_mb": size / 1e6,
+        "logged_wall_ratio": min(walls["logged"]) / min(walls["unlogged"]),
+        "replay_s": replay_s,
+        "log_trial": {
+            "scenario": str(scenario_path),
+            "controller": controller,
+            "mass_error_pct": mass,
+            "com_error_mm": com,
+            "seed": seed,
+            "steps": steps,
+            "simulated_s": simulated,
+            "wall_s": walls,
+            "cpu_s": cpus,
+            "logged_cpu_ratio": min(cpus["logged"]) / min(cpus["unlogged"]),
+            "log_bytes_per_sim_s": size / simulated if simulated else None,
+            "foxglove_export_mb": export.bytes / 1e6,
+            "foxglove_export_s": export.seconds,
+        },
+    }
+
+
 def machine_info() -> dict[str, Any]:
     """CPU count, platform, Python, package versions and the proxsuite/BLAS variants in use."""
     from harness.batch import NUMERICS_PACKAGES
@@ -265,13 +348,21 @@ def _cpu_model() -> str:
     return ""
 
 
-def run_bench(scenario_path: str, ticks: int, trial_duration: float) -> dict[str, Any]:
+def run_bench(
+    scenario_path: str,
+    ticks: int,
+    trial_duration: float,
+    log_scenario: str = LOG_SCENARIO,
+    log_duration: float = 5.0,
+) -> dict[str, Any]:
     """Measure everything (see the module docstring).
 
     Args:
         scenario_path: scenario TOML file.
         ticks: number of control ticks timed per quantity, ``≥ 1``.
         trial_duration: simulated duration of each whole timed trial [s].
+        log_scenario: scenario TOML file of the logging bench (:func:`log_bench`).
+        log_duration: simulated duration of the logging bench's trial [s] (the targets are for 5 s).
 
     Returns:
         The bench report: per-tick quantities as ``{median, p90, n}`` [µs], real-time factors, machine
@@ -304,6 +395,7 @@ def run_bench(scenario_path: str, ticks: int, trial_duration: float) -> dict[str
     report["reference_us"] = _stats(_time_reference(nom))
     report["trial_realtime_factor"] = _trial_rtf(sc, trial_duration, logged=False)
     report["trial_realtime_factor_logged"] = _trial_rtf(sc, trial_duration, logged=True)
+    report.update(log_bench(log_scenario, log_duration))
     ref = report["reference_us"]["median"]
     report["ratios_to_reference"] = {
         k: report[k]["median"] / ref for k in ("classic_step_us", "robust_step_us", "robust_bound_us")
@@ -352,6 +444,13 @@ def format_table(r: dict[str, Any]) -> str:
         f"trial real-time factor ({r['trial_duration_s']:g} s, robust): "
         f"{r['trial_realtime_factor']:.2f} without log, {r['trial_realtime_factor_logged']:.2f} with MCAP log"
     )
+    lt = r["log_trial"]
+    lines.append(
+        f"log of a {lt['simulated_s']:g} s {Path(lt['scenario']).stem} {lt['controller']} trial: "
+        f"{r['log_size_mb']:.2f} MB; logged / unlogged wall time {r['logged_wall_ratio']:.3f} "
+        f"(CPU {lt['logged_cpu_ratio']:.3f}); replay {r['replay_s']:.2f} s; "
+        f"Foxglove export {lt['foxglove_export_mb']:.1f} MB in {lt['foxglove_export_s']:.2f} s"
+    )
     lines.append("targets (2-core reference machine):")
     for key, t in r["targets"].items():
         op = "≤" if t["bound"] == "max" else "≥"
@@ -365,7 +464,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise UsageError(f"--ticks {args.ticks}: must be ≥ 1")
     if not (args.trial_duration > 0 and math.isfinite(args.trial_duration)):
         raise UsageError(f"--trial-duration {args.trial_duration}: must be > 0 [s]")
-    report = run_bench(args.scenario, args.ticks, args.trial_duration)
+    if not (args.log_duration > 0 and math.isfinite(args.log_duration)):
+        raise UsageError(f"--log-duration {args.log_duration}: must be > 0 [s]")
+    report = run_bench(args.scenario, args.ticks, args.trial_duration, args.log_scenario, args.log_duration)
     print(format_table(report))
     if args.json:
         out = Path(args.json)
@@ -383,5 +484,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help="scenario TOML file")
     p.add_argument(
         "--trial-duration", type=float, default=5.0, help="simulated duration of each timed whole trial [s]"
+    )
+    p.add_argument(
+        "--log-scenario",
+        default=LOG_SCENARIO,
+        help="scenario of the logging bench (a 5 s trial, its log, replay)",
+    )
+    p.add_argument(
+        "--log-duration",
+        type=float,
+        default=5.0,
+        help="simulated duration of the logging bench's trial [s] (the logging targets are for 5 s)",
     )
     p.set_defaults(func=cmd_bench)

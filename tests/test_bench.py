@@ -19,7 +19,8 @@ KEYS = (
 
 def test_bench_writes_every_key(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    assert main(["bench", "--ticks", "50", "--trial-duration", "0.2", "--json", str(out)]) == 0
+    args = ["bench", "--ticks", "50", "--trial-duration", "0.2", "--log-duration", "0.2", "--json", str(out)]
+    assert main(args) == 0
     r = json.loads(out.read_text())
     for k in KEYS:
         for stat in ("median", "p90"):
@@ -29,7 +30,13 @@ def test_bench_writes_every_key(tmp_path, capsys):
     # tick by tick the build is the step minus its solve, so each order statistic is below the step's
     assert r["robust_build_us"]["median"] < r["robust_step_us"]["median"]
     assert r["robust_build_us"]["p90"] < r["robust_step_us"]["p90"]
-    for k in ("trial_realtime_factor", "trial_realtime_factor_logged"):
+    for k in (
+        "trial_realtime_factor",
+        "trial_realtime_factor_logged",
+        "log_size_mb",
+        "logged_wall_ratio",
+        "replay_s",
+    ):
         assert isinstance(r[k], float) and math.isfinite(r[k]) and r[k] > 0.0, (k, r[k])
     for key, bound, target in bench.TARGETS:
         t = r["targets"][key]
