@@ -133,10 +133,17 @@ def kinematics(log: TrialLog, steps: Steps = None) -> Kinematics:
     pos = np.zeros((n, model.nbody - 1, 3))
     quat = np.zeros((n, model.nbody - 1, 4))
     q = _unit_quaternions(log.steps["q"][idx]) if n else np.zeros((0, nom.nq))
-    v0 = np.zeros(nom.nv)
+    # Pinocchio q → MuJoCo qpos for every step (the bridge's mapping: free joint wxyz, joints by name)
+    free = int(np.flatnonzero(model.jnt_type == mujoco.mjtJoint.mjJNT_FREE)[0])
+    a = int(model.jnt_qposadr[free])
+    qpos = np.tile(model.qpos0, (n, 1))
+    qpos[:, a : a + 3] = q[:, 0:3]
+    qpos[:, a + 3] = q[:, 6]
+    qpos[:, a + 4 : a + 7] = q[:, 3:6]
+    qpos[:, bridge.mj_qadr] = q[:, bridge.pin_q]
     rot = np.zeros((n, len(soles), 3, 3))
     for k in range(n):
-        bridge.to_mujoco(q[k], v0, data.qpos, data.qvel)
+        data.qpos[:] = qpos[k]
         mujoco.mj_kinematics(model, data)
         pos[k] = data.xpos[1:]
         quat[k] = data.xquat[1:]
@@ -167,7 +174,7 @@ def support_polygons(contact_points: np.ndarray) -> SupportPolygons:
     Args:
         contact_points: contact points [m].  # (T, nc, 3)
     """
-    from controllers.polygon import halfplanes, support_polygon
+    from controllers.polygon import support_polygon
 
     n = len(contact_points)
     width = max(3, contact_points.shape[1]) if n else 3
@@ -185,9 +192,11 @@ def support_polygons(contact_points: np.ndarray) -> SupportPolygons:
     for k in range(n):
         if ref is None or np.abs(xy[k] - ref).max() > POLYGON_REUSE_TOL:
             ref = xy[k]
-            v = drop_collinear(support_polygon(ref)[0], HULL_TOL)
+            v, bk, ok = support_polygon(ref)
+            kept = drop_collinear(v, HULL_TOL)
+            if len(kept) < len(v):
+                v, bk, ok = support_polygon(kept)
             if len(v) >= 3:
-                bk, ok = halfplanes(v)
                 last = (v, bk, ok, len(v))
             else:
                 last = (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), 0)

@@ -56,9 +56,10 @@ Z_PLANAR = 0.002  # planar overlays drawn this high above the floor [m]
 #: height of the top view's eye above the feet [m] (the sole polygon, ~0.3 m wide, fills the view)
 TOP_VIEW_HEIGHT = 0.35
 TOP_VIEW_CP_RADIUS = 0.004  # [m]
-#: the capture-point polytope and the robust polygon are drawn at every POLYTOPE_STRIDE-th step (100 Hz),
-#: held in between by the viewer: each costs ~0.1 ms to compute
-POLYTOPE_STRIDE = 5
+#: the capture-point polytope's shape and the robust polygon are computed at every POLYTOPE_STRIDE-th
+#: step (50 Hz; ~0.1 ms each): the robust polygon is held in between, the polytope's shape is carried
+#: along with the estimated capture point it surrounds (drawn at every step)
+POLYTOPE_STRIDE = 10
 #: length of a contact-force arrow per newton [m/N]
 FORCE_ARROW_SCALE = 1e-3
 
@@ -310,11 +311,12 @@ def log_to_rerun(
     n_vis = _log_visuals(log, rec, set(kin.body_names)) if meshes else 0
 
     # support polygon, robust polygon
-    support = [_closed(v) if len(v) >= 3 else None for v in pics.polygons.vertices]
+    closed: dict[int, np.ndarray] = {}  # a reused polygon is closed once
+    support = [closed.setdefault(id(v), _closed(v)) if len(v) >= 3 else None for v in pics.polygons.vertices]
     send("world/support_polygon", _strips_columns(support))
     static("world/support_polygon", rr.LineStrips3D.from_fields(colors=[_GREEN], radii=[0.004]))
     poly_times = rr.TimeColumn(TIMELINE, duration=log.t[pics.steps[pics.polytope_at]])
-    if pics.robust is not None:
+    if pics.robust is not None:  # held between the steps it is computed at
         loops = [None if v is None else _closed(v) for v in pics.robust]
         send("world/support_polygon/robust", _strips_columns(loops), poly_times)
         static("world/support_polygon/robust", rr.LineStrips3D.from_fields(colors=[_ORANGE], radii=[0.003]))
@@ -327,15 +329,14 @@ def log_to_rerun(
         pts = np.hstack([st[key], z])
         send(f"world/capture_point/{name}", _points_columns(pts))
         static(f"world/capture_point/{name}", rr.Points3D.from_fields(colors=[color], radii=[0.015]))
-        send(f"world/capture_point/{name}/trail", _strips_columns(_trails(pts, log.t)))
+        send(f"world/capture_point/{name}/trail", _trail_columns(pts, log.t))
         static(
             f"world/capture_point/{name}/trail", rr.LineStrips3D.from_fields(colors=[color], radii=[0.002])
         )
 
     # capture-point polytope (robust controllers)
     if pics.polytopes is not None:
-        loops = [None if p is None or len(p) < 3 else _closed(p) for p in pics.polytopes]
-        send("world/capture_point/polytope", _strips_columns(loops, z=Z_PLANAR + 0.001), poly_times)
+        send("world/capture_point/polytope", _strips_columns(_polytope_loops(log, pics), z=Z_PLANAR + 0.001))
         static("world/capture_point/polytope", rr.LineStrips3D.from_fields(colors=[_PURPLE], radii=[0.003]))
 
     # CoM, contact forces, hand
@@ -405,49 +406,89 @@ def _closed(xy: np.ndarray) -> np.ndarray:
     return np.vstack([xy, xy[:1]]) if len(xy) else xy
 
 
-def _strips_columns(loops: Sequence[np.ndarray | None], z: float = Z_PLANAR) -> Any:
-    """A partitioned ``LineStrips3D`` column: one strip per step (none where the loop is None).
+def _polytope_loops(log: TrialLog, pics: derive.Pictures) -> list[np.ndarray | None]:
+    """The capture-point polytope at every step: the last computed shape, centred on the step's estimate.
 
-    The strips are handed to rerun as one Arrow array of its ``LineStrip3D`` type (its documented
-    pass-through for data already in the component's type): converting thousands of small strips one
-    by one is most of a replay's time otherwise.
+    Args:
+        log: the log.
+        pics: its pictures, the polytopes at ``pics.steps[pics.polytope_at]`` (not None).
+
+    Returns:
+        Closed loops [m] per step of ``pics.steps`` (None without a polytope or an estimate).  # (k+1, 2)
+    """
+    assert pics.polytopes is not None
+    cp = log.steps["cp_est"][pics.steps]
+    at = pics.polytope_at
+    last = np.searchsorted(at, np.arange(len(pics.steps)), side="right") - 1  # latest computed at or before
+    shapes = [
+        None if p is None or len(p) < 3 else _closed(p) - cp[j]
+        for p, j in zip(pics.polytopes, at, strict=True)
+    ]
+    ok = np.all(np.isfinite(cp), axis=1)
+    return [
+        None if shapes[i] is None or not ok[k] else shapes[i] + cp[k] for k, i in enumerate(last.tolist())
+    ]
+
+
+def _strips_arrow(flat: np.ndarray, lengths: np.ndarray, per_step: np.ndarray) -> Any:
+    """A partitioned ``LineStrips3D`` column from the strips' points laid end to end.
+
+    The strips are handed to rerun as one Arrow array of its ``LineStrip3D`` type (its pass-through for
+    data already in a component's type): converting thousands of small strips one by one through
+    numpy is most of a replay's time otherwise.
+
+    Args:
+        flat: every strip's points, strip after strip [m].  # (N, 3)
+        lengths: points per strip.  # (n_strips,)
+        per_step: strips per step (0 or 1).  # (T,)
     """
     import pyarrow as pa
     import rerun as rr
 
-    strips = []
-    lengths = np.zeros(len(loops), dtype=np.int64)
-    for i, lp in enumerate(loops):
-        if lp is None or len(lp) < 2:
-            continue
-        if lp.shape[1] == 2:
-            lp = np.column_stack([lp, np.full(len(lp), z)])
-        strips.append(lp)
-        lengths[i] = 1
-    offsets = np.zeros(len(strips) + 1, dtype=np.int32)
-    np.cumsum([len(s) for s in strips], out=offsets[1:])
-    flat = np.concatenate(strips).astype(np.float32).ravel() if strips else np.zeros(0, dtype=np.float32)
+    offsets = np.zeros(len(lengths) + 1, dtype=np.int32)
+    np.cumsum(lengths, out=offsets[1:])
     dtype = rr.components.LineStrip3DBatch._ARROW_DATATYPE
-    inner = pa.FixedSizeListArray.from_arrays(pa.array(flat, type=pa.float32()), type=dtype.value_type)
+    values = pa.array(np.ascontiguousarray(flat, dtype=np.float32).reshape(-1), type=pa.float32())
+    inner = pa.FixedSizeListArray.from_arrays(values, type=dtype.value_type)
     arrow = pa.ListArray.from_arrays(pa.array(offsets, type=pa.int32()), inner, type=dtype)
-    return rr.LineStrips3D.columns(strips=arrow).partition(lengths)
+    return rr.LineStrips3D.columns(strips=arrow).partition(per_step)
 
 
-def _trails(pts: np.ndarray, t: np.ndarray) -> list[np.ndarray | None]:
-    """Per step, the path of the last :data:`TRAIL_SECONDS` (one point every :data:`TRAIL_STRIDE` steps)."""
+def _strips_columns(loops: Sequence[np.ndarray | None], z: float = Z_PLANAR) -> Any:
+    """A partitioned ``LineStrips3D`` column: one planar strip per step at height ``z`` (none for None).
+
+    Args:
+        loops: per step, a strip (k, 2) [m], or None.
+        z: height of the strips [m].
+    """
+    strips = [lp for lp in loops if lp is not None and len(lp) >= 2]
+    per_step = np.array([lp is not None and len(lp) >= 2 for lp in loops], dtype=np.int64)
+    flat = np.zeros((sum(len(x) for x in strips), 3))
+    if strips:
+        flat[:, :2] = np.concatenate(strips)
+    flat[:, 2] = z
+    return _strips_arrow(flat, np.array([len(x) for x in strips], dtype=np.int64), per_step)
+
+
+def _trail_columns(pts: np.ndarray, t: np.ndarray) -> Any:
+    """Per step, the path of the last :data:`TRAIL_SECONDS` as a partitioned ``LineStrips3D`` column.
+
+    One point every :data:`TRAIL_STRIDE` steps; no trail while it has fewer than two points, or one is
+    not finite.
+
+    Args:
+        pts: the points [m].  # (T, 3)
+        t: their times [s].  # (T,)
+    """
     n = len(pts)
-    if n < 2:
-        return [None] * n
-    dt = float(np.median(np.diff(t)))
+    dt = float(np.median(np.diff(t))) if n > 1 else 0.002
     span = max(1, int(round(TRAIL_SECONDS / max(dt, 1e-9) / TRAIL_STRIDE)))
-    offs = np.arange(span, -1, -1) * TRAIL_STRIDE  # oldest first
-    idx = np.arange(n)[:, None] - offs[None, :]  # (n, span + 1)
+    idx = np.arange(n)[:, None] - (np.arange(span, -1, -1) * TRAIL_STRIDE)[None, :]  # oldest first
+    valid = idx >= 0
     finite = np.all(np.isfinite(pts), axis=1)
-    out: list[np.ndarray | None] = []
-    for i in range(n):
-        row = idx[i][idx[i] >= 0]
-        out.append(pts[row] if len(row) >= 2 and finite[row].all() else None)
-    return out
+    ok = (valid.sum(axis=1) >= 2) & np.all(finite[np.where(valid, idx, 0)] | ~valid, axis=1)
+    rows = valid & ok[:, None]
+    return _strips_arrow(pts[idx[rows]], rows.sum(axis=1)[ok], ok.astype(np.int64))
 
 
 def _log_visuals(log: TrialLog, rec: Any, bodies: set[str]) -> int:

@@ -119,7 +119,10 @@ def test_polytope_support_along_each_row_is_the_controllers_robust_offset(robust
     for i, k in enumerate(steps):
         c = log.steps["cp_est"][k]
         B, b = pics.polygons.halfplanes(i)
-        ref_off = kept[k]["robust_offset"]
+        # the same rows as the controller's, maybe starting from another vertex: match them by normal
+        match = np.argmax(B @ kept[k]["polygon_B"].T, axis=1)
+        assert sorted(match.tolist()) == list(range(len(B)))
+        ref_off = kept[k]["robust_offset"][match]
         np.testing.assert_allclose(support_values(pics.polytopes[i] - c, B), ref_off, atol=1e-6)
         # the robust polygon is the support polygon shrunk by the offsets: inside it, rows b − offset
         rp = pics.robust[i]

@@ -138,3 +138,48 @@ def test_cli_exports_a_truncated_log_and_refuses_bad_input(
     assert "no such file" in capsys.readouterr().err
     assert main(["export-foxglove", str(cut), "--rate", "0"]) == 2
     assert "--rate" in capsys.readouterr().err
+
+
+JS = Path(__file__).resolve().parent / "js"
+
+
+def _node_stack() -> str | None:
+    """``node`` if Foxglove's JS reader stack is in tests/js (``npm install --prefix tests/js``)."""
+    import shutil
+
+    node = shutil.which("node")
+    ok = all((JS / "node_modules" / m / "package.json").is_file() for m in ("@mcap/core", "protobufjs"))
+    return node if node and ok else None
+
+
+@pytest.mark.skipif(_node_stack() is None, reason="needs node and `npm install --prefix tests/js`")
+def test_foxglove_js_stack_reads_log_and_export(logs: dict[str, Path], tmp_path: Path) -> None:
+    """@mcap/core + protobufjs (from the files' own descriptors) decode the log and its export."""
+    import json
+    import subprocess
+
+    def read(path: Path, *topics: str) -> dict[str, Any]:
+        node = _node_stack()
+        assert node is not None
+        out = subprocess.run(
+            [node, str(JS / "read_log.mjs"), str(path), *topics], capture_output=True, text=True, check=True
+        ).stdout
+        return json.loads(out)
+
+    log = read_trial(logs["robust"])
+    r = read(logs["robust"], "/step")
+    assert r["counts"] == {"/step": N} and r["metadata"] == ["trial", "versions", "layout", "result"]
+    steps = r["messages"]["/step"]
+    for k in (0, 4, N - 1):  # step 4 has no estimated capture point: absent, not zeros
+        m = steps[k]
+        assert m["logTime"] == round(log.t[k] * 1e9)
+        np.testing.assert_array_equal(m["q"], log.steps["q"][k])
+        np.testing.assert_array_equal(m["cp_real"], log.steps["cp_real"][k])
+        assert ("cp_est" in m) == bool(np.all(np.isfinite(log.steps["cp_est"][k])))
+    out = tmp_path / "e.mcap"
+    export_foxglove(logs["robust"], out)
+    r = read(out, "/robot", "/tf")
+    assert r["counts"]["/step"] == N and r["counts"]["/robot"] == 1 and r["counts"]["/tf"] > 1
+    models = [m for e in r["messages"]["/robot"][0]["entities"] for m in e.get("models", [])]
+    assert len(models) >= 30 and all(m["media_type"] == "model/stl" for m in models)
+    assert len(r["messages"]["/tf"][0]["transforms"]) == len(derive.kinematics(log, [0]).body_names)

@@ -33,7 +33,7 @@ from harness.mcap_log import (
     read_raw_steps,
     read_trial,
 )
-from harness.proto.step import STEP_FIELDS, Step
+from harness.proto.step import STEP_FIELDS
 from harness.scenario import Scenario
 from models.inertial import InertialErrors
 from models.mjcf import build_true_model
@@ -647,3 +647,23 @@ def test_first_format_logs_are_read_into_this_format(tmp_path: Path) -> None:
     assert log.counts["cp_rows_slack"][0] == 4 and log.counts["cp_rows_slack"][-1] == 6
     assert not np.isnan(log.steps["qp_status"]).any()  # proto3 scalars of the first format are always set
     assert log.joint_names == list(nominal("talos").actuated_joints)
+
+
+def test_logging_does_not_change_the_trial(tmp_path: Path) -> None:
+    """The same robust trial (QP fallbacks: chaotic) with and without its log gives the same row."""
+    from harness.loop import run_trial
+    from harness.scenario import load
+    from harness.trial import TrialSpec
+
+    sc = load("scenarios/reach_fast.toml", ["duration=0.3"])
+    spec = TrialSpec(sc, "robust", 20.0, 40.0, seed=7)
+    plain = run_trial(spec)
+    logged = run_trial(TrialSpec(sc, "robust", 20.0, 40.0, seed=7, log_path=tmp_path / "r.mcap"))
+    skip = ("wall_time_s", "control_step_median_us")
+    assert {k: v for k, v in plain.items() if k not in skip} == {
+        k: v for k, v in logged.items() if k not in skip
+    }
+    log = read_trial(tmp_path / "r.mcap")
+    assert log.n_steps == plain["steps"] and log.result is not None and log.result["fell"] == plain["fell"]
+    assert int(np.nansum(log.steps["qp_status"] == 1)) == plain["qp_relaxed"]
+    assert int(np.nansum(log.steps["qp_status"] == 2)) == plain["qp_failures"]

@@ -105,11 +105,12 @@ def test_replay_to_rrd_has_every_entity_with_one_row_per_step(
     reader = RrdReader(out)
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
     rows, static, chunks = _rrd_rows(out)
-    for ep in PER_STEP + DIAGNOSTICS + [f"plots/tau/{j}" for j in nominal("talos").actuated_joints]:
+    for ep in (
+        PER_STEP + DIAGNOSTICS + POLYTOPE[:1] + [f"plots/tau/{j}" for j in nominal("talos").actuated_joints]
+    ):
         assert rows.get(ep) == N, ep
-    n_poly = len(range(0, N, POLYTOPE_STRIDE)) + (0 if (N - 1) % POLYTOPE_STRIDE == 0 else 1)
-    for ep in POLYTOPE:
-        assert rows.get(ep) == n_poly, ep  # drawn every POLYTOPE_STRIDE steps (and at the last)
+    at = list(range(0, N, POLYTOPE_STRIDE)) + ([] if (N - 1) % POLYTOPE_STRIDE == 0 else [N - 1])
+    assert rows.get("world/support_polygon/robust") == len(at)  # computed every POLYTOPE_STRIDE steps
     log = read_trial(mcap)
     kin = derive.kinematics(log)
     assert {f"world/robot/{b}" for b in kin.body_names} <= set(rows)
@@ -148,8 +149,22 @@ def test_replay_to_rrd_has_every_entity_with_one_row_per_step(
     est = _column(chunks, "world/capture_point/estimated", "Points3D:positions")
     missing = [k for k, s in enumerate(trial["steps"]) if s["out"].capture_point is None]
     assert missing and all(est[k] == [] for k in missing) and len(est[0]) == 1
+    # the polytope: computed at `at`, carried along with the estimated capture point in between
     poly = _column(chunks, "world/capture_point/polytope", "LineStrips3D:strips")
-    assert len(poly) == n_poly and len(poly[0]) == 1 and len(poly[0][0]) >= 4
+    pics = derive.pictures(log, polytope_stride=POLYTOPE_STRIDE)
+    assert pics.polytope_at.tolist() == at and pics.polytopes is not None
+    cp = log.steps["cp_est"]
+    for k in range(N):
+        if k in missing:
+            assert poly[k] == []
+            continue
+        j = max(i for i, a in enumerate(at) if a <= k)
+        shape = pics.polytopes[j]
+        if shape is None:  # no estimate at the step it was computed at
+            assert poly[k] == []
+            continue
+        drawn = np.array(poly[k][0])[:-1, :2]
+        np.testing.assert_allclose(drawn, shape - cp[at[j]] + cp[k], atol=1e-6)
 
 
 def test_classic_and_torque_only_controllers_draw_what_they_provide(tmp_path: Path) -> None:

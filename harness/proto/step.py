@@ -199,7 +199,7 @@ def step_file_descriptor() -> descriptor_pb2.FileDescriptorProto:
     # proto3 ``optional``: one synthetic oneof per optional scalar, declared after the real ones (none)
     oneof_of = {f.name: i for i, f in enumerate(s for s in scalars if s.optional)}
     for f in STEP_FIELDS:
-        fp = msg.field.add(name=f.name, number=f.number, type=_TYPES[f.kind], json_name=_json_name(f.name))
+        fp = msg.field.add(name=f.name, number=f.number, type=_TYPES[f.kind])
         fp.label = label.LABEL_REPEATED if f.kind == "floats" else label.LABEL_OPTIONAL
         if f.kind == "enum":
             fp.type_name = f".{PACKAGE}.Step.QPStatus"
@@ -210,11 +210,6 @@ def step_file_descriptor() -> descriptor_pb2.FileDescriptorProto:
         if f.name in oneof_of:
             msg.oneof_decl.add(name=f"_{f.name}")
     return fdp
-
-
-def _json_name(name: str) -> str:
-    head, *rest = name.split("_")
-    return head + "".join(p[:1].upper() + p[1:] for p in rest)
 
 
 def _build_class() -> Any:
