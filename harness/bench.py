@@ -247,7 +247,10 @@ def _trial_rtf(scenario: Any, duration: float, logged: bool) -> float:
 def log_bench(scenario_path: str, duration: float = 5.0, repeats: int = LOG_REPEATS) -> dict[str, Any]:
     """Cost of logging one trial (:data:`LOG_TRIAL` of ``scenario_path``), its log's size, its replay.
 
-    The log and replay modules are imported first (a batch worker imports them once for all its trials).
+    The log and replay modules and the libraries they use (mcap, protobuf, rerun) are imported first, as
+    a batch worker imports them once for all its trials: ``replay_s`` times ``harness.replay.replay``
+    (read, derive, send, write the ``.rrd``); the whole command in a fresh process, interpreter start-up
+    and imports included, is ``log_trial["replay_command_s"]``.
 
     Args:
         scenario_path: scenario TOML file.
@@ -260,10 +263,13 @@ def log_bench(scenario_path: str, duration: float = 5.0, repeats: int = LOG_REPE
         per simulated second, and the Foxglove export's size [MB] and time [s] (information only).
     """
     import io
+    import subprocess
+
+    import rerun  # noqa: F401 (imports paid before timing)
 
     import harness.foxglove
     import harness.mcap_log
-    import harness.replay  # noqa: F401 (imports paid before timing)
+    import harness.replay
     from harness import scenario as sc_mod
     from harness.loop import run_trial
     from harness.trial import TrialSpec
@@ -289,6 +295,10 @@ def log_bench(scenario_path: str, duration: float = 5.0, repeats: int = LOG_REPE
         t0 = time.perf_counter()
         harness.replay.replay(log, save=Path(tmp) / "replay.rrd", out=io.StringIO())
         replay_s = time.perf_counter() - t0
+        command = [sys.executable, "-m", "harness", "replay", str(log), "--save", str(Path(tmp) / "cmd.rrd")]
+        t0 = time.perf_counter()
+        done = subprocess.run(command, capture_output=True, text=True)
+        replay_command_s = time.perf_counter() - t0 if done.returncode == 0 else None
         export = harness.foxglove.export_foxglove(log, Path(tmp) / "foxglove.mcap")
     simulated = steps * sc.control_period
     return {
@@ -307,6 +317,7 @@ def log_bench(scenario_path: str, duration: float = 5.0, repeats: int = LOG_REPE
             "cpu_s": cpus,
             "logged_cpu_ratio": min(cpus["logged"]) / min(cpus["unlogged"]),
             "log_bytes_per_sim_s": size / simulated if simulated else None,
+            "replay_command_s": replay_command_s,
             "foxglove_export_mb": export.bytes / 1e6,
             "foxglove_export_s": export.seconds,
         },
@@ -448,7 +459,8 @@ def format_table(r: dict[str, Any]) -> str:
     lines.append(
         f"log of a {lt['simulated_s']:g} s {Path(lt['scenario']).stem} {lt['controller']} trial: "
         f"{r['log_size_mb']:.2f} MB; logged / unlogged wall time {r['logged_wall_ratio']:.3f} "
-        f"(CPU {lt['logged_cpu_ratio']:.3f}); replay {r['replay_s']:.2f} s; "
+        f"(CPU {lt['logged_cpu_ratio']:.3f}); replay {r['replay_s']:.2f} s "
+        f"(the whole command {lt['replay_command_s'] or float('nan'):.2f} s); "
         f"Foxglove export {lt['foxglove_export_mb']:.1f} MB in {lt['foxglove_export_s']:.2f} s"
     )
     lines.append("targets (2-core reference machine):")
