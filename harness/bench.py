@@ -24,6 +24,9 @@ Logging (:func:`log_bench`, on ``--log-scenario``, reach_far by default: the rob
 20 mm, seed 0, 5 s): ``log_size_mb`` (the trial's MCAP log), ``logged_wall_ratio`` (wall time of the
 logged trial / the same trial unlogged, the best of ``LOG_REPEATS`` alternating runs of each) and
 ``replay_s`` (``replay --save`` of that log: reading, deriving the pictures, sending to rerun).
+On a machine shared with other jobs identical trials vary by tens of percent from run to run, more than
+logging costs; ``log_trial["logged_wall_ratio_in_run"]`` gives, for each logged run, its wall time over
+the same minus the recorder's own time in that run (the log's ``recorder`` record).
 
 ``targets`` compares the report with the project's speed targets (:data:`TARGETS`): it says whether each
 is met on this machine; nothing fails when one is not.
@@ -65,7 +68,7 @@ LOG_SCENARIO = "scenarios/reach_far.toml"
 #: the logging bench's trial: controller, mass and CoM bounds [%, mm], seed (stands for 5 s)
 LOG_TRIAL = ("robust", 20.0, 20.0, 0)
 #: logged and unlogged runs of the logging bench, alternating (the best of each is kept)
-LOG_REPEATS = 2
+LOG_REPEATS = 3
 
 
 @dataclass
@@ -281,6 +284,7 @@ def log_bench(scenario_path: str, duration: float = 5.0, repeats: int = LOG_REPE
     with tempfile.TemporaryDirectory(prefix="bench-log-") as tmp:
         log = Path(tmp) / f"{controller}-{seed}.mcap"
         steps = 0
+        in_run: list[float] = []
         for _ in range(max(1, repeats)):
             for kind in ("unlogged", "logged"):
                 spec = TrialSpec(
@@ -291,6 +295,10 @@ def log_bench(scenario_path: str, duration: float = 5.0, repeats: int = LOG_REPE
                 walls[kind].append(time.perf_counter() - t0)
                 cpus[kind].append(time.process_time() - c0)
                 steps = int(r["steps"])
+                if kind == "logged":  # the recorder's own time in this very run (its "recorder" record)
+                    rec = harness.mcap_log.read_metadata(log)[0][harness.mcap_log.MD_RECORDER]
+                    busy = sum(float(rec[k]) for k in ("init", "record", "flush"))
+                    in_run.append(walls[kind][-1] / (walls[kind][-1] - busy))
         size = log.stat().st_size
         t0 = time.perf_counter()
         harness.replay.replay(log, save=Path(tmp) / "replay.rrd", out=io.StringIO())
@@ -316,6 +324,7 @@ def log_bench(scenario_path: str, duration: float = 5.0, repeats: int = LOG_REPE
             "wall_s": walls,
             "cpu_s": cpus,
             "logged_cpu_ratio": min(cpus["logged"]) / min(cpus["unlogged"]),
+            "logged_wall_ratio_in_run": in_run,
             "log_bytes_per_sim_s": size / simulated if simulated else None,
             "replay_command_s": replay_command_s,
             "foxglove_export_mb": export.bytes / 1e6,
@@ -459,7 +468,8 @@ def format_table(r: dict[str, Any]) -> str:
     lines.append(
         f"log of a {lt['simulated_s']:g} s {Path(lt['scenario']).stem} {lt['controller']} trial: "
         f"{r['log_size_mb']:.2f} MB; logged / unlogged wall time {r['logged_wall_ratio']:.3f} "
-        f"(CPU {lt['logged_cpu_ratio']:.3f}); replay {r['replay_s']:.2f} s "
+        f"(CPU {lt['logged_cpu_ratio']:.3f}; each logged run over itself less the recorder's time: "
+        f"{', '.join(f'{x:.3f}' for x in lt['logged_wall_ratio_in_run'])}); replay {r['replay_s']:.2f} s "
         f"(the whole command {lt['replay_command_s'] or float('nan'):.2f} s); "
         f"Foxglove export {lt['foxglove_export_mb']:.1f} MB in {lt['foxglove_export_s']:.2f} s"
     )

@@ -35,6 +35,7 @@ import itertools
 import json
 import math
 import struct
+import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,6 +62,8 @@ READABLE_FORMATS = (FORMAT_V1, FORMAT)
 TOPIC_STEP = "/step"
 #: metadata record names
 MD_TRIAL, MD_VERSIONS, MD_LAYOUT, MD_RESULT = "trial", "versions", "layout", "result"
+#: metadata record of the recorder's own cost, written by close()
+MD_RECORDER = "recorder"
 #: keys the trial loop is expected to put into the ``trial`` metadata record
 TRIAL_KEYS = (
     "scenario",
@@ -98,10 +101,11 @@ _OP_FOOTER = 0x02
 _OP_METADATA = 0x0C
 _FOOTER_RECORD = 9 + 20  # opcode, length, summary_start, summary_offset_start, summary_crc [bytes]
 
-#: the harness fields in the order :meth:`TrialRecorder.record` receives them (``tau`` is ``out.tau``)
-_HARNESS_ARGS = ("q", "v", "tau", "com_real", "com_vel_real", "cp_real", "hand_target", "hand_pos")
-if {f.name for f in STEP_FIELDS if f.group == "harness" and f.kind == "floats"} != set(_HARNESS_ARGS):
-    raise ImportError("harness.mcap_log: record()'s harness arguments differ from STEP_FIELDS")
+#: the harness arrays, in table order: the order :meth:`TrialRecorder.record` receives them (``q, v``,
+#: ``out.tau``, ``com, com_vel, cp, target, hand``)
+_HARNESS_ARGS = tuple(f.name for f in STEP_FIELDS if f.group == "harness" and f.kind == "floats")
+if _HARNESS_ARGS != ("q", "v", "tau", "com_real", "com_vel_real", "cp_real", "hand_target", "hand_pos"):
+    raise ImportError(f"harness.mcap_log: record()'s arguments are not the harness fields {_HARNESS_ARGS}")
 
 
 class LogError(ValueError):
@@ -253,6 +257,7 @@ class TrialRecorder:
         n_steps_hint: int = 0,
         flush_every: int = FLUSH_EVERY,
     ) -> None:
+        t0 = time.perf_counter()
         self.path = Path(path)
         self.flush_every = max(1, int(flush_every))
         self.n_steps_hint = int(n_steps_hint)
@@ -297,6 +302,9 @@ class TrialRecorder:
             topic=TOPIC_STEP, message_encoding=MessageEncoding.Protobuf, schema_id=sid
         )
         self._file.flush()
+        #: wall time spent in the recorder so far: creating it (with its metadata and attachments), in
+        #: record() and in flush() [s]
+        self.busy_s = {"init": time.perf_counter() - t0, "record": 0.0, "flush": 0.0}
 
     @property
     def steps_recorded(self) -> int:
@@ -336,6 +344,7 @@ class TrialRecorder:
             LogError: the recorder is closed, or an array's size differs from the first step's (or an
                 ``ns`` field has more than :data:`MAX_ROWS` rows).
         """
+        t0 = time.perf_counter()
         if self._closed:
             raise LogError(f"record() on the closed log '{self.path}'")
         i = self._n
@@ -359,6 +368,7 @@ class TrialRecorder:
                 f"≤ {MAX_ROWS} rows): {exc}"
             ) from exc
         self._n = i + 1
+        self.busy_s["record"] += time.perf_counter() - t0
 
     def _allocate(self, values: tuple[np.ndarray, ...]) -> list[_Column]:
         fields = {f.name: f for f in STEP_FIELDS}
@@ -385,6 +395,13 @@ class TrialRecorder:
         Raises:
             LogError: the recorder is closed, or an integer field is out of its protobuf range.
         """
+        t0 = time.perf_counter()
+        try:
+            self._flush()
+        finally:
+            self.busy_s["flush"] += time.perf_counter() - t0
+
+    def _flush(self) -> None:
         if self._closed:
             raise LogError(f"flush() on the closed log '{self.path}'")
         n, cols = self._n, self._harness
@@ -455,6 +472,9 @@ class TrialRecorder:
             self.flush()
             if summary is not None:
                 self._writer.add_metadata(MD_RESULT, encode_result(summary))
+            cost = {k: repr(v) for k, v in self.busy_s.items()}
+            cost["steps"] = str(self.steps_recorded)
+            self._writer.add_metadata(MD_RECORDER, cost)
             self._writer.finish()
         finally:
             self._closed = True
@@ -979,6 +999,7 @@ __all__ = [
     "FORMAT",
     "FORMAT_V1",
     "LogError",
+    "MD_RECORDER",
     "READABLE_FORMATS",
     "TOPIC_STEP",
     "RawSteps",

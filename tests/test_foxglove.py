@@ -168,7 +168,13 @@ def test_foxglove_js_stack_reads_log_and_export(logs: dict[str, Path], tmp_path:
 
     log = read_trial(logs["robust"])
     r = read(logs["robust"], "/step")
-    assert r["counts"] == {"/step": N} and r["metadata"] == ["trial", "versions", "layout", "result"]
+    assert r["counts"] == {"/step": N} and r["metadata"] == [
+        "trial",
+        "versions",
+        "layout",
+        "result",
+        "recorder",
+    ]
     steps = r["messages"]["/step"]
     for k in (0, 4, N - 1):  # step 4 has no estimated capture point: absent, not zeros
         m = steps[k]

@@ -22,6 +22,7 @@ from harness.mcap_log import (
     FORMAT,
     FORMAT_V1,
     MD_LAYOUT,
+    MD_RECORDER,
     MD_RESULT,
     MD_TRIAL,
     MD_VERSIONS,
@@ -266,6 +267,9 @@ def test_standard_decoders_read_every_field_and_value(log_path: Path, trial: dic
         "steps": n,
         "fall_time_s": None,
     }
+    # the recorder's own cost: creation, record(), flush() [s]
+    cost = md[MD_RECORDER]
+    assert int(cost["steps"]) == n and all(float(cost[k]) > 0.0 for k in ("init", "record", "flush"))
     assert att["true_robot.xml"] == trial["attachments"]["true_robot.xml"]
     assert json.loads(att["errors.json"]) == json.loads(trial["metadata"]["errors"])
     # the attached MJCF compiles to the true model
@@ -515,7 +519,17 @@ def test_docs_name_every_field_and_metadata_key() -> None:
     text = DOCS.read_text()
     for f in STEP_FIELDS:
         assert f"`{f.name}`" in text, f.name
-    for word in (TOPIC_STEP, MD_TRIAL, MD_VERSIONS, MD_LAYOUT, MD_RESULT, FORMAT, FORMAT_V1, *TRIAL_KEYS):
+    for word in (
+        TOPIC_STEP,
+        MD_TRIAL,
+        MD_VERSIONS,
+        MD_LAYOUT,
+        MD_RESULT,
+        MD_RECORDER,
+        FORMAT,
+        FORMAT_V1,
+        *TRIAL_KEYS,
+    ):
         assert f"`{word}`" in text, word
     for att in ("true_robot.xml", "errors.json"):
         assert att in text

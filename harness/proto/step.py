@@ -148,8 +148,8 @@ STEP_FIELDS: tuple[StepField, ...] = (
     _h("com_real", 6, "floats", "m", (3,), "true CoM (simulator), world frame"),
     _h("com_vel_real", 7, "floats", "m/s", (3,), "true CoM velocity"),
     _h("cp_real", 8, "floats", "m", (2,), "true capture point c + ċ/ω, ω = √(g/c_z) (xy)"),
-    _h("hand_pos", 9, "floats", "m", (3,), "true hand frame position (simulator)"),
-    _h("hand_target", 10, "floats", "m", (3,), "hand target position"),
+    _h("hand_target", 9, "floats", "m", (3,), "hand target position"),
+    _h("hand_pos", 10, "floats", "m", (3,), "true hand frame position (simulator)"),
     _c(
         "contact_forces",
         11,
