@@ -171,21 +171,17 @@ class _Column:
         self.repeated = f.kind == "floats"
         self.variable = f.variable
         self.read = f.reader()
-        self.shape = shape  # one step's logical shape (MAX_ROWS rows for an ns field); None: not yet known
+        self.shape: tuple[int, ...] | None = None
+        self.width = self.row_width = 0
+        self._set_shape(shape)
         self.count = np.zeros(cap, dtype=np.int64)
         self.data, self.view = self._alloc(cap)
 
-    @property
-    def width(self) -> int:
-        """Values per step (0 while unknown)."""
-        return math.prod(self.shape) if self.shape is not None else 0
-
-    @property
-    def row_width(self) -> int:
-        """Values per row of an ``ns`` field (per step otherwise)."""
-        if self.shape is None:
-            return 0
-        return math.prod(self.shape[1:]) if self.variable else self.width
+    def _set_shape(self, shape: tuple[int, ...] | None) -> None:
+        """One step's logical shape (:data:`MAX_ROWS` rows for an ``ns`` field); None: not yet known."""
+        self.shape = shape
+        self.width = math.prod(shape) if shape is not None else 0  # values per step
+        self.row_width = (math.prod(shape[1:]) if self.variable else self.width) if shape is not None else 0
 
     def _alloc(self, cap: int) -> tuple[np.ndarray, np.ndarray]:
         if not self.repeated:
@@ -218,7 +214,7 @@ class _Column:
             return
         if self.shape is None:
             first = np.shape(value)
-            self.shape = (MAX_ROWS, *first[1:]) if self.variable else first
+            self._set_shape((MAX_ROWS, *first[1:]) if self.variable else first)
             self.data, self.view = self._alloc(len(self.count))
         if self.variable:
             n = len(value)
@@ -270,8 +266,10 @@ class TrialRecorder:
         self._total = 0  # steps flushed before the current block
         self._closed = False
         self._layout_written = False
-        self._t = np.zeros(self._cap)
-        self._harness: list[_Column] | None = None  # allocated at the first step, in _HARNESS_ARGS order
+        #: the harness values of each buffered step in one row, [t, q, v, tau, ...] (the _HARNESS_ARGS
+        #: laid end to end, at _slices), allocated at the first step
+        self._hbuf = np.zeros((self._cap, 0))
+        self._slices: list[tuple[str, int, int]] | None = None
         self._ctrl = [_Column(f, self._cap, None) for f in STEP_FIELDS if f.optional]
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -351,18 +349,21 @@ class TrialRecorder:
         if i == self._cap:
             self._grow()
         values = (q, v, out.tau, com, com_vel, cp, target, hand)
-        cols = self._harness
-        if cols is None:
-            cols = self._harness = self._allocate(values)
-        c: _Column | None = None
+        if self._slices is None:
+            self._allocate(values)
+        name = "t"
         try:
-            self._t[i] = t
-            for c, val in zip(cols, values, strict=True):
-                c.view[i] = val
+            row = self._hbuf[i]
+            row[0] = t
+            row[1:] = np.concatenate(values)
             for c in self._ctrl:
+                name = c.name
                 c.put(i, c.read(out))
         except (ValueError, IndexError, TypeError) as exc:
-            name = c.name if c is not None else "t"
+            if name == "t":  # which harness array does not fit?
+                assert self._slices is not None
+                bad = [n for (n, a, b), x in zip(self._slices, values, strict=True) if np.size(x) != b - a]
+                name = bad[0] if bad else ", ".join(_HARNESS_ARGS)
             raise LogError(
                 f"record() at t={t}: {name} does not fit the log's fixed sizes (those of the first step; "
                 f"≤ {MAX_ROWS} rows): {exc}"
@@ -370,20 +371,22 @@ class TrialRecorder:
         self._n = i + 1
         self.busy_s["record"] += time.perf_counter() - t0
 
-    def _allocate(self, values: tuple[np.ndarray, ...]) -> list[_Column]:
-        fields = {f.name: f for f in STEP_FIELDS}
-        return [
-            _Column(fields[name], self._cap, np.shape(val))
-            for name, val in zip(_HARNESS_ARGS, values, strict=True)
-        ]
+    def _allocate(self, values: tuple[np.ndarray, ...]) -> None:
+        """Lay the harness arrays out at the first step (their sizes are the log's)."""
+        slices, a = [], 1
+        for name, val in zip(_HARNESS_ARGS, values, strict=True):
+            slices.append((name, a, a + int(np.size(val))))
+            a += int(np.size(val))
+        self._slices = slices
+        self._hbuf = np.zeros((self._cap, a))
 
     def _grow(self) -> None:
         """Double the buffers (the caller flushes later than ``flush_every``)."""
         cap = 2 * self._cap
-        t = np.zeros(cap)
-        t[: self._cap] = self._t
-        self._t = t
-        for c in [*(self._harness or []), *self._ctrl]:
+        h = np.zeros((cap, self._hbuf.shape[1]))
+        h[: self._cap] = self._hbuf
+        self._hbuf = h
+        for c in self._ctrl:
             c.grow(cap)
         self._cap = cap
 
@@ -404,22 +407,22 @@ class TrialRecorder:
     def _flush(self) -> None:
         if self._closed:
             raise LogError(f"flush() on the closed log '{self.path}'")
-        n, cols = self._n, self._harness
-        if n == 0 or cols is None:
+        n, slices = self._n, self._slices
+        if n == 0 or slices is None:
             self._writer.flush()
             return
         if not self._layout_written:
-            self._write_layout(cols)
+            self._write_layout(slices)
         wr, ch, step0 = self._writer, self._channel, self._total
-        times = self._t[:n].tolist()
-        fixed = [(c.name, c.data[:n].tolist()) for c in cols]
+        harness = self._hbuf[:n].tolist()
         rep = [(c.name, c.data[:n].tolist(), c.count[:n].tolist()) for c in self._ctrl if c.repeated]
         scal = [(c.name, c.f.kind != "float", c.data[:n].tolist()) for c in self._ctrl if not c.repeated]
         try:
             for j in range(n):
-                msg = Step(t=times[j], step=step0 + j)
-                for name, rows in fixed:
-                    getattr(msg, name).extend(rows[j])
+                row = harness[j]
+                msg = Step(t=row[0], step=step0 + j)
+                for name, a, b in slices:
+                    getattr(msg, name).extend(row[a:b])
                 for name, rows, counts in rep:
                     k = counts[j]
                     if k:
@@ -428,7 +431,7 @@ class TrialRecorder:
                     x = vals[j]
                     if x == x:  # not NaN: present
                         setattr(msg, name, int(x) if integer else x)
-                lt = round(times[j] * 1e9)
+                lt = round(row[0] * 1e9)
                 wr.add_message(ch, lt, msg.SerializeToString(), lt, sequence=step0 + j)
         except ValueError as exc:  # e.g. a negative or huge uint32
             raise LogError(
@@ -438,8 +441,8 @@ class TrialRecorder:
         self._total += n
         self._n = 0
 
-    def _write_layout(self, cols: list[_Column]) -> None:
-        w = {c.name: c.width for c in cols}
+    def _write_layout(self, slices: list[tuple[str, int, int]]) -> None:
+        w = {name: b - a for name, a, b in slices}
         na = w["tau"]
         joints = self._joint_names if self._joint_names and len(self._joint_names) == na else None
         forces = next(c for c in self._ctrl if c.name == "contact_forces")

@@ -112,7 +112,7 @@ def _cp_rows_slack(out: Any) -> np.ndarray | None:
     a, u, dv = out.cp_rows_A, out.cp_rows_u, out.dv
     if a is None or u is None or dv is None:
         return None
-    return np.asarray(u) - np.asarray(a) @ np.asarray(dv)
+    return u - a @ dv
 
 
 def _h(name: str, number: int, kind: Kind, unit: str, shape: tuple[str | int, ...], doc: str) -> StepField:
