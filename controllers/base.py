@@ -55,7 +55,6 @@ class ControlOutput:
         cp_rows_A: capture-point rows imposed, ``A v̇ ≤ u``: matrix.  # (ns, nv)
         cp_rows_u: capture-point rows' right-hand side.  # (ns,)
         robust_offset: per polygon row, ``max_U B_j F φ − B_j F φ̂`` [m] (zeros for classic).  # (ns,)
-        cp_polytope: vertices of the capture-point polytope (robust only, else empty).  # (k, 2)
         hand_pos: hand frame position [m].  # (3,)
         qp_status: outcome of the QP.
         qp_iterations: solver iterations (summed over the attempts).
@@ -82,7 +81,6 @@ class ControlOutput:
     qp_iterations: int = 0
     qp_solve_time: float = 0.0
     slack: float = 0.0
-    cp_polytope: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     contact_wrenches: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
 
 

@@ -233,3 +233,26 @@ def decode_torques(m, h, jc, s, ia, x, tau):  # type: ignore[no-untyped-def]
             for c in range(6):
                 acc -= s * jc[k, c, j] * x[nv + 6 * k + c]
         tau[r] = acc
+
+
+@njit(cache=True)
+def corner_forces(pmap, wrench, rot, out):  # type: ignore[no-untyped-def]
+    """Each foot's wrench as forces at its corners, world frame: ``R_k (P w_k)`` per corner [N].
+
+    Args:
+        pmap: the minimum-norm map from a wrench to corner forces, sole axes.  # (3 nk, 6)
+        wrench: per foot ``(f, τ)``, sole axes at the rectangle's centre [N, N·m].  # (2, 6)
+        rot: sole rotations.  # (2, 3, 3)
+        out: filled with the corner forces, foot by foot.  # (2 nk, 3)
+    """
+    nk = pmap.shape[0] // 3
+    f = np.empty(3)
+    for k in range(2):
+        for i in range(nk):
+            for a in range(3):
+                acc = 0.0
+                for c in range(6):
+                    acc += pmap[3 * i + a, c] * wrench[k, c]
+                f[a] = acc
+            for x in range(3):
+                out[nk * k + i, x] = rot[k, x, 0] * f[0] + rot[k, x, 1] * f[1] + rot[k, x, 2] * f[2]

@@ -75,14 +75,10 @@ class RobustTSIDController(TSIDController):
         self._y[:] = terms.com[:2]
 
     def _robust_offsets(self, terms: TickTerms, alpha: float) -> np.ndarray:
-        """Per-row robust offsets [m] (eq. 5) into ``terms.offsets``; when drawn, the polytope of ``y``."""
+        """Per-row robust offsets [m] (eq. 5), into ``terms.offsets``."""
         self._bounded_point(terms, alpha)
         self.bound.offsets_into(self._a, self._g, self._y, terms.B, terms.ns, terms.offsets)
         terms.offsets[terms.ns :] = 0.0
-        if self.draw_polytope:
-            self._polytope = self.bound.polytope(self._a, self._g, self._y, n_dirs=16) - self._y
-        else:
-            self._polytope = np.zeros((0, 2))
         return terms.offsets
 
 

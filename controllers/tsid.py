@@ -112,9 +112,6 @@ class TSIDController:
     """
 
     name = "classic"
-    #: compute the outputs only drawn in logs and replay (the corner forces, the robust polytope); the
-    #: trial loop turns it off when the trial is not logged
-    draw_polytope = True
 
     def __init__(self, nominal: NominalModel, config: TSIDConfig) -> None:
         if config.cp_discretization not in ("paper", "exact"):
@@ -172,7 +169,6 @@ class TSIDController:
         self.cp_slack = b.slack_columns("capture_point")
         self._corner_map = corner_force_map(self.corners - self.centre)
         self._xi = np.zeros(2)  # the estimated capture point [m]
-        self._polytope = np.zeros((0, 2))
         self.terms = bl.TickTerms.zeros(nominal.nq, nv)
         self.hand_frame = nominal.hand_frame
         self.sole_frames = nominal.sole_frames
@@ -225,6 +221,7 @@ class TSIDController:
             dv=dv,
             contact_points=terms.points.copy(),
             contact_forces=self._corner_forces(wrench, terms.sole_rot),
+            contact_wrenches=wrench,
             com=terms.com.copy(),
             com_vel=terms.com_vel.copy(),
             capture_point=self._xi.copy(),
@@ -238,31 +235,25 @@ class TSIDController:
             qp_iterations=iters,
             qp_solve_time=solve_time,
             slack=slack,
-            cp_polytope=self._polytope,
-            contact_wrenches=wrench,
         )
 
     def _corner_forces(self, wrench: np.ndarray, rot: np.ndarray) -> np.ndarray:
-        """The wrenches as corner forces, world frame [N] (:func:`corner_force_map`), for drawing.
-
-        Zeros unless the trial is logged (``draw_polytope``).
-        """
-        if not self.draw_polytope:
-            return np.zeros((len(self.corners) * 2, 3))
-        return np.concatenate([(self._corner_map @ wrench[k]).reshape(-1, 3) @ rot[k].T for k in range(2)])
+        """The wrenches as forces at the sole corners, world frame [N] (:func:`corner_force_map`)."""
+        out = np.empty((2 * len(self.corners), 3))
+        K.corner_forces(self._corner_map, wrench, rot, out)
+        return out
 
     # ------------------------------------------------------------------ model terms
     def _robust_offsets(self, terms: bl.TickTerms, alpha: float) -> np.ndarray:
         """The robust offsets of the capture-point rows [m] (zero for the classic controller).
 
-        Written into ``terms.offsets``, with the bounded point's polytope for drawing (:attr:`_polytope`).
+        Written into ``terms.offsets``.
 
         Args:
             terms: this tick's terms (``B``, ``ns``, CoM and velocity filled).
             alpha: ``α = Δt + 1/ω`` of eq. (2) [s].
         """
         terms.offsets[:] = 0.0
-        self._polytope = np.zeros((0, 2))
         return terms.offsets
 
     def _terms(self, q: np.ndarray, v: np.ndarray) -> bl.TickTerms:

@@ -60,7 +60,6 @@ def test_robust_rows_are_classic_rows_minus_offsets(nom, active_state, name):
     np.testing.assert_allclose(orb.cp_rows_A, oc.cp_rows_A, atol=1e-12)
     np.testing.assert_allclose(orb.cp_rows_u, oc.cp_rows_u - orb.robust_offset, atol=1e-12)
     assert np.all(orb.robust_offset > 0.0) and np.all(oc.robust_offset == 0.0)
-    assert len(orb.cp_polytope) >= 3
     # the offsets, from the model's own quantities
     d = nom.data()
     pin.forwardKinematics(nom.model, d, q, v)
