@@ -56,6 +56,9 @@ def contact_terms(jf, rot, pos, centre, corners, jc, points):  # type: ignore[no
         jc: filled with the LOCAL Jacobians at the centres, ``[Rᵀ (J_v − [R r]× J_ω); Rᵀ J_ω]``, so that a
             wrench ``w`` (sole axes, at the centre) does the generalized force ``jcᵀ w``.  # (2, 6, nv)
         points: filled with the corners' world positions ``p + R c``, foot by foot [m].  # (8, 3)
+
+    Returns:
+        The mean height of the corners (the floor's) [m].
     """
     nv = jf.shape[2]
     nk = corners.shape[0]
@@ -77,6 +80,10 @@ def contact_terms(jf, rot, pos, centre, corners, jc, points):  # type: ignore[no
                 points[nk * k + i, x] = pos[k, x] + (
                     rot[k, x, 0] * corners[i, 0] + rot[k, x, 1] * corners[i, 1] + rot[k, x, 2] * corners[i, 2]
                 )
+    z = 0.0
+    for i in range(2 * nk):
+        z += points[i, 2]
+    return z / (2 * nk)
 
 
 @njit(cache=True)

@@ -281,10 +281,9 @@ class TSIDController:
         t.jh[:] = pin.getFrameJacobian(model, data, hf, lwa)[:3]
         t.hand_drift[:] = pin.getFrameClassicalAcceleration(model, data, hf, lwa).linear
         t.hand_pos[:] = pin.updateFramePlacement(model, data, hf).translation
-        K.contact_terms(t.jf, t.sole_rot, t.sole_pos, self.centre, self.corners, t.jc, t.points)
+        z_floor = K.contact_terms(t.jf, t.sole_rot, t.sole_pos, self.centre, self.corners, t.jc, t.points)
         # eq. (2): the support polygon, ω, α, γ and the right-hand side's point
         t.ns = support_polygon_rows(t.points, t.B, t.b)
-        z_floor = float(t.points[:, 2].mean())
         omega = math.sqrt(GRAVITY / max(t.com[2] - z_floor, 1e-3))
         dt = self.cp_dt
         alpha = dt + 1.0 / omega
