@@ -103,7 +103,9 @@ class LinkPolytope:
         object.__setattr__(self, "vertices", v)
 
 
-def box_polytopes(nom: NominalModel, mass_error_pct: float, com_error_mm: float) -> list[LinkPolytope]:
+def box_polytopes(
+    nom: NominalModel, mass_error_pct: float, com_error_mm: float, exact_com: Sequence[str] = ()
+) -> list[LinkPolytope]:
     """Box uncertainty of every moving link (paper §4.1 bounds), as 16-vertex polytopes.
 
     Each link's mass is at either bound ``m̂ (1 ± mass_error_pct/100)`` and its CoM at one of the 8 corners
@@ -115,6 +117,7 @@ def box_polytopes(nom: NominalModel, mass_error_pct: float, com_error_mm: float)
         nom: nominal model; one polytope per ``nom.links`` entry, same order.
         mass_error_pct: mass bound [%], in ``[0, 100)``.
         com_error_mm: CoM bound per axis [mm], ``≥ 0``.
+        exact_com: links whose CoM is known exactly (their box has no CoM width).
 
     Returns:
         One :class:`LinkPolytope` per moving link, each with 16 vertices (duplicates when a bound is 0) and
@@ -125,12 +128,13 @@ def box_polytopes(nom: NominalModel, mass_error_pct: float, com_error_mm: float)
     """
     check_bounds(mass_error_pct, com_error_mm)
     scales = np.array([1.0 - mass_error_pct / 100.0, 1.0 + mass_error_pct / 100.0])  # (2,)
-    half = com_error_mm / 1000.0
-    corners = np.array(list(itertools.product((-1.0, 1.0), repeat=3))) * half  # (8, 3)
+    exact = set(exact_com)
+    unit = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))  # (8, 3)
     out = []
     for name, li in zip(nom.links, nom.link_inertials, strict=True):
+        half = 0.0 if name in exact else com_error_mm / 1000.0
         m = li.mass * scales[:, None]  # (2, 1)
-        c = li.com[None, :] + corners  # (8, 3)
+        c = li.com[None, :] + unit * half  # (8, 3)
         mass = np.repeat(m, len(c), axis=0)  # (16, 1)
         com = np.tile(c, (len(m), 1))  # (16, 3)
         lo, hi = li.com - half, li.com + half

@@ -141,13 +141,16 @@ def plan_jobs(
     for i in idx:
         if not 0 <= i < len(grid):
             raise UsageError(f"cell {i} is out of range: the grid has cells 0..{len(grid) - 1}")
-    links = nominal(scenario.robot).links
+    from harness.loop import exact_com_links
+
+    nom = nominal(scenario.robot)
+    links, exact = nom.links, exact_com_links(scenario, nom)
     jobs = []
     for ci in idx:
         m, c = grid[ci]
         for k in range(scenario.uncertainty.trials):
             seed = trial_seed(scenario.uncertainty.seed, ci, k)
-            digest = InertialErrors.sample(links, m, c, seed).digest()
+            digest = InertialErrors.sample(links, m, c, seed, exact).digest()
             for ctrl in scenario.controllers:
                 log_path = out_dir / labels[ci] / f"{ctrl}-{k}.mcap" if log else None
                 spec = TrialSpec(scenario, ctrl, m, c, seed, cell=ci, trial=k, log_path=log_path)

@@ -156,9 +156,13 @@ def make_controller(
         return TSIDController(nom, cfg)
     if name in ("robust", "robust_plus"):
         from controllers.robust import RobustPlusTSIDController, RobustTSIDController
+        from controllers.robust_bound import box_polytopes
 
         cls = RobustTSIDController if name == "robust" else RobustPlusTSIDController
-        return cls(nom, cfg, mass_error_pct=mass_pct, com_error_mm=com_mm, method=b.robust_bound)
+        polys = box_polytopes(nom, mass_pct, com_mm, exact_com_links(scenario, nom))
+        return cls(
+            nom, cfg, mass_error_pct=mass_pct, com_error_mm=com_mm, polytopes=polys, method=b.robust_bound
+        )
     raise ValueError(f"controller {name!r}: allowed 'classic', 'robust', 'robust_plus'")
 
 
@@ -172,7 +176,16 @@ def resolve_errors(spec: TrialSpec, nom: NominalModel) -> InertialErrors:
     if spec.errors is not None:
         spec.errors.validate(nom.links)
         return spec.errors
-    return InertialErrors.sample(nom.links, spec.mass_error_pct, spec.com_error_mm, spec.seed)
+    return InertialErrors.sample(
+        nom.links, spec.mass_error_pct, spec.com_error_mm, spec.seed, exact_com_links(spec.scenario, nom)
+    )
+
+
+def exact_com_links(scenario: Scenario, nom: NominalModel) -> tuple[str, ...]:
+    """The moving links whose CoM the scenario's errors leave exact (``uncertainty.exact_com_links``)."""
+    from models.inertial import match_links
+
+    return match_links(nom.links, scenario.uncertainty.exact_com_links)
 
 
 def run_trial(
@@ -191,7 +204,7 @@ def run_trial(
     """
     wall0 = time.perf_counter()
     sc = spec.scenario
-    nom = nominal(sc.robot)
+    nom = nominal(sc.robot, sc.rotor_inertia)
     errors = resolve_errors(spec, nom)
     if true_model is None:
         true_model = build_true_model(

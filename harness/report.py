@@ -676,7 +676,7 @@ class ShiftBin:
 
 
 def shift_bins(
-    rows: Iterable[dict[str, Any]], robot: str, controllers: Sequence[str]
+    rows: Iterable[dict[str, Any]], robot: str, controllers: Sequence[str], exact_com: Sequence[str] = ()
 ) -> tuple[list[ShiftBin], int]:
     """Pool the ok rows of every cell into bins of the true robot's CoM shift ``Δc_x``, per controller.
 
@@ -684,13 +684,20 @@ def shift_bins(
     [mm]. The errors are re-derived from the row's seed and bounds (as the batch samples them) and
     checked against the row's ``errors_hash``; rows whose errors cannot be re-derived are counted, not used.
 
+    Args:
+        rows: result rows.
+        robot: the robot's registry key.
+        controllers: the controllers to count.
+        exact_com: the scenario's ``uncertainty.exact_com_links`` patterns.
+
     Returns:
         The non-empty bins of :data:`SHIFT_EDGES_MM`, and the number of rows left out.
     """
-    from models.inertial import InertialErrors
+    from models.inertial import InertialErrors, match_links
     from models.nominal import com_shift, nominal
 
     nom = nominal(robot)
+    exact = match_links(nom.links, exact_com)
     bins = [ShiftBin(a, b) for a, b in zip(SHIFT_EDGES_MM[:-1], SHIFT_EDGES_MM[1:], strict=True)]
     cache: dict[tuple[int, float, float], tuple[str, float]] = {}  # both controllers share a true robot
     skipped = 0
@@ -703,7 +710,7 @@ def shift_bins(
             skipped += 1
             continue
         if key not in cache:
-            e = InertialErrors.sample(nom.links, key[1], key[2], key[0])
+            e = InertialErrors.sample(nom.links, key[1], key[2], key[0], exact)
             cache[key] = (e.digest(), 1000.0 * float(com_shift(nom, e)[0]))
         digest, dx = cache[key]
         if r.get("errors_hash") != digest:
@@ -790,18 +797,20 @@ class Report:
     shift_markdown: str = ""
 
 
-def _scenario_info(directory: Path) -> tuple[str, list[str] | None, str | None]:
-    """The stored scenario's name, controllers and robot (the directory name, None, None without one)."""
+def _scenario_info(directory: Path) -> tuple[str, list[str] | None, str | None, list[str]]:
+    """The stored scenario's name, controllers, robot and exact-CoM link patterns (the directory name,
+    None, None, [] without one).
+    """
     p = directory / SCENARIO_FILE
     if p.exists():
         from harness.scenario import ScenarioError, loads
 
         try:
             s = loads(p.read_text())
-            return s.name, list(s.controllers), s.robot
+            return s.name, list(s.controllers), s.robot, list(s.uncertainty.exact_com_links)
         except ScenarioError:
             pass
-    return directory.name, None, None
+    return directory.name, None, None, []
 
 
 def tables_markdown(summaries: Sequence[CellSummary], paper: PaperTable | None = None) -> str:
@@ -843,13 +852,13 @@ def build_report(directory: str | Path, paper: PaperTable | None = None) -> Repo
     rf = read_results(path)
     if not rf.rows:
         raise ResultsError(f"'{path}' has no result rows yet")
-    title, controllers, robot = _scenario_info(d)
+    title, controllers, robot, exact = _scenario_info(d)
     summaries = summarize(rf.rows, controllers)
     bins: list[ShiftBin] = []
     shift_md = ""
     if robot is not None:
         ctrls = _controllers(summaries)
-        bins, skipped = shift_bins(rf.rows, robot, ctrls)
+        bins, skipped = shift_bins(rf.rows, robot, ctrls, exact)
         if bins:
             shift_md = shift_markdown(bins, ctrls, skipped)
     n_err = sum(1 for r in rf.rows if r["status"] == "error")

@@ -107,6 +107,12 @@ class UncertaintyConfig:
     com_error_mm: list[float] = _f([10.0, 20.0, 40.0], "max CoM errors of the grid [mm]", 0.0, 1000.0)
     trials: int = _f(100, "trials per grid cell [-]", 1, 100000)
     seed: int = _f(0, "base seed: trial k of a cell draws its errors from (seed, cell, k)", 0, 2**63 - 1)
+    exact_com_links: list[str] = _f(
+        [],
+        'links whose CoM the errors leave exact (glob patterns, e.g. ["arm_*", "head_*"]; an ablation): '
+        "the robust controllers are told so",
+        may_be_empty=True,
+    )
 
 
 @dataclass(frozen=True)
@@ -131,6 +137,9 @@ class Scenario:
     name: str = _f("unnamed", "scenario name")
     description: str = _f("", "free text")
     robot: str = _f("talos", "robot registry key")
+    rotor_inertia: bool = _f(
+        True, "both models carry the motors' reflected inertia (the robot as built); false: an ablation"
+    )
     duration: float = _f(5.0, "trial duration [s]", 0.0, 600.0, lo_open=True)
     control_period: float = _f(0.002, "controller period [s] (paper Table 1: 0.002)", 1e-4, 0.1)
     controllers: list[str] = _f(
@@ -181,9 +190,13 @@ def _check_value(key: str, value: Any, typ: Any, meta: dict[str, Any]) -> Any:
             raise ScenarioError(f"{key} = {value!r}: expected a list of {inner.__name__}")
         if key.endswith("target_offset") and len(value) != 3:
             raise ScenarioError(f"{key} = {value!r}: expected exactly 3 numbers [m]")
-        if not value:
+        if not value and not meta.get("may_be_empty"):
             raise ScenarioError(f"{key} = {value!r}: expected a non-empty list")
         return [_check_value(f"{key}[{i}]", v, inner, meta) for i, v in enumerate(value)]
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{key} = {value!r}: expected true or false")
+        return value
     if typ is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ScenarioError(f"{key} = {value!r}: expected a number")
@@ -242,6 +255,14 @@ def _cross_checks(s: Scenario) -> None:
 
     if s.robot not in ROBOTS:
         raise ScenarioError(f"robot = {s.robot!r}: known robots are {', '.join(sorted(ROBOTS))}")
+    if s.uncertainty.exact_com_links:
+        from models.inertial import InertialErrorsError, match_links
+        from models.nominal import nominal
+
+        try:
+            match_links(nominal(s.robot).links, s.uncertainty.exact_com_links)
+        except InertialErrorsError as exc:
+            raise ScenarioError(f"uncertainty.exact_com_links: {exc}") from None
 
 
 def from_dict(data: dict[str, Any]) -> Scenario:

@@ -11,6 +11,7 @@ joints (sensors, sole plates, gripper parts) keep their nominal inertia.
 
 from __future__ import annotations
 
+import fnmatch
 import hashlib
 import json
 import math
@@ -140,7 +141,11 @@ class InertialErrors:
 
     @staticmethod
     def sample(
-        link_names: Iterable[str], mass_error_pct: float, com_error_mm: float, seed: int | np.random.Generator
+        link_names: Iterable[str],
+        mass_error_pct: float,
+        com_error_mm: float,
+        seed: int | np.random.Generator,
+        exact_com: Iterable[str] = (),
     ) -> InertialErrors:
         """Draw errors uniformly (paper §4.1).
 
@@ -149,6 +154,8 @@ class InertialErrors:
             mass_error_pct: mass bound: ``mass_scale`` uniform in ``1 ± mass_error_pct/100`` [%].
             com_error_mm: CoM bound: each axis of ``com_offset`` uniform in ``±com_error_mm`` [mm].
             seed: integer seed or a numpy Generator.
+            exact_com: links whose CoM is left exact (an ablation); the random stream is drawn as without
+                them, so every other link gets the same errors.
 
         Raises:
             InertialErrorsError: a negative bound, or a mass bound ≥ 100 %.
@@ -158,6 +165,8 @@ class InertialErrors:
         names = list(link_names)
         scales = 1.0 + rng.uniform(-1.0, 1.0, size=len(names)) * (mass_error_pct / 100.0)
         offsets = rng.uniform(-1.0, 1.0, size=(len(names), 3)) * (com_error_mm / 1000.0)
+        exact = set(exact_com)
+        offsets[[i for i, n in enumerate(names) if n in exact]] = 0.0
         return InertialErrors(
             {
                 n: LinkError(float(s), (float(o[0]), float(o[1]), float(o[2])))
@@ -261,6 +270,22 @@ class InertialErrors:
     def write(self, path: str | Path) -> None:
         """Write the errors file (full precision)."""
         Path(path).write_text(self.to_json() + "\n")
+
+
+def match_links(link_names: Iterable[str], patterns: Iterable[str]) -> tuple[str, ...]:
+    """The links whose name matches one of the glob ``patterns`` (``"arm_*"``), in ``link_names`` order.
+
+    Raises:
+        InertialErrorsError: a pattern that matches no link (the message lists the links).
+    """
+    names = list(link_names)
+    pats = list(patterns)
+    for p in pats:
+        if not any(fnmatch.fnmatchcase(n, p) for n in names):
+            raise InertialErrorsError(
+                f"link pattern {p!r} matches no moving link; moving links: {', '.join(names)}"
+            )
+    return tuple(n for n in names if any(fnmatch.fnmatchcase(n, p) for p in pats))
 
 
 def check_bounds(mass_error_pct: float, com_error_mm: float) -> None:

@@ -10,6 +10,7 @@ The model carries each joint's reflected rotor inertia in ``model.armature`` (fr
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 
@@ -173,9 +174,18 @@ def _reference_configuration(robot: RobotDescription, model: pin.Model, lf: int,
 
 
 @functools.cache
-def nominal(robot_name: str = "talos") -> NominalModel:
-    """The nominal model of a registered robot, cached per process."""
-    return build_nominal(get_robot(robot_name))
+def nominal(robot_name: str = "talos", rotor_inertia: bool = True) -> NominalModel:
+    """The nominal model of a registered robot, cached per process.
+
+    Args:
+        robot_name: registry key.
+        rotor_inertia: False: the ablation without the motors' reflected inertia (in both models: the
+            true model is built from ``nominal(...).robot``).
+    """
+    robot = get_robot(robot_name)
+    if not rotor_inertia:
+        robot = dataclasses.replace(robot, rotor_inertia=False)
+    return build_nominal(robot)
 
 
 def com_shift(nom: NominalModel, errors: InertialErrors, q: np.ndarray | None = None) -> np.ndarray:

@@ -73,6 +73,8 @@ class RobotDescription:
         rotor_overrides: ``(joint, rotor inertia [kg·m²], gear ratio [-])`` entries for actuated joints
             whose rotor parameters the SRDF lacks or gets wrong; they need ``rotor_source``.
         rotor_source: citation of the ``rotor_overrides`` values.
+        rotor_inertia: carry the motors' reflected inertia in both models (the robot as built); False
+            only for the ablation that removes it (``rotor_inertia = false`` in a scenario).
     """
 
     name: str
@@ -91,6 +93,7 @@ class RobotDescription:
     locked_reason: str = ""
     rotor_overrides: tuple[tuple[str, float, float], ...] = ()
     rotor_source: str = ""
+    rotor_inertia: bool = True
 
     def __post_init__(self) -> None:
         if self.rotor_overrides and not self.rotor_source:
@@ -235,12 +238,12 @@ def rotor_parameters(robot: RobotDescription) -> dict[str, RotorParameters]:
 def joint_armature(robot: RobotDescription) -> dict[str, float]:
     """Reflected rotor inertia ``rotor inertia × gear ratio²`` of every movable joint [kg·m²], by name.
 
-    Joints without rotor parameters get 0.
+    Joints without rotor parameters get 0, and every joint when ``robot.rotor_inertia`` is False.
     """
     import pinocchio as pin
 
     model = pin.buildModelFromXML(robot.urdf_text())
-    rotors = rotor_parameters(robot)
+    rotors = rotor_parameters(robot) if robot.rotor_inertia else {}
     return {str(n): (rotors[str(n)].armature if str(n) in rotors else 0.0) for n in model.names[1:]}
 
 

@@ -460,3 +460,30 @@ def test_inflight_window_bounds_the_jobs_in_flight_and_yields_each_once():
     assert sorted(seen) == jobs and len(seen) == len(jobs)
     assert started == jobs  # submitted in order
     assert peak == 4 and not window.inflight
+
+
+def test_ablation_switches_reach_the_trial(tmp_path):
+    """rotor_inertia = false and uncertainty.exact_com_links go through a real (short) batch: the rows'
+    errors hash is the batch's (the trial sampled the same errors), and the true robot of the log has no
+    armature."""
+    from harness.mcap_log import read_trial
+    from harness.trial import run_trial
+
+    s = scen(
+        "duration=0.02",
+        "controllers=['robust']",
+        "rotor_inertia=false",
+        "uncertainty.exact_com_links=['arm_*']",
+        "uncertainty.mass_error_pct=[10.0]",
+        "uncertainty.com_error_mm=[20.0]",
+        "uncertainty.trials=1",
+    )
+    res = run_batch(s, tmp_path, trial_fn=run_trial, executor=serial_executor, progress=False)
+    assert res.errors == 0 and res.ran == 1
+    (row,) = rows_of(tmp_path)
+    assert row["status"] == "ok", row["error"]
+    log = read_trial(row["log_path"])
+    assert 'armature="0.0"' in log.attachments["true_robot.xml"].decode()
+    errors = json.loads(log.trial["errors"])["links"]
+    assert all(e["com_offset"] == [0.0, 0.0, 0.0] for n, e in errors.items() if n.startswith("arm_"))
+    assert any(e["com_offset"] != [0.0, 0.0, 0.0] for n, e in errors.items() if not n.startswith("arm_"))

@@ -73,3 +73,17 @@ def test_links_left_out_keep_nominal(nom):
             assert b[name].mass == a[name].mass
     assert moving_links(text, "base_link") == nom.links
     json.dumps(e.to_dict())
+
+
+def test_exact_com_links_keep_every_other_link_s_errors(nom):
+    from models.inertial import InertialErrorsError, match_links
+
+    exact = match_links(nom.links, ["arm_*", "head_*"])
+    assert exact and all(n.startswith(("arm_", "head_")) for n in exact) and "torso_2_link" not in exact
+    a = InertialErrors.sample(nom.links, 20.0, 40.0, seed=5)
+    b = InertialErrors.sample(nom.links, 20.0, 40.0, seed=5, exact_com=exact)
+    for n in nom.links:
+        assert b.links[n].mass_scale == a.links[n].mass_scale
+        assert b.links[n].com_offset == ((0.0, 0.0, 0.0) if n in exact else a.links[n].com_offset)
+    with pytest.raises(InertialErrorsError, match="'wing_\\*' matches no moving link"):
+        match_links(nom.links, ["wing_*"])

@@ -140,3 +140,15 @@ def test_locked_grippers_are_welded_in_both_models(nom, true_zero):
         )
         assert child not in nom.links and nom.model.existFrame(child)
         assert m.body(child).id > 0  # still a body (fusestatic off), welded to its parent
+
+
+def test_rotor_inertia_ablation_removes_it_from_both_models():
+    from models.nominal import nominal
+
+    off = nominal("talos", rotor_inertia=False)
+    assert np.all(off.model.armature == 0.0) and not off.robot.rotor_inertia
+    t = build_true_model(off.robot)
+    assert np.all(t.model.dof_armature == 0.0)
+    for q, v in random_states(off, 3, seed=8):
+        errs = parity_errors(t.model, off, q, v)
+        assert max(errs.values()) < TOL, errs

@@ -581,3 +581,12 @@ def test_convex_hull_matches_scipy():
     )
     with pytest.raises(RobustBoundError):
         convex_hull_ccw(np.zeros((0, 2)))
+
+
+def test_box_polytopes_with_exact_com_links(nom):
+    exact = [n for n in nom.links if n.startswith("arm_")]
+    polys = box_polytopes(nom, 10.0, 20.0, exact)
+    for p, li in zip(polys, nom.link_inertials, strict=True):
+        c = p.vertices[:, 1:] / p.vertices[:, :1]
+        width = 0.0 if p.name in exact else 0.02
+        np.testing.assert_allclose(np.abs(c - li.com), width, atol=1e-15)

@@ -65,3 +65,15 @@ def test_unreadable_and_invalid_files(tmp_path):
 def test_docs_schema_is_current():
     text = (ROOT / "docs" / "scenarios.md").read_text()
     assert schema_markdown() in text
+
+
+def test_ablation_switches():
+    s = from_dict({"rotor_inertia": False, "uncertainty": {"exact_com_links": ["arm_*", "head_*"]}})
+    assert s.rotor_inertia is False and s.uncertainty.exact_com_links == ["arm_*", "head_*"]
+    assert from_dict({}).rotor_inertia is True and from_dict({}).uncertainty.exact_com_links == []
+    with pytest.raises(ScenarioError, match="rotor_inertia = 1: expected true or false"):
+        from_dict({"rotor_inertia": 1})
+    with pytest.raises(
+        ScenarioError, match="exact_com_links: link pattern 'tail_\\*' matches no moving link"
+    ):
+        from_dict({"uncertainty": {"exact_com_links": ["tail_*"]}})
