@@ -798,8 +798,9 @@ class Report:
 
 
 def _scenario_info(directory: Path) -> tuple[str, list[str] | None, str | None, list[str]]:
-    """The stored scenario's name, controllers, robot and exact-CoM link patterns (the directory name,
-    None, None, [] without one).
+    """The stored scenario's name, controllers, robot and exact-CoM link patterns.
+
+    Without a stored scenario: the directory's name, None, None, [].
     """
     p = directory / SCENARIO_FILE
     if p.exists():
