@@ -244,7 +244,7 @@ class TorqueLimits(BlockBase):
 
     def __init__(self, ia: np.ndarray, tau_max: np.ndarray) -> None:
         self.ia = np.ascontiguousarray(ia, dtype=np.int64)
-        self.tau_max = np.asarray(tau_max, dtype=float)
+        self.tau_max = np.array(tau_max, dtype=float)  # a copy: the model's limits stay untouched
         self.n_rows = len(self.ia)
 
     def update(self, terms: TickTerms, qp: QPData, rows: slice) -> None:
@@ -291,7 +291,7 @@ class JointAccelerationBounds(BlockBase):
     ) -> None:
         self.ia = np.asarray(ia, dtype=np.int64)
         self.iq = np.asarray(iq, dtype=np.int64)
-        self.q_min, self.q_max, self.v_max = (np.asarray(x, dtype=float) for x in (q_min, q_max, v_max))
+        self.q_min, self.q_max, self.v_max = (np.array(x, dtype=float) for x in (q_min, q_max, v_max))
         self.a_max, self.dt = float(a_max), float(dt)
         self.n_rows = len(self.ia)
         self._qa = np.zeros(self.n_rows)

@@ -1,4 +1,11 @@
-"""QP solvers behind one interface (``balance.qp_solver``): proxsuite (the default) and DAQP.
+"""QP solvers behind one interface (``balance.qp_solver``): DAQP (the default) and proxsuite.
+
+DAQP is the default because, on this controller's QPs, it is both faster and exact where proxsuite is
+not (docs/performance.md): the two agree on the solution (forces to 1e-6 N, tests/test_qp_backend.py), but
+proxsuite reports some feasible QPs as failed (a warm start that stalls, or its infeasibility thresholds
+under the failure-mode budget), which sends a step to the relaxed QP. On 20 Test-1 classic trials at
+20 % / 40 mm, proxsuite relaxed 1249 steps and DAQP 410; in one of them, proxsuite's one false failure put
+the controller in failure mode for 598 steps and the robot fell, while with DAQP it stood.
 
 Both solve ``min ½ xᵀHx + gᵀx  s.t.  A x = b,  lo ≤ C x ≤ up`` (:class:`controllers.qp.QPData`), keep
 their workspace between ticks (warm start) and take a small *budget* while a failure persists

@@ -62,7 +62,7 @@ class TSIDConfig:
         cp_horizon: Δt of eq. (2) [s]; < 0: the control period.
         cp_margin: the capture-point rows use the support polygon shrunk by this distance [m].
         slack_weight: weight of the slacks in the relaxed QP.
-        qp_solver: ``'proxsuite'`` or ``'daqp'``.
+        qp_solver: ``'daqp'`` or ``'proxsuite'`` (:mod:`controllers.qp_backend`).
         eps_abs: solver absolute tolerance.
         max_iter: solver iteration limit.
         max_iter_failing: iteration limit of the hard QP while its failure persists.
@@ -88,7 +88,7 @@ class TSIDConfig:
     cp_horizon: float = -1.0
     cp_margin: float = 0.0
     slack_weight: float = 1e4
-    qp_solver: str = "proxsuite"
+    qp_solver: str = "daqp"
     eps_abs: float = 1e-6
     max_iter: int = 100
     max_iter_failing: int = 20

@@ -11,8 +11,9 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
 * ``robust_exact_bound_us``: :meth:`controllers.robust_bound.RobustBound.offsets_into` with the exact
   method (the robust controller's default), ``robust_bound_us``: the same with the paper's eqs. 4–6, and
   ``robust_link_placements_us``: :meth:`controllers.kinematics.LinkKinematics.update` (their input);
-* ``*_daqp_us``: the classic and robust steps and the robust solve with ``balance.qp_solver = "daqp"``;
-* ``qp_solve_us``: the time around the proxsuite solve (``ControlOutput.qp_solve_time``), robust
+* ``*_other_solver_us``: the classic and robust steps and the robust solve with the other QP solver than
+  the scenario's (``qp_solver``: the scenario's, DAQP by default; the other: proxsuite);
+* ``qp_solve_us``: the time around the QP solve (``ControlOutput.qp_solve_time``), robust
   controller, and ``robust_build_us``: the rest of its step, tick by tick (Pinocchio terms, QP build,
   torque decode);
 * ``mj_substep_us``: one ``mujoco.mj_step`` of the true model from the recorded states;
@@ -407,12 +408,14 @@ def run_bench(
     robust = _time_controller(nom, sc, "robust", rec_r, ticks)
     report["classic_step_us"] = _stats(classic["step"])
     report["robust_step_us"] = _stats(robust["step"])
-    sc_daqp = replace(sc, balance=replace(sc.balance, qp_solver="daqp"))
-    classic_d = _time_controller(nom, sc_daqp, "classic", rec_c, ticks)
-    robust_d = _time_controller(nom, sc_daqp, "robust", rec_r, ticks)
-    report["classic_step_daqp_us"] = _stats(classic_d["step"])
-    report["robust_step_daqp_us"] = _stats(robust_d["step"])
-    report["qp_solve_daqp_us"] = _stats(robust_d["solve"])
+    other = "proxsuite" if sc.balance.qp_solver == "daqp" else "daqp"
+    sc_other = replace(sc, balance=replace(sc.balance, qp_solver=other))
+    classic_o = _time_controller(nom, sc_other, "classic", rec_c, ticks)
+    robust_o = _time_controller(nom, sc_other, "robust", rec_r, ticks)
+    report["qp_solver"] = sc.balance.qp_solver
+    report["classic_step_other_solver_us"] = _stats(classic_o["step"])
+    report["robust_step_other_solver_us"] = _stats(robust_o["step"])
+    report["qp_solve_other_solver_us"] = _stats(robust_o["solve"])
     rec_p = _record_trial(sc, "robust_plus", ticks, trial_duration)
     report["robust_plus_step_us"] = _stats(_time_controller(nom, sc, "robust_plus", rec_p, ticks)["step"])
     report["robust_exact_bound_us"] = _stats(robust["exact_bound"])
@@ -454,15 +457,16 @@ def check_targets(report: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
 def format_table(r: dict[str, Any]) -> str:
     """A readable table of a bench report."""
-    lines = [f"bench: {r['scenario']}, {r['ticks']} ticks, machine {r['machine']['processor']!r}"]
-    lines.append(f"{'quantity':<28}{'median [µs]':>14}{'p90 [µs]':>12}{'/ reference':>13}")
+    machine = r["machine"]["processor"]
+    lines = [f"bench: {r['scenario']}, {r['ticks']} ticks, QP solver {r['qp_solver']}, machine {machine!r}"]
+    lines.append(f"{'quantity':<32}{'median [µs]':>14}{'p90 [µs]':>12}{'/ reference':>13}")
     ref = r["reference_us"]["median"]
     for k in (
         "classic_step_us",
         "robust_step_us",
-        "classic_step_daqp_us",
-        "robust_step_daqp_us",
-        "qp_solve_daqp_us",
+        "classic_step_other_solver_us",
+        "robust_step_other_solver_us",
+        "qp_solve_other_solver_us",
         "robust_plus_step_us",
         "robust_exact_bound_us",
         "robust_bound_us",
@@ -474,7 +478,7 @@ def format_table(r: dict[str, Any]) -> str:
         "reference_us",
     ):
         s = r[k]
-        lines.append(f"{k:<28}{s['median']:>14.1f}{s['p90']:>12.1f}{s['median'] / ref:>13.2f}")
+        lines.append(f"{k:<32}{s['median']:>14.1f}{s['p90']:>12.1f}{s['median'] / ref:>13.2f}")
     lines.append(
         f"trial real-time factor ({r['trial_duration_s']:g} s, robust): "
         f"{r['trial_realtime_factor']:.2f} without log, {r['trial_realtime_factor_logged']:.2f} with MCAP log"

@@ -87,7 +87,9 @@ class BalanceConfig:
         choices=("exact", "paper"),
     )
     qp_solver: str = _f(
-        "proxsuite", "QP solver of the TSID controllers: 'proxsuite' or 'daqp'", choices=("proxsuite", "daqp")
+        "daqp",
+        "QP solver of the TSID controllers: 'daqp' (exact active set; docs/performance.md) or 'proxsuite'",
+        choices=("daqp", "proxsuite"),
     )
     wrench_regularization: float = _f(
         1e-8,

@@ -138,6 +138,19 @@ def build_nominal(robot: RobotDescription, errors: InertialErrors | None = None)
     link_frames = np.array([fid(n) for n in links], dtype=np.int64)
 
     q_ref = _reference_configuration(robot, model, fid(robot.sole_links[0]), fid(robot.sole_links[1]))
+    # the model is cached and shared by every controller of a process: its arrays are read-only
+    for a in (
+        idx_q,
+        idx_v,
+        link_frames,
+        q_ref,
+        arm,
+        limits.lower,
+        limits.upper,
+        limits.velocity,
+        limits.effort,
+    ):
+        a.setflags(write=False)
     return NominalModel(
         robot=robot,
         model=model,

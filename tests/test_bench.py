@@ -3,6 +3,8 @@
 import json
 import math
 
+import pytest
+
 from harness import bench
 from harness.cli import main
 
@@ -89,3 +91,41 @@ def test_identical_trials_back_to_back_are_bit_identical_with_proxsuite_sse():
     rows = r["rows"]
     assert rows[0] == rows[2] == rows[5]  # robust seed 5, with other trials in between: same bits
     assert rows[1]["seed"] == 6 and rows[1] != rows[0]
+
+
+_CHAOTIC_BACK_TO_BACK = r"""
+import json, sys
+from harness.loop import run_trial
+from harness.scenario import load
+from harness.trial import TrialSpec
+from models.inertial import InertialErrors, LinkError
+sc = load("scenarios/reach_fast.toml", ["duration=0.5", "balance.qp_solver=" + sys.argv[1]])
+gross = InertialErrors({"torso_2_link": LinkError(1.9, (0.25, 0.0, 0.0))})
+specs = [TrialSpec(sc, "classic", 0.0, 0.0, errors=gross), TrialSpec(sc, "robust", 10.0, 20.0, seed=6),
+         TrialSpec(sc, "classic", 0.0, 0.0, errors=gross), TrialSpec(sc, "robust_plus", 20.0, 40.0, seed=7),
+         TrialSpec(sc, "classic", 0.0, 0.0, errors=gross)]
+rows = [run_trial(s) for s in specs]
+drop = ("wall_time_s", "control_step_median_us")
+print(json.dumps([{k: v for k, v in r.items() if k not in drop} for r in rows]))
+"""
+
+
+@pytest.mark.parametrize("solver", ["proxsuite", "daqp"])
+def test_a_chaotic_trial_is_bit_identical_back_to_back(solver):
+    """A trial in failure mode from its first steps (relaxed QPs every step), run three times in one process
+    with other trials in between: every metric identical, with either solver."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run(
+        [sys.executable, "-c", _CHAOTIC_BACK_TO_BACK, solver],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    rows = json.loads(out.splitlines()[-1])
+    assert rows[0]["qp_relaxed"] > 50
+    assert rows[0] == rows[2] == rows[4]
