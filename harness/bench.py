@@ -67,6 +67,7 @@ TARGETS: tuple[tuple[str, str, float], ...] = (
     ("log_size_mb", "max", 2.0),
     ("logged_wall_ratio", "max", 1.15),
     ("replay_s", "max", 2.0),
+    ("tsid_ratio", "max", 0.8),
 )
 #: scenario of the logging bench (a 5 s reach_far trial is the logging targets' reference)
 LOG_SCENARIO = "scenarios/reach_far.toml"
@@ -378,6 +379,7 @@ def run_bench(
     trial_duration: float,
     log_scenario: str = LOG_SCENARIO,
     log_duration: float = 5.0,
+    with_tsid: bool = False,
 ) -> dict[str, Any]:
     """Measure everything (see the module docstring).
 
@@ -387,6 +389,7 @@ def run_bench(
         trial_duration: simulated duration of each whole timed trial [s].
         log_scenario: scenario TOML file of the logging bench (:func:`log_bench`).
         log_duration: simulated duration of the logging bench's trial [s] (the targets are for 5 s).
+        with_tsid: also time the C++ TSID library side by side (:mod:`harness.tsid_compare`).
 
     Returns:
         The bench report: per-tick quantities as ``{median, p90, n}`` [µs], real-time factors, machine
@@ -434,6 +437,11 @@ def run_bench(
         k: report[k]["median"] / ref
         for k in ("classic_step_us", "robust_step_us", "robust_plus_step_us", "robust_exact_bound_us")
     }
+    if with_tsid:
+        from harness.tsid_compare import compare
+
+        report["tsid"] = compare(nom, sc, rec_c, ticks)
+        report["tsid_ratio"] = report["tsid"]["ratio"]
     report["targets"] = check_targets(report)
     report["machine"] = machine_info()
     return report
@@ -448,6 +456,8 @@ def check_targets(report: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """
     out: dict[str, dict[str, Any]] = {}
     for key, bound, target in TARGETS:
+        if key not in report:  # not measured (``tsid_ratio`` without --tsid)
+            continue
         x = report[key]
         value = float(x["median"] if isinstance(x, dict) else x)
         met = value <= target if bound == "max" else value >= target
@@ -507,7 +517,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise UsageError(f"--trial-duration {args.trial_duration}: must be > 0 [s]")
     if not (args.log_duration > 0 and math.isfinite(args.log_duration)):
         raise UsageError(f"--log-duration {args.log_duration}: must be > 0 [s]")
-    report = run_bench(args.scenario, args.ticks, args.trial_duration, args.log_scenario, args.log_duration)
+    report = run_bench(
+        args.scenario, args.ticks, args.trial_duration, args.log_scenario, args.log_duration, args.tsid
+    )
     print(format_table(report))
     if args.json:
         out = Path(args.json)
@@ -536,5 +548,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=float,
         default=5.0,
         help="simulated duration of the logging bench's trial [s] (the logging targets are for 5 s)",
+    )
+    p.add_argument(
+        "--tsid",
+        action="store_true",
+        help="also time the C++ TSID library on the same states (needs `import tsid`; docs/performance.md)",
     )
     p.set_defaults(func=cmd_bench)
