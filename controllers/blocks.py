@@ -294,8 +294,6 @@ class JointAccelerationBounds(BlockBase):
         self.q_min, self.q_max, self.v_max = (np.array(x, dtype=float) for x in (q_min, q_max, v_max))
         self.a_max, self.dt = float(a_max), float(dt)
         self.n_rows = len(self.ia)
-        self._qa = np.zeros(self.n_rows)
-        self._dqa = np.zeros(self.n_rows)
 
     def setup(self, qp: QPData, rows: slice) -> None:
         """The unit rows selecting ``v̇_a``."""
@@ -303,19 +301,10 @@ class JointAccelerationBounds(BlockBase):
 
     def update(self, terms: TickTerms, qp: QPData, rows: slice) -> None:
         """This tick's bounds."""
-        np.take(terms.q, self.iq, out=self._qa)
-        np.take(terms.v, self.ia, out=self._dqa)
-        K.joint_acceleration_bounds(
-            self._qa,
-            self._dqa,
-            self.q_min,
-            self.q_max,
-            self.v_max,
-            self.a_max,
-            self.dt,
-            qp.lo[rows],
-            qp.up[rows],
-        )
+        K.joint_acceleration_rows(
+            terms.q, terms.v, self.iq, self.ia, self.q_min, self.q_max, self.v_max, self.a_max, self.dt,
+            qp.lo[rows], qp.up[rows],
+        )  # fmt: skip
 
 
 class CapturePoint(BlockBase):
@@ -366,16 +355,21 @@ class ReachTask(BlockBase):
     def __init__(self, w: float, kp: float, kd: float) -> None:
         self.w, self.kp, self.kd = float(w), float(kp), float(kd)
         self.target = np.zeros(3)
-        self._a_des = np.zeros(3)
 
     def update(self, terms: TickTerms, qp: QPData, rows: slice) -> None:
         """``H_vv += w J_hᵀ J_h``, ``g_v −= w J_hᵀ (ẍ_des − J̇_h v)``."""
-        jh = terms.jh
-        hand_vel = jh @ terms.v
-        np.subtract(self.target, terms.hand_pos, out=self._a_des)
-        self._a_des *= self.kp
-        self._a_des -= self.kd * hand_vel
-        K.reach_cost(jh, terms.hand_drift, self._a_des, self.w, qp.H, qp.g)
+        K.reach_cost(
+            terms.jh,
+            terms.hand_drift,
+            terms.hand_pos,
+            self.target,
+            terms.v,
+            self.kp,
+            self.kd,
+            self.w,
+            qp.H,
+            qp.g,
+        )
 
 
 class PostureTask(BlockBase):
@@ -399,8 +393,6 @@ class PostureTask(BlockBase):
         self.iq = np.asarray(iq, dtype=np.int64)
         self.w, self.kp, self.kd = float(w), float(kp), float(kd)
         self.q_ref = np.zeros(len(self.ia))
-        self._qa = np.zeros(len(self.ia))
-        self._dqa = np.zeros(len(self.ia))
 
     def setup(self, qp: QPData, rows: slice) -> None:
         """The constant Hessian ``w I`` on the actuated accelerations."""
@@ -408,9 +400,7 @@ class PostureTask(BlockBase):
 
     def update(self, terms: TickTerms, qp: QPData, rows: slice) -> None:
         """The gradient."""
-        np.take(terms.q, self.iq, out=self._qa)
-        np.take(terms.v, self.ia, out=self._dqa)
-        K.posture_gradient(self.q_ref, self._qa, self._dqa, self.kp, self.kd, self.w, self.ia, qp.g)
+        K.posture_gradient(self.q_ref, terms.q, terms.v, self.iq, self.ia, self.kp, self.kd, self.w, qp.g)
 
 
 class ContactForceTask(BlockBase):

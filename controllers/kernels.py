@@ -143,6 +143,17 @@ def torque_rows(m, h, jc, s, ia, tau_max, c_rows, lo, up):  # type: ignore[no-un
 
 
 @njit(cache=True)
+def joint_acceleration_rows(q, v, iq, ia, q_min, q_max, v_max, a_max, dt, lo, up):  # type: ignore[no-untyped-def]
+    """:func:`joint_acceleration_bounds` of the actuated joints of ``(q, v)`` (indices ``iq``, ``ia``)."""
+    for j in range(iq.shape[0]):
+        qj, dqj = q[iq[j]], v[ia[j]]
+        u = _upper_bound(qj, dqj, q_max[j], v_max[j], a_max, dt)
+        low = -_upper_bound(-qj, -dqj, -q_min[j], v_max[j], a_max, dt)
+        up[j] = u
+        lo[j] = min(low, u)
+
+
+@njit(cache=True)
 def joint_acceleration_bounds(q, dq, q_min, q_max, v_max, a_max, dt, lo, up):  # type: ignore[no-untyped-def]
     """Eq. (1b): joint-acceleration bounds keeping positions and velocities inside their limits.
 
@@ -201,12 +212,18 @@ def capture_point_rows(jcom_xy, B, b, ns, gamma, rhs_point, margin, offsets, c_r
 
 
 @njit(cache=True)
-def reach_cost(jh, hand_drift, a_des, w, h_out, g_out):  # type: ignore[no-untyped-def]
-    """Reaching task ``w ‖J_h v̇ + J̇_h v − ẍ_des‖²``.
+def reach_cost(jh, hand_drift, hand_pos, target, v, kp, kd, w, h_out, g_out):  # type: ignore[no-untyped-def]
+    """Reaching task ``w ‖J_h v̇ + J̇_h v − ẍ_des‖²`` with ``ẍ_des = kp (x* − x) − kd J_h v``.
 
     ``H_vv += w J_hᵀ J_h`` and ``g_v −= w J_hᵀ (ẍ_des − J̇_h v)``.
     """
     nv = jh.shape[1]
+    a_des = np.empty(3)
+    for a in range(3):
+        xd = 0.0
+        for col in range(nv):
+            xd += jh[a, col] * v[col]
+        a_des[a] = kp * (target[a] - hand_pos[a]) - kd * xd
     for i in range(nv):
         for j in range(i, nv):
             x = w * (jh[0, i] * jh[0, j] + jh[1, i] * jh[1, j] + jh[2, i] * jh[2, j])
@@ -221,10 +238,10 @@ def reach_cost(jh, hand_drift, a_des, w, h_out, g_out):  # type: ignore[no-untyp
 
 
 @njit(cache=True)
-def posture_gradient(q_ref, qa, dqa, kp, kd, w, ia, g_out):  # type: ignore[no-untyped-def]
+def posture_gradient(q_ref, q, v, iq, ia, kp, kd, w, g_out):  # type: ignore[no-untyped-def]
     """Posture task ``w ‖q̈_a − (kp (q* − q) − kd q̇)‖²``: its gradient (its Hessian ``w I`` is constant)."""
     for r in range(ia.shape[0]):
-        g_out[ia[r]] -= w * (kp * (q_ref[r] - qa[r]) - kd * dqa[r])
+        g_out[ia[r]] -= w * (kp * (q_ref[r] - q[iq[r]]) - kd * v[ia[r]])
 
 
 @njit(cache=True)

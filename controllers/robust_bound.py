@@ -319,9 +319,8 @@ class RobustBound:
         self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray, B: np.ndarray, ns: int, out: np.ndarray
     ) -> None:
         """:meth:`offsets` of the first ``ns`` rows of ``B`` into ``out[:ns]``, unchecked (500 Hz path)."""
-        lam, m, c = self._run(a, g, y_nom, B, ns)
-        for j in range(ns):
-            out[j] = lam[j] - (B[j, 0] * y_nom[0] + B[j, 1] * y_nom[1])
+        lam = self._run(a, g, y_nom, B, ns)[0]
+        _minus_rows(lam, B, y_nom, ns, out)
 
     def support_points(self, a: np.ndarray, g: np.ndarray, y_nom: np.ndarray, D: np.ndarray) -> np.ndarray:
         """The point ``y(φ*_d)`` of a maximiser ``φ*_d`` of ``d · y(φ)``, for each direction ``d`` [m].
@@ -420,6 +419,13 @@ class RobustBound:
             verts = (self._m_nom, self._h_nom, self._v, self.total_mass)
             (_exact_vertices if exact else _paper_vertices)(a, g, y_nom, B, ns, *verts, lam, m, c)
         return lam, m, c
+
+
+@njit(cache=True)
+def _minus_rows(lam, B, y, ns, out):  # type: ignore[no-untyped-def]
+    """``out_j = λ*_j − B_j y`` for the first ``ns`` rows [m]."""
+    for j in range(ns):
+        out[j] = lam[j] - (B[j, 0] * y[0] + B[j, 1] * y[1])
 
 
 @njit(cache=True)

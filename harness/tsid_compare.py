@@ -91,6 +91,8 @@ class _TsidController:
         act = tsid.TaskActuationBounds("torque_bounds", self.robot)
         act.setBounds(-nom.limits.effort, nom.limits.effort)
         self.inv.addActuationTask(act, 1.0, 0, 0.0)
+        # the formulation keeps C++ references only: the Python objects must outlive it
+        self._keep = (bounds, act)
         self.solver = tsid.SolverHQuadProgFast("eiquadprog")
         self.solver.resize(self.inv.nVar, self.inv.nEq, self.inv.nIn)
 

@@ -42,7 +42,10 @@ def test_bench_writes_every_key(tmp_path, capsys):
         "replay_s",
     ):
         assert isinstance(r[k], float) and math.isfinite(r[k]) and r[k] > 0.0, (k, r[k])
+    assert "tsid_ratio" not in r and "tsid_ratio" not in r["targets"]  # measured with --tsid only
     for key, bound, target in bench.TARGETS:
+        if key == "tsid_ratio":
+            continue
         t = r["targets"][key]
         value = r[key]["median"] if isinstance(r[key], dict) else r[key]
         assert t["value"] == value and t["target"] == target and t["bound"] == bound
