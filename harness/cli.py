@@ -82,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # Each module registers its own sub-commands with ``register(subparsers)``.
-COMMAND_MODULES = ("harness.commands", "harness.batch", "harness.replay", "harness.bench")
+COMMAND_MODULES = ("harness.commands", "harness.batch", "harness.replay", "harness.bench", "harness.compare")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -256,6 +256,7 @@ class CellSummary:
         stats: per controller.
         paired: first two controllers compared (None with fewer than two).
         error_messages: ``(controller, trial, last line of the traceback)`` of each errored trial.
+        pairs: every pair of controllers compared, in controller order (``paired`` is the first).
     """
 
     cell: int
@@ -265,6 +266,24 @@ class CellSummary:
     stats: dict[str, ControllerStats]
     paired: PairedStats | None
     error_messages: list[tuple[str, int, str]] = field(default_factory=list)
+    pairs: list[PairedStats] = field(default_factory=list)
+
+
+def _paired(crow: Sequence[dict[str, Any]], a: str, b: str) -> PairedStats:
+    """Falls of controllers ``a`` and ``b`` on the same true robots (same trial and seed) of one cell."""
+    paired = PairedStats(a, b)
+    ra = {int(r["trial"]): r for r in crow if r["controller"] == a and r["status"] == "ok"}
+    rb = {int(r["trial"]): r for r in crow if r["controller"] == b and r["status"] == "ok"}
+    for k in sorted(set(ra) & set(rb)):
+        if ra[k].get("seed") != rb[k].get("seed"):
+            continue  # not a pair (cannot happen for rows written by one batch)
+        fa, fb = ra[k].get("fell") is True, rb[k].get("fell") is True
+        paired.n_pairs += 1
+        paired.a_only += fa and not fb
+        paired.b_only += fb and not fa
+        paired.both += fa and fb
+    paired.p_value = mcnemar_exact_p(paired.a_only, paired.b_only)
+    return paired
 
 
 def _num(v: Any) -> float | None:
@@ -329,22 +348,9 @@ def summarize(rows: Iterable[dict[str, Any]], controllers: Sequence[str] | None 
             errors.extend(
                 (c, int(r["trial"]), _last_line(r.get("error"))) for r in mine if r["status"] == "error"
             )
-        paired = None
         names = list(stats)
-        if len(names) >= 2:
-            a, b = names[0], names[1]
-            paired = PairedStats(a, b)
-            ra = {int(r["trial"]): r for r in crow if r["controller"] == a and r["status"] == "ok"}
-            rb = {int(r["trial"]): r for r in crow if r["controller"] == b and r["status"] == "ok"}
-            for k in sorted(set(ra) & set(rb)):
-                if ra[k].get("seed") != rb[k].get("seed"):
-                    continue  # not a pair (cannot happen for rows written by one batch)
-                fa, fb = ra[k].get("fell") is True, rb[k].get("fell") is True
-                paired.n_pairs += 1
-                paired.a_only += fa and not fb
-                paired.b_only += fb and not fa
-                paired.both += fa and fb
-            paired.p_value = mcnemar_exact_p(paired.a_only, paired.b_only)
+        pairs = [_paired(crow, a, b) for i, a in enumerate(names) for b in names[i + 1 :]]
+        paired = pairs[0] if pairs else None
         out.append(
             CellSummary(
                 cell=cell,
@@ -354,6 +360,7 @@ def summarize(rows: Iterable[dict[str, Any]], controllers: Sequence[str] | None 
                 stats=stats,
                 paired=paired,
                 error_messages=sorted(errors, key=lambda e: (e[1], e[0])),
+                pairs=pairs,
             )
         )
     return out
@@ -456,6 +463,28 @@ def stats_markdown(summaries: Sequence[CellSummary]) -> str:
                 [f"{p.a_only}/{p.n_pairs}", f"{p.b_only}/{p.n_pairs}", f"{p.p_value:.3g}"] if p else ["–"] * 3
             )
         body.append(cells)
+    return _md_table(header, body)
+
+
+def pairs_markdown(summaries: Sequence[CellSummary]) -> str:
+    """Every pair of controllers on the same true robots, per cell: who fell alone, and McNemar's p."""
+    header = ["Max Mass Error [%]", "Max CoM Error [mm]", "a", "b", "pairs", "a fell, b not", "b fell, a not"]
+    header += ["both fell", "McNemar p"]
+    body = [
+        [
+            f"{s.mass_error_pct:g}",
+            f"{s.com_error_mm:g}",
+            p.a,
+            p.b,
+            str(p.n_pairs),
+            str(p.a_only),
+            str(p.b_only),
+            str(p.both),
+            f"{p.p_value:.3g}",
+        ]
+        for s in summaries
+        for p in s.pairs
+    ]
     return _md_table(header, body)
 
 
@@ -825,6 +854,9 @@ def tables_markdown(summaries: Sequence[CellSummary], paper: PaperTable | None =
     parts.append(paper_layout_markdown(summaries, paper))
     parts.append("\nStatistics (not in the paper):\n")
     parts.append(stats_markdown(summaries))
+    if any(len(s.pairs) > 1 for s in summaries):
+        parts.append("\nEvery pair of controllers on the same true robots:\n")
+        parts.append(pairs_markdown(summaries))
     errs = errors_markdown(summaries)
     if errs:
         parts.append("\nTrials that raised an error (not counted above):\n\n" + errs)
