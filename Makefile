@@ -24,7 +24,11 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy models controllers harness
 
-pytest: $(STAMP)
+# Foxglove's JS reader stack for tests/test_foxglove.py (from the npm registry; skipped without npm)
+tests/js/node_modules: tests/js/package.json
+	if command -v npm >/dev/null; then npm install --prefix tests/js --no-audit --no-fund --loglevel=error; fi
+
+pytest: $(STAMP) tests/js/node_modules
 	$(BIN)/python -m pytest -q
 
 test: lint typecheck pytest
