@@ -23,19 +23,42 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 from harness import report
-from harness.cli import UsageError
+from harness.errors import UsageError
+from harness.jobs import (
+    BatchError,
+    Executor,
+    InflightWindow,
+    Job,
+    TrialFn,
+    _base_row,
+    _finish_row,
+    run_job,
+)
 from harness.paper_tables import TABLE_2, TABLE_3, PaperTable
 from harness.scenario import Scenario, ScenarioError, load, loads
-from harness.trial import RESULT_FIELDS, SINGLE_THREAD_ENV, TrialSpec, trial_seed
+from harness.trial import SINGLE_THREAD_ENV, TrialSpec, cell_label, trial_seed
 
-#: a function running one trial (``harness.trial.run_trial`` or a test fake)
-TrialFn = Callable[[TrialSpec], Mapping[str, Any]]
+__all__ = [
+    "BatchError",
+    "BatchResult",
+    "Executor",
+    "InflightWindow",
+    "Job",
+    "TrialFn",
+    "cell_label",
+    "parse_cells",
+    "plan_jobs",
+    "prepare_dir",
+    "run_batch",
+    "run_job",
+    "serial_executor",
+]
 
 #: test-only: ``module:function`` of a fake trial function used instead of the real loop
 FAKE_TRIAL_ENV = "BALANCE_HARNESS_FAKE_TRIAL"
@@ -55,17 +78,8 @@ BATCH_FIELDS = ("cell", "trial", "cell_label", "errors_hash", "log_path", "statu
 _RESUMABLE_FIELDS = {("uncertainty", "trials")}
 
 
-class BatchError(RuntimeError):
-    """The batch could not go on (e.g. a worker process died); the rows written so far are kept."""
-
-
 # ---------------------------------------------------------------------------------------------------------
 # planning
-
-
-def cell_label(mass_error_pct: float, com_error_mm: float) -> str:
-    """Directory-safe label of a cell: ``m10_c20`` (``m12.5_c7.5``)."""
-    return f"m{mass_error_pct:g}_c{com_error_mm:g}"
 
 
 def parse_cells(text: str, scenario: Scenario) -> list[int]:
@@ -92,26 +106,6 @@ def parse_cells(text: str, scenario: Scenario) -> list[int]:
     if not out:
         raise UsageError(f"--cells {text!r}: no cell given; allowed: {allowed}")
     return sorted(out)
-
-
-@dataclass(frozen=True)
-class Job:
-    """One trial of a batch: the spec plus what the batch knows about it beforehand.
-
-    Attributes:
-        spec: the trial.
-        cell_label: label of its cell.
-        errors_hash: ``InertialErrors.digest()`` of the true robot's errors sampled from the spec's seed.
-    """
-
-    spec: TrialSpec
-    cell_label: str
-    errors_hash: str
-
-    @property
-    def key(self) -> tuple[int, int, str]:
-        """``(cell, trial, controller)``."""
-        return self.spec.cell, self.spec.trial, self.spec.controller
 
 
 def plan_jobs(
@@ -156,149 +150,7 @@ def plan_jobs(
 
 
 # ---------------------------------------------------------------------------------------------------------
-# running one job (in a worker)
-
-
-def _jsonable(v: Any) -> Any:
-    """Numpy scalars and arrays, paths and tuples to JSON types (recursively)."""
-    if v is None or isinstance(v, bool | int | float | str):
-        return v
-    if isinstance(v, Mapping):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, os.PathLike):
-        return os.fspath(v)
-    if hasattr(v, "tolist"):  # numpy scalar or array
-        return _jsonable(v.tolist())
-    return repr(v)
-
-
-def _base_row(job: Job) -> dict[str, Any]:
-    s = job.spec
-    row: dict[str, Any] = dict.fromkeys(RESULT_FIELDS)
-    row.update(
-        controller=s.controller,
-        seed=s.seed,
-        mass_error_pct=s.mass_error_pct,
-        com_error_mm=s.com_error_mm,
-        errors_hash=job.errors_hash,
-    )
-    return row
-
-
-def _finish_row(job: Job, row: dict[str, Any], status: str, error: str | None) -> dict[str, Any]:
-    s = job.spec
-    row.update(
-        cell=s.cell,
-        trial=s.trial,
-        cell_label=job.cell_label,
-        errors_hash=job.errors_hash,
-        log_path=None if s.log_path is None else str(s.log_path),
-        status=status,
-        error=error,
-    )
-    return row
-
-
-def _identity_problems(job: Job, res: Mapping[str, Any]) -> list[str]:
-    """Fields of a trial's row that contradict its spec (a broken pairing must not go unnoticed)."""
-    s = job.spec
-    expect = {
-        "controller": s.controller,
-        "seed": s.seed,
-        "mass_error_pct": s.mass_error_pct,
-        "com_error_mm": s.com_error_mm,
-        "cell": s.cell,
-        "trial": s.trial,
-        "errors_hash": job.errors_hash,
-    }
-    return [
-        f"{k} = {res[k]!r} but the batch expected {v!r}"
-        for k, v in expect.items()
-        if res.get(k) is not None and res[k] != v
-    ]
-
-
-def run_job(trial_fn: TrialFn, job: Job) -> dict[str, Any]:
-    """Run one job and return its ``results.jsonl`` row; never raises for an error inside the trial.
-
-    A trial that raises is a row with ``status`` "error" and the traceback in ``error``. A trial whose row
-    lacks a :data:`~harness.trial.RESULT_FIELDS` field, or contradicts its spec (controller, seed, bounds,
-    cell, trial, errors hash), is also an "error" row (keeping the metrics it returned).
-    """
-    t0 = time.perf_counter()
-    try:
-        res = trial_fn(job.spec)
-        if not isinstance(res, Mapping):
-            raise TypeError(f"the trial function returned {type(res).__name__}, expected a dict")
-        res = _jsonable(res)
-        missing = [f for f in RESULT_FIELDS if f not in res and f != "errors_hash"]
-        if missing:
-            raise ValueError(f"the trial function's row lacks field(s) {', '.join(missing)}")
-    except Exception:
-        row = _base_row(job)
-        row["wall_time_s"] = time.perf_counter() - t0
-        return _finish_row(job, row, "error", traceback.format_exc())
-    problems = _identity_problems(job, res)
-    row = _base_row(job)
-    row.update(res)
-    if problems:
-        return _finish_row(job, row, "error", "trial row contradicts its spec: " + "; ".join(problems))
-    return _finish_row(job, row, "ok", None)
-
-
-# ---------------------------------------------------------------------------------------------------------
 # executors
-
-
-class Executor(Protocol):
-    """Maps jobs to their rows, yielding each row as soon as its trial finishes (any order).
-
-    Raises:
-        BatchError: the executor itself broke (rows already yielded are kept by the caller).
-    """
-
-    def __call__(self, jobs: Sequence[Job], trial_fn: TrialFn, workers: int) -> Iterator[dict[str, Any]]:
-        """Run ``jobs`` with ``trial_fn`` on ``workers`` workers."""
-        ...
-
-
-class InflightWindow:
-    """At most ``size`` jobs in flight, submitted in order, topped up as each one finishes.
-
-    The bounded submit/wait loop shared by the executors: ``submit(job)`` returns a handle (a future, a Ray
-    object reference); :meth:`completed` yields ``(handle, job)`` in completion order, submitting the next
-    job after the caller has handled each finished one.
-
-    Args:
-        jobs: the jobs, in submission order.
-        submit: starts one job and returns its handle.
-        size: the most jobs in flight.
-    """
-
-    def __init__(self, jobs: Sequence[Job], submit: Callable[[Job], Any], size: int) -> None:
-        self._todo = iter(jobs)
-        self._submit = submit
-        self._size = max(1, size)
-        #: handle → job of the jobs in flight
-        self.inflight: dict[Any, Job] = {}
-
-    def _top_up(self) -> None:
-        while len(self.inflight) < self._size:
-            job = next(self._todo, None)
-            if job is None:
-                return
-            self.inflight[self._submit(job)] = job
-
-    def completed(self, wait: Callable[[list[Any]], Iterable[Any]]) -> Iterator[tuple[Any, Job]]:
-        """Yield ``(handle, job)`` as jobs finish; ``wait(handles)`` blocks until some are done."""
-        self._top_up()
-        while self.inflight:
-            for handle in wait(list(self.inflight)):
-                job = self.inflight.pop(handle)
-                yield handle, job
-                self._top_up()
 
 
 def serial_executor(jobs: Sequence[Job], trial_fn: TrialFn, workers: int = 1) -> Iterator[dict[str, Any]]:
@@ -336,7 +188,7 @@ def local_executor(jobs: Sequence[Job], trial_fn: TrialFn, workers: int) -> Iter
     """
     if not jobs:
         return
-    from harness.trial import run_trial
+    from harness.loop import run_trial
 
     warm = jobs[0].spec.scenario.robot if trial_fn is run_trial else None
     # the spawned workers inherit this environment (this process runs no trial)
@@ -588,7 +440,7 @@ def run_batch(
         cells: cell indices to run (None: the whole grid).
         workers: parallel workers (None: ``os.cpu_count()``); capped at the number of pending jobs.
         log: write each trial's MCAP log to ``out_dir/<cell_label>/<controller>-<trial>.mcap``.
-        trial_fn: the trial function (None: :func:`harness.trial.run_trial`); must be picklable (a
+        trial_fn: the trial function (None: :func:`harness.loop.run_trial`); must be picklable (a
             module-level function) for a process pool.
         executor: a name in :data:`EXECUTORS` or an :class:`Executor`.
         progress: show a tqdm progress bar on stderr.
@@ -597,7 +449,7 @@ def run_batch(
         UsageError: bad workers, cells or executor; a directory of another scenario, or locked.
         BatchError: the executor broke (the rows written so far are kept).
     """
-    from harness.trial import run_trial
+    from harness.loop import run_trial
 
     out = Path(out_dir)
     fn: TrialFn = trial_fn if trial_fn is not None else run_trial
@@ -706,7 +558,7 @@ def resolve_trial_fn() -> TrialFn:
         importlib.import_module("harness.loop")
     except ImportError as exc:
         raise UsageError(f"the trial loop is not available (cannot import harness.loop: {exc})") from exc
-    from harness.trial import run_trial
+    from harness.loop import run_trial
 
     return run_trial
 

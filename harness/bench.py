@@ -52,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.cli import UsageError
+from harness.errors import UsageError
 
 DEFAULT_SCENARIO = "scenarios/reach_fast.toml"
 #: the project's speed targets on its 2-core reference machine: (quantity, "max" or "min", value); the

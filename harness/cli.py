@@ -12,12 +12,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from harness.errors import UsageError
 from models.inertial import InertialErrors, InertialErrorsError, check_bounds
 from models.robot import RobotError
 
-
-class UsageError(Exception):
-    """Bad command-line input; printed as ``error: <message>`` with exit status 2."""
+__all__ = ["UsageError", "build_parser", "main"]
 
 
 def _errors_from_args(robot_name: str, args: argparse.Namespace) -> InertialErrors:
@@ -82,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # Each module registers its own sub-commands with ``register(subparsers)``.
-COMMAND_MODULES = ("harness.commands", "harness.batch", "harness.replay", "harness.bench")
+COMMAND_MODULES = ("harness.commands", "harness.batch", "harness.replay", "harness.foxglove", "harness.bench")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

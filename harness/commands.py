@@ -9,7 +9,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from harness.cli import UsageError
+from harness.errors import UsageError
 from models.inertial import InertialErrors, check_bounds
 
 #: the controllers ``run`` knows

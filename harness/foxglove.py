@@ -295,7 +295,7 @@ def _scene(log: TrialLog, pics: derive.Pictures, i: int, k: int, lt: int, cls: A
 
 def _robot_scene(log: TrialLog, lt: int, cls: Any) -> Any:
     """The robot's URDF visuals as one entity per link, locked to the link's frame."""
-    from harness.replay import robot_visuals
+    from harness.visuals import robot_visuals
 
     msg = cls()
     ents: dict[str, Any] = {}

@@ -5,8 +5,8 @@ See docs/ray.md.
 
 Design:
 
-- **One task per job.** Each job of the batch (:class:`harness.batch.Job`) is one Ray task running
-  :func:`harness.batch.run_job` (the same function the local pool runs), with ``num_cpus=1`` and
+- **One task per job.** Each job of the batch (:class:`harness.jobs.Job`) is one Ray task running
+  :func:`harness.jobs.run_job` (the same function the local pool runs), with ``num_cpus=1`` and
   ``max_retries`` (default 3): a worker process killed mid-trial (crash, OOM killer, node lost) is
   retried by Ray. A job whose retries are exhausted gets no row; the others go on, and at the end a
   :class:`~harness.batch.BatchError` names the lost trials, which the next run of the same command (the
@@ -38,8 +38,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from harness.batch import BatchError, InflightWindow, Job, TrialFn, _base_row, _finish_row, run_job
-from harness.cli import UsageError
+from harness.errors import UsageError
+from harness.jobs import BatchError, InflightWindow, Job, TrialFn, _base_row, _finish_row, run_job
 
 #: the message of a missing ``ray`` package
 RAY_MISSING = "the Ray executor needs `pip install 'balance-harness[ray]'`"
@@ -125,7 +125,7 @@ def _describe(job: Job) -> str:
 
 @dataclass(frozen=True)
 class RayExecutor:
-    """An :class:`harness.batch.Executor` running each job as a Ray task.
+    """An :class:`harness.jobs.Executor` running each job as a Ray task.
 
     Attributes:
         address: Ray cluster address (``ray.init(address=...)``); None: start a local Ray instance with

@@ -33,7 +33,6 @@ import shutil
 import sys
 import time
 import tomllib
-import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +43,7 @@ import numpy as np
 from harness import derive
 from harness.geometry import matrix_to_quat_xyzw
 from harness.mcap_log import MD_RESULT, LogError, TrialLog, decode_result, read_metadata, read_trial
-from models.inertial import rpy_to_matrix
+from harness.visuals import robot_visuals, urdf_visuals
 
 TIMELINE = "sim_time"
 APP_ID = "balance-harness"
@@ -79,87 +78,6 @@ _MESH_TYPES = {
     ".glb": "model/gltf-binary",
     ".gltf": "model/gltf+json",
 }
-
-
-# ---------------------------------------------------------------------------------------------------------
-# URDF visuals
-
-
-@dataclass(frozen=True)
-class Visual:
-    """One URDF ``<visual>`` of a link.
-
-    Attributes:
-        link: link name.
-        kind: ``"mesh"``, ``"box"``, ``"cylinder"`` or ``"sphere"``.
-        rotation: visual origin rotation, link frame.  # (3, 3)
-        translation: visual origin translation, link frame [m].  # (3,)
-        path: mesh file (``kind == "mesh"``).
-        scale: mesh scale [-].  # (3,)
-        size: box size [m] (3,), cylinder (radius, length), sphere (radius,).
-    """
-
-    link: str
-    kind: str
-    rotation: np.ndarray
-    translation: np.ndarray
-    path: Path | None = None
-    scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    size: tuple[float, ...] = ()
-
-
-def _floats(text: str | None, n: int, default: float) -> list[float]:
-    if not text:
-        return [default] * n
-    vals = [float(x) for x in text.split()]
-    return vals if len(vals) == n else [default] * n
-
-
-def urdf_visuals(urdf_text: str, resolve: Any) -> list[Visual]:
-    """The ``<visual>`` elements of a URDF.
-
-    Args:
-        urdf_text: URDF XML.
-        resolve: ``uri -> Path`` for mesh file names (``RobotDescription.mesh_path``).
-    """
-    out = []
-    for link in ET.fromstring(urdf_text).findall("link"):
-        name = link.get("name", "")
-        for vis in link.findall("visual"):
-            org = vis.find("origin")
-            rot = rpy_to_matrix(_floats(org.get("rpy") if org is not None else None, 3, 0.0))
-            tr = np.array(_floats(org.get("xyz") if org is not None else None, 3, 0.0))
-            geom = vis.find("geometry")
-            if geom is None or len(geom) == 0:
-                continue
-            g = geom[0]
-            if g.tag == "mesh":
-                sx, sy, sz = _floats(g.get("scale"), 3, 1.0)
-                out.append(
-                    Visual(
-                        name, "mesh", rot, tr, path=Path(resolve(g.get("filename", ""))), scale=(sx, sy, sz)
-                    )
-                )
-            elif g.tag == "box":
-                out.append(Visual(name, "box", rot, tr, size=tuple(_floats(g.get("size"), 3, 0.0))))
-            elif g.tag == "cylinder":
-                size = (float(g.get("radius", 0)), float(g.get("length", 0)))
-                out.append(Visual(name, "cylinder", rot, tr, size=size))
-            elif g.tag == "sphere":
-                out.append(Visual(name, "sphere", rot, tr, size=(float(g.get("radius", 0)),)))
-    return out
-
-
-def robot_visuals(log: TrialLog) -> list[Visual]:
-    """The URDF visuals of the log's robot ([] with a warning when its description cannot be read)."""
-    from models.robot import RobotError, get_robot
-
-    try:
-        robot = get_robot(derive.robot_name(log))
-        return urdf_visuals(robot.urdf_path.read_text(), robot.mesh_path)
-    except (RobotError, OSError, ET.ParseError) as exc:
-        print(f"warning: no robot meshes ({exc}); showing the bodies' poses only", file=sys.stderr)
-        return []
 
 
 def _scenario(log: TrialLog) -> dict[str, Any]:
@@ -246,7 +164,7 @@ def build_blueprint(log: TrialLog, kin: derive.Kinematics | None = None, polytop
 
 def _title(log: TrialLog) -> str:
     """``robust, reach_far m10_c40 trial 5 (seed …)`` in a batch; bounds and seed for a single run."""
-    from harness.batch import cell_label
+    from harness.trial import cell_label
 
     tr = log.trial
     head = f"{tr.get('controller', '?')}, {_scenario(log).get('name', 'trial')}"
@@ -546,7 +464,7 @@ def _spawn_viewer(rec: Any, blueprint: Any) -> None:
     Raises:
         harness.cli.UsageError: the viewer cannot be started (e.g. no display); suggests ``--save``.
     """
-    from harness.cli import UsageError
+    from harness.errors import UsageError
 
     if sys.platform.startswith("linux") and not (
         os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
@@ -766,10 +684,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--fell", action="store_true", help="batch directory: list only the trials that fell")
     p.set_defaults(func=cmd_replay)
-
-    from harness.foxglove import register as register_foxglove
-
-    register_foxglove(sub)
 
 
 __all__ = [

@@ -890,7 +890,7 @@ def write_report(directory: str | Path, paper: PaperTable | None = None, plots: 
 
 def cmd_report(args: argparse.Namespace) -> int:
     """``balance-harness report DIR``."""
-    from harness.cli import UsageError
+    from harness.errors import UsageError
 
     paper = None
     if args.paper is not None:

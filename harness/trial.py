@@ -1,7 +1,8 @@
-"""One trial: build the true robot from its errors, run the 500 Hz loop with one controller, return metrics.
+"""One trial's identity: :class:`TrialSpec`, its seed, its cell's label and the fields of its result row.
 
-``run_trial(spec)`` is the unit every executor (local pool, Ray) runs. It is deterministic: the same
-spec gives bit-identical metrics.
+:func:`harness.loop.run_trial` runs a spec (the unit every executor, local pool or Ray, runs). It is
+deterministic: the same spec gives bit-identical metrics. This module imports no simulator, so that a
+batch can plan its trials without one.
 """
 
 from __future__ import annotations
@@ -9,7 +10,6 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from harness.scenario import Scenario
 from models.inertial import InertialErrors
@@ -43,6 +43,11 @@ SINGLE_THREAD_ENV = {
     "MKL_NUM_THREADS": "1",
     "NUMBA_NUM_THREADS": "1",
 }
+
+
+def cell_label(mass_error_pct: float, com_error_mm: float) -> str:
+    """Directory-safe label of a cell: ``m10_c20`` (``m12.5_c7.5``)."""
+    return f"m{mass_error_pct:g}_c{com_error_mm:g}"
 
 
 def trial_seed(base_seed: int, cell: int, trial: int) -> int:
@@ -79,10 +84,3 @@ class TrialSpec:
     cell: int = -1
     trial: int = -1
     log_path: Path | None = None
-
-
-def run_trial(spec: TrialSpec) -> dict[str, Any]:
-    """Run one trial and return its result row (keys :data:`RESULT_FIELDS` plus ``cell``, ``trial``)."""
-    from harness.loop import run_trial as _run
-
-    return _run(spec)

@@ -241,7 +241,8 @@ TIMING_FIELDS = {"wall_time_s", "control_step_median_us"}
 
 def test_committed_reproduce_rows_are_reproduced_bit_for_bit():
     """Three rows of docs/results/reproduce-100 re-run: every metric identical (with constraints.txt)."""
-    from harness.trial import TrialSpec, run_trial
+    from harness.loop import run_trial
+    from harness.trial import TrialSpec
 
     base = REPO / "docs" / "results" / "reproduce-100"
     for test, label, k, ctrl in COMMITTED_ROWS:

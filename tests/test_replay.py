@@ -321,9 +321,10 @@ def test_urdf_visuals_resolve_every_talos_mesh() -> None:
 def test_real_short_trial_logs_and_replays(tmp_path: Path) -> None:
     """The 500 Hz loop (harness.loop) writes the log through TrialRecorder; it reads and replays."""
     pytest.importorskip("harness.loop")
+    from harness.loop import run_trial
     from harness.mcap_log import TRIAL_KEYS
     from harness.scenario import Scenario
-    from harness.trial import TrialSpec, run_trial
+    from harness.trial import TrialSpec
 
     p = tmp_path / "m10_c20" / "classic-0.mcap"
     spec = TrialSpec(Scenario(duration=0.6), "classic", 10.0, 20.0, seed=3, cell=0, trial=0, log_path=p)
