@@ -1,14 +1,24 @@
-"""The one controller interface shared by every balance controller.
+"""The one controller interface: what the harness gives a balance controller and what it gets back.
+
+A controller is built by a factory ``factory(nominal, context) -> Controller`` (:mod:`controllers.registry`)
+from the nominal model and a :class:`ControllerContext`: the control period, the task the harness sets
+(:class:`ReachTask`), the uncertainty bounds it is told, and its own validated parameters. The trial loop
+(``harness.loop``) then calls :meth:`Controller.reset` once and :meth:`Controller.compute` every control
+period. ``compute`` returns the torques, optionally with :class:`Diagnostics` (a typed record of what the
+controller estimated or solved), which the trial log records when present.
+
+The harness owns the truth: every metric (task error and time, support polygon, capture point, falls) is
+computed from the simulated robot and the scenario, never from a controller's output.
 
 Controllers never import MuJoCo: they see only the nominal Pinocchio model and a :class:`RobotState` in
-Pinocchio's conventions. The trial loop (``harness.loop``) knows nothing of which controller runs.
+Pinocchio's conventions.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -37,67 +47,136 @@ class RobotState:
     v: np.ndarray
 
 
+@dataclass(frozen=True)
+class ReachTask:
+    """The task the harness sets: keep balance and bring the hand frame to a world target.
+
+    The harness defines it from the scenario (``[task]``) and the robot's initial state; it measures the
+    task's error and time on the simulated robot.
+
+    Attributes:
+        frame: the hand's link (a frame of the nominal model, a body of the simulated robot).
+        target: the target, world frame [m].  # (3,)
+        kp: reference proportional gain [1/s²]: the desired hand acceleration is
+            ``kp (target − x) − kd ẋ`` (the TSID controllers' reach cost).
+        kd: reference derivative gain [1/s] (≥ 0).
+        target_offset: the target minus the hand's initial position, world frame [m].  # (3,)
+    """
+
+    frame: str
+    target: tuple[float, float, float]
+    kp: float
+    kd: float
+    target_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ControllerContext:
+    """What a controller factory is given besides the nominal model.
+
+    Attributes:
+        name: the name the controller was asked for (a built-in, an entry point or ``module:factory``).
+        control_period: the period of :meth:`Controller.compute` calls [s].
+        task: the task of the trial (the harness sets it; :meth:`Controller.reset` gets it again).
+        mass_error_pct: the mass error bound the controller is told [%] (the grid cell's).
+        com_error_mm: the CoM error bound per axis it is told [mm].
+        params: its parameters, an instance of its schema (``[controllers.<name>]`` of the scenario,
+            validated); None for a controller without a schema.
+    """
+
+    name: str
+    control_period: float
+    task: ReachTask
+    mass_error_pct: float = 0.0
+    com_error_mm: float = 0.0
+    params: Any = None
+
+
+@dataclass
+class Diagnostics:
+    """What a controller estimated or solved in one step: all optional, logged when present.
+
+    Each field is one diagnostic of the trial log (``harness.proto.step``); None leaves it absent at that
+    step, and replay draws only what is present.
+
+    Attributes:
+        com: estimated (nominal-model) CoM, world frame [m].  # (3,)
+        com_vel: estimated CoM velocity [m/s].  # (3,)
+        capture_point: estimated capture point ``c + ċ/ω`` (xy) [m].  # (2,)
+        contact_forces: forces at the contact points (the sole corners, 4 per sole in the robot's
+            ``sole_links`` order), world frame [N].  # (nc, 3)
+        contact_wrenches: each foot's contact wrench ``(f, τ)`` [N, N·m].  # (nw, 6)
+        qp_status: outcome of the step's QP.
+        qp_iterations: solver iterations (summed over the attempts).
+        qp_solve_time: solver wall time [s].
+        slack: largest slack of a relaxed QP [m] (0 when SOLVED).
+        cp_rows_A: capture-point rows imposed, ``A v̇ ≤ u``: matrix.  # (ns, nv)
+        cp_rows_u: their right-hand side [m].  # (ns,)
+        dv: the accelerations solved for [m/s², rad/s²].  # (nv,)
+    """
+
+    com: np.ndarray | None = None
+    com_vel: np.ndarray | None = None
+    capture_point: np.ndarray | None = None
+    contact_forces: np.ndarray | None = None
+    contact_wrenches: np.ndarray | None = None
+    qp_status: QPStatus | None = None
+    qp_iterations: int | None = None
+    qp_solve_time: float | None = None
+    slack: float | None = None
+    cp_rows_A: np.ndarray | None = None
+    cp_rows_u: np.ndarray | None = None
+    dv: np.ndarray | None = None
+
+
+@dataclass
+class TSIDDiagnostics(Diagnostics):
+    """The TSID controllers' diagnostics: :class:`Diagnostics` and the QP's own geometry.
+
+    Attributes:
+        contact_points: the sole corners of the QP, world frame [m].  # (nc, 3)
+        polygon_B: the controller's support polygon, ``B x ≤ b``, unit outward normals.  # (ns, 2)
+        polygon_b: its offsets [m].  # (ns,)
+        robust_offset: per polygon row, ``max_U B_j F φ − B_j F φ̂`` [m] (zeros for classic).  # (ns,)
+        hand_pos: the hand frame's position in the nominal model [m].  # (3,)
+    """
+
+    contact_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    polygon_B: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    polygon_b: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    robust_offset: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    hand_pos: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
 @dataclass
 class ControlOutput:
-    """Everything one control step computed (logged every step).
+    """One control step's result.
 
     Attributes:
         tau: actuated joint torques, Pinocchio order [N·m].  # (na,)
-        dv: base + joint accelerations of the QP solution.  # (nv,)
-        contact_points: contact point positions, world frame [m].  # (nc, 3)
-        contact_forces: contact point forces, world frame [N] (for TSID, a decomposition of the feet's
-            wrenches onto the sole corners, for drawing).  # (nc, 3)
-        com: estimated (nominal-model) CoM [m].  # (3,)
-        com_vel: estimated CoM velocity [m/s].  # (3,)
-        capture_point: estimated capture point ``c + ċ/ω`` (xy) [m].  # (2,)
-        polygon_B: support polygon half-planes ``B x ≤ b``, unit outward normals.  # (ns, 2)
-        polygon_b: offsets [m].  # (ns,)
-        cp_rows_A: capture-point rows imposed, ``A v̇ ≤ u``: matrix.  # (ns, nv)
-        cp_rows_u: capture-point rows' right-hand side.  # (ns,)
-        robust_offset: per polygon row, ``max_U B_j F φ − B_j F φ̂`` [m] (zeros for classic).  # (ns,)
-        hand_pos: hand frame position [m].  # (3,)
-        qp_status: outcome of the QP.
-        qp_iterations: solver iterations (summed over the attempts).
-        qp_solve_time: solver wall time [s].
-        slack: largest capture-point slack used by the relaxed QP [m] (0 when SOLVED).
-        contact_wrenches: each foot's contact wrench ``(f, τ)``, sole axes at the sole rectangle's centre
-            [N, N·m] (empty when the controller has none).  # (nfeet, 6)
+        diagnostics: what the controller estimated or solved (None: nothing to log).
     """
 
     tau: np.ndarray
-    dv: np.ndarray
-    contact_points: np.ndarray
-    contact_forces: np.ndarray
-    com: np.ndarray
-    com_vel: np.ndarray
-    capture_point: np.ndarray
-    polygon_B: np.ndarray
-    polygon_b: np.ndarray
-    cp_rows_A: np.ndarray
-    cp_rows_u: np.ndarray
-    robust_offset: np.ndarray
-    hand_pos: np.ndarray
-    qp_status: QPStatus = QPStatus.SOLVED
-    qp_iterations: int = 0
-    qp_solve_time: float = 0.0
-    slack: float = 0.0
-    contact_wrenches: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    diagnostics: Diagnostics | None = None
 
 
 @runtime_checkable
 class Controller(Protocol):
     """A balance controller: the trial loop calls ``reset`` once, then ``compute`` every control period."""
 
-    name: str
-
-    def reset(self, state: RobotState) -> None:
-        """Prepare for a new trial starting at ``state`` (sets references, warm starts)."""
+    def reset(self, state: RobotState, task: ReachTask) -> None:
+        """Prepare a trial starting at ``state`` with the harness's ``task`` (references, warm starts)."""
         ...
 
-    def compute(self, t: float, state: RobotState) -> ControlOutput:
-        """Compute the torques for time ``t`` [s] from the measured ``state``."""
+    def compute(self, t: float, state: RobotState) -> ControlOutput | np.ndarray:
+        """The torques for time ``t`` [s] from the measured ``state``.
+
+        Returns:
+            A :class:`ControlOutput`, or the torques alone [N·m] (na,).
+        """
         ...
 
 
 class ControllerError(RuntimeError):
-    """A controller cannot be built or run (bad configuration, not a failed QP)."""
+    """A controller cannot be found, built or run (an unknown name, a bad parameter; not a failed QP)."""

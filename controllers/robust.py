@@ -22,13 +22,28 @@ the loop.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from controllers.blocks import TickTerms
 from controllers.kinematics import LinkKinematics
+from controllers.params import param
 from controllers.robust_bound import LinkPolytope, RobustBound, box_polytopes, com_affine, com_velocity_affine
 from controllers.tsid import TSIDConfig, TSIDController
 from models.nominal import NominalModel
+
+
+@dataclass(frozen=True)
+class RobustConfig(TSIDConfig):
+    """Parameters of the robust controllers: the TSID ones (:class:`TSIDConfig`) and the bound's method."""
+
+    bound: str = param(
+        "exact",
+        "the robust bound: 'exact' (worst case of the true mass-weighted CoM ratio) or 'paper' (eqs. 4–6 as "
+        "written, total mass taken as known)",
+        choices=("exact", "paper"),
+    )
 
 
 class RobustTSIDController(TSIDController):

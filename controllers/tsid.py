@@ -30,7 +30,8 @@ import pinocchio as pin
 
 from controllers import blocks as bl
 from controllers import kernels as K
-from controllers.base import ControllerError, ControlOutput, QPStatus, RobotState
+from controllers.base import ControllerError, ControlOutput, QPStatus, ReachTask, RobotState, TSIDDiagnostics
+from controllers.params import param
 from controllers.polygon import support_polygon_rows
 from controllers.qp import BlockQP
 from controllers.qp_backend import QP_SOLVERS, SolverSettings, make_solver
@@ -42,59 +43,56 @@ MAX_POLY_ROWS = bl.MAX_POLY_ROWS
 
 @dataclass(frozen=True)
 class TSIDConfig:
-    """Controller parameters (paper Table 1 defaults).
+    """Parameters of the TSID controllers: the schema of a scenario's ``[controllers.<name>]`` table.
 
-    Attributes:
-        dt: control period [s].
-        target_offset: hand target minus the initial hand position, world frame [m].  # (3,)
-        kp_reach: reaching proportional gain [1/s²].
-        kd_reach: reaching derivative gain [1/s]; < 0: 2·sqrt(kp_reach).
-        kp_posture: posture proportional gain [1/s²].
-        kd_posture: posture derivative gain [1/s]; < 0: 2·sqrt(kp_posture).
-        w_reach: reaching weight.
-        w_posture: posture weight.
-        w_force: contact moment / tangential force weight [1/N²].
-        mu: friction coefficient of the cones.
-        kp_contact: gain pulling each sole back to its initial placement [1/s²] (kd = 2·sqrt(kp)).
-        max_joint_acc: joint acceleration bound [rad/s²].
-        max_joint_vel: joint velocity bound [rad/s].
-        cp_discretization: ``'paper'`` or ``'exact'``.
-        cp_horizon: Δt of eq. (2) [s]; < 0: the control period.
-        cp_margin: the capture-point rows use the support polygon shrunk by this distance [m].
-        slack_weight: weight of the slacks in the relaxed QP.
-        qp_solver: ``'proxsuite'`` or ``'daqp'``.
-        eps_abs: solver absolute tolerance.
-        max_iter: solver iteration limit.
-        max_iter_failing: iteration limit of the hard QP while its failure persists.
-        eps_inf_failing: proxsuite infeasibility thresholds of the hard QP while its failure persists.
-        wrench_regularization: weight of ``‖w‖²`` on every wrench component [1/N², 1/(N·m)²].
-        regularization: weight of ``‖x‖²`` (conditioning).
+    The defaults are the paper's Table 1 (and the posture gain of this harness's scenarios). ``dt`` is
+    not a table key: the factory sets the scenario's control period. The reach task (hand, target, gains)
+    is the harness's (:class:`controllers.base.ReachTask`, given to :meth:`TSIDController.reset`).
     """
 
-    dt: float = 0.002
-    target_offset: tuple[float, float, float] = (0.3, 0.0, 0.0)
-    kp_reach: float = 10.0
-    kd_reach: float = -1.0
-    kp_posture: float = 10.0
-    kd_posture: float = -1.0
-    w_reach: float = 1.0
-    w_posture: float = 1e-2
-    w_force: float = 1e-5
-    mu: float = 0.3
-    kp_contact: float = 10.0
-    max_joint_acc: float = 10.0
-    max_joint_vel: float = 9.14
-    cp_discretization: str = "paper"
-    cp_horizon: float = -1.0
-    cp_margin: float = 0.0
-    slack_weight: float = 1e4
-    qp_solver: str = "proxsuite"
-    eps_abs: float = 1e-6
-    max_iter: int = 100
-    max_iter_failing: int = 20
-    eps_inf_failing: float = 1e-4
-    wrench_regularization: float = 1e-8
-    regularization: float = 1e-8
+    dt: float = param(0.002, "control period [s]", context=True)
+    kp_posture: float = param(100.0, "posture proportional gain [1/s²]", 0.0, 1e5)
+    kd_posture: float = param(-1.0, "posture derivative gain [1/s]; < 0 means 2·sqrt(kp_posture)", -1.0, 1e4)
+    w_reach: float = param(1.0, "reaching weight [-] (paper Table 1)", 0.0, 1e6)
+    w_posture: float = param(1e-2, "posture weight [-] (paper Table 1)", 0.0, 1e6)
+    w_force: float = param(
+        1e-5, "contact moment and tangential force weight [1/N²] (paper Table 1)", 0.0, 1e6
+    )
+    mu: float = param(
+        0.3, "friction coefficient of the linearized cones [-] (paper Table 1)", 0.0, 2.0, lo_open=True
+    )
+    kp_contact: float = param(
+        10.0, "gain pulling each sole back to its initial placement [1/s²] (kd = 2·sqrt(kp))", 0.0, 1e5
+    )
+    max_joint_acc: float = param(
+        10.0, "joint acceleration bound [rad/s²] (paper Table 1)", 0.0, 1e4, lo_open=True
+    )
+    max_joint_vel: float = param(
+        9.14, "joint velocity bound [rad/s] (paper Table 1; the URDF limit applies too)", 0.0, 100.0
+    )
+    cp_discretization: str = param(
+        "paper",
+        "capture-point prediction: 'paper' (ξ + Δt ξ̇, eq. 2) or 'exact' (Δt²/2 + Δt/ω on c̈, TSID library)",
+        choices=("paper", "exact"),
+    )
+    cp_horizon: float = param(-1.0, "Δt of eq. (2) [s]; < 0 means the control period", -1.0, 1.0)
+    cp_margin: float = param(
+        0.0, "the capture-point rows use the support polygon shrunk by this distance [m]", 0.0, 0.1
+    )
+    slack_weight: float = param(1e4, "weight of the slacks in the relaxed fallback QP [-]", 0.0, 1e12)
+    qp_solver: str = param("proxsuite", "QP solver: 'proxsuite' or 'daqp'", choices=("proxsuite", "daqp"))
+    eps_abs: float = param(1e-6, "QP solver absolute tolerance [-]", 1e-12, 1e-2, lo_open=True)
+    max_iter: int = param(100, "QP solver iteration limit per solve attempt [-]", 1, 100000)
+    max_iter_failing: int = param(
+        20, "iteration limit of the hard QP while its failure persists [-]", 1, 100000
+    )
+    eps_inf_failing: float = param(
+        1e-4, "proxsuite infeasibility thresholds of the hard QP while its failure persists [-]", 0.0, 1.0
+    )
+    wrench_regularization: float = param(
+        1e-8, "weight of ‖w‖² on every contact wrench component [1/N², 1/(N·m)²]", 0.0, 1e-2
+    )
+    regularization: float = param(1e-8, "weight of ‖x‖² (conditioning) [-]", 0.0, 1e-2)
 
 
 class TSIDController:
@@ -136,10 +134,9 @@ class TSIDController:
         self.corners = np.ascontiguousarray(corners)
         self.centre = 0.5 * (corners.min(axis=0) + corners.max(axis=0))  # the rectangle's centre, sole frame
         half = 0.5 * (corners.max(axis=0) - corners.min(axis=0))
-        kd_reach = config.kd_reach if config.kd_reach >= 0 else 2.0 * math.sqrt(config.kp_reach)
         kd_posture = config.kd_posture if config.kd_posture >= 0 else 2.0 * math.sqrt(config.kp_posture)
         self.contacts = bl.RigidContacts(config.kp_contact)
-        self.reach = bl.ReachTask(config.w_reach, config.kp_reach, kd_reach)
+        self.reach = bl.ReachTask(config.w_reach, 0.0, 0.0)  # the task's gains, set by reset
         self.posture = bl.PostureTask(self.ia, self.iq, config.w_posture, config.kp_posture, kd_posture)
         self.blocks = BlockQP(
             self.n,
@@ -181,12 +178,21 @@ class TSIDController:
         self._relaxed_xyz = (np.zeros(b.n), np.zeros(b.n_eq), np.zeros(b.n_in))
 
     # ------------------------------------------------------------------ interface
-    def reset(self, state: RobotState) -> None:
-        """Posture reference := ``state``'s joints; hand target := initial hand position + offset."""
+    def reset(self, state: RobotState, task: ReachTask) -> None:
+        """Posture reference := ``state``'s joints; the reach task's frame, target and gains := ``task``'s.
+
+        Raises:
+            ControllerError: the task's frame is not a frame of the nominal model.
+        """
+        try:
+            self.hand_frame = self.nom.frame_id(task.frame)
+        except ValueError as exc:
+            raise ControllerError(f"task frame: {exc}") from exc
         pin.framesForwardKinematics(self.model, self.data, state.q)
         self.posture.q_ref[:] = state.q[self.iq]
-        self.target = self.data.oMf[self.hand_frame].translation + np.asarray(self.cfg.target_offset)
+        self.target = np.array(task.target, dtype=float)
         self.reach.target[:] = self.target
+        self.reach.kp, self.reach.kd = float(task.kp), float(task.kd)
         self.tau_prev = pin.rnea(self.model, self.data, state.q, state.v, np.zeros(self.nv))[self.ia]
         for k, f in enumerate(self.sole_frames):
             self.contacts.ref_pos[k] = self.data.oMf[f].translation
@@ -216,8 +222,7 @@ class TSIDController:
         ns = terms.ns
         rows = self.cp_rows
         qp = self.blocks.qp
-        return ControlOutput(
-            tau=tau,
+        diag = TSIDDiagnostics(
             dv=dv,
             contact_points=terms.points.copy(),
             contact_forces=self._corner_forces(wrench, terms.sole_rot),
@@ -236,6 +241,7 @@ class TSIDController:
             qp_solve_time=solve_time,
             slack=slack,
         )
+        return ControlOutput(tau, diag)
 
     def _corner_forces(self, wrench: np.ndarray, rot: np.ndarray) -> np.ndarray:
         """The wrenches as forces at the sole corners, world frame [N] (:func:`corner_force_map`)."""

@@ -62,8 +62,6 @@ __all__ = [
 
 #: test-only: ``module:function`` of a fake trial function used instead of the real loop
 FAKE_TRIAL_ENV = "BALANCE_HARNESS_FAKE_TRIAL"
-#: the scenarios shipped with the package (``reproduce``)
-SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 RESULTS_FILE = report.RESULTS_FILE
 SCENARIO_FILE = report.SCENARIO_FILE
 LOCK_FILE = ".batch.lock"
@@ -666,10 +664,16 @@ def reproduce_markdown(out: Path, parts: Sequence[tuple[PaperTable, Scenario, re
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """``balance-harness reproduce``: Tests 1 and 2 over their full grids, compared with the paper."""
-    paths = [SCENARIOS_DIR / f"{t.scenario}.toml" for t in REPRODUCE_TESTS]
-    missing = [str(p) for p in paths if not p.exists()]
+    from harness.scenario import shipped_scenarios
+
+    shipped = shipped_scenarios()
+    missing = [t.scenario for t in REPRODUCE_TESTS if t.scenario not in shipped]
     if missing:
-        raise UsageError(f"reproduce needs the scenario file(s) {', '.join(missing)}, which do not exist")
+        raise UsageError(
+            f"reproduce needs the shipped scenario(s) {', '.join(missing)}, which this installation lacks "
+            f"(it has: {', '.join(shipped) or 'none'})"
+        )
+    paths = [shipped[t.scenario] for t in REPRODUCE_TESTS]
     scenarios = [_load_scenario(str(p), args.set or [], args.trials) for p in paths]
     out = Path(args.out)
     fn = resolve_trial_fn()
@@ -699,7 +703,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Run a scenario's grid: trial k of cell c has the same seed (true robot) for every "
         "controller. Rows go to DIR/results.jsonl as trials finish; re-running resumes.",
     )
-    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("scenario", help="scenario TOML file, or the name of a shipped scenario (list scenarios)")
     p.add_argument("--trials", type=int, help="trials per cell (default: the scenario's uncertainty.trials)")
     p.add_argument("--cells", help="cells to run: indices (0,3) or labels (m10_c20), comma-separated")
     p.add_argument("--workers", type=int, help="parallel worker processes (default: os.cpu_count())")
@@ -738,8 +742,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser(
         "reproduce",
-        help="run the paper's Tests 1 and 2 (scenarios/reach_far.toml, reach_fast.toml) and compare with "
-        "its Tables 2 and 3",
+        help="run the paper's Tests 1 and 2 (the shipped scenarios reach_far and reach_fast) and compare "
+        "with its Tables 2 and 3",
     )
     p.add_argument("--trials", type=int, default=100, help="trials per cell (default: 100, as the paper)")
     p.add_argument("--out", default="logs/reproduce", help="output directory (default: logs/reproduce)")

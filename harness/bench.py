@@ -103,7 +103,7 @@ class _StateRecorder:
         self.q.append(q.copy())
         self.v.append(v.copy())
         self.tau.append(out.tau.copy())
-        self.B.append(out.polygon_B.copy())
+        self.B.append(out.diagnostics.polygon_B.copy())
 
     def flush(self) -> None:
         pass
@@ -145,10 +145,11 @@ def _time_controller(nom: Any, scenario: Any, controller: str, rec: _Recorded, t
     from controllers.kinematics import LinkKinematics
     from controllers.robust import RobustTSIDController
     from controllers.robust_bound import RobustBound, box_polytopes, com_affine
-    from harness.loop import make_controller
+    from harness.loop import make_controller, reach_task
 
-    ctrl = make_controller(controller, nom, scenario, 0.0, 0.0)
-    ctrl.reset(RobotState(rec.q[0].copy(), rec.v[0].copy()))
+    task = reach_task(scenario, nom, rec.q[0])
+    ctrl = make_controller(controller, nom, scenario, 0.0, 0.0, task)
+    ctrl.reset(RobotState(rec.q[0].copy(), rec.v[0].copy()), task)
     step = np.empty(ticks)
     solve = np.empty(ticks)
     q = np.empty(nom.nq)
@@ -161,7 +162,7 @@ def _time_controller(nom: Any, scenario: Any, controller: str, rec: _Recorded, t
         t0 = pc()
         out = ctrl.compute(float(rec.times[k]), state)
         step[k] = pc() - t0
-        solve[k] = out.qp_solve_time
+        solve[k] = out.diagnostics.qp_solve_time  # type: ignore[union-attr]
     res: dict[str, Any] = {"step": step, "solve": solve}
     if isinstance(ctrl, RobustTSIDController):
         import pinocchio as pin
@@ -407,7 +408,9 @@ def run_bench(
     robust = _time_controller(nom, sc, "robust", rec_r, ticks)
     report["classic_step_us"] = _stats(classic["step"])
     report["robust_step_us"] = _stats(robust["step"])
-    sc_daqp = replace(sc, balance=replace(sc.balance, qp_solver="daqp"))
+    sc_daqp = replace(
+        sc, controller_params={n: {**p, "qp_solver": "daqp"} for n, p in sc.controller_params.items()}
+    )
     classic_d = _time_controller(nom, sc_daqp, "classic", rec_c, ticks)
     robust_d = _time_controller(nom, sc_daqp, "robust", rec_r, ticks)
     report["classic_step_daqp_us"] = _stats(classic_d["step"])

@@ -101,7 +101,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _user_errors() -> tuple[type[BaseException], ...]:
     """Typed errors from other modules that are the user's input, not a bug."""
-    errs: list[type[BaseException]] = []
+    from controllers.base import ControllerError
+    from controllers.params import ParamsError
+
+    errs: list[type[BaseException]] = [ControllerError, ParamsError]
     try:
         from harness.scenario import ScenarioError
 

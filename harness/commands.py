@@ -1,4 +1,4 @@
-"""``balance-harness run``: one trial from a scenario file (or from a trial's MCAP log)."""
+"""``balance-harness run`` (one trial, from a scenario or from a trial's log), ``plot-cp`` and ``list``."""
 
 from __future__ import annotations
 
@@ -11,9 +11,6 @@ from typing import Any
 
 from harness.errors import UsageError
 from models.inertial import InertialErrors, check_bounds
-
-#: the controllers ``run`` knows
-CONTROLLERS = ("classic", "robust", "robust_plus")
 
 
 def _format_line(r: dict[str, Any]) -> str:
@@ -38,6 +35,11 @@ def _format_line(r: dict[str, Any]) -> str:
     return "  ".join(parts)
 
 
+def _only(controller: str) -> str:
+    """The ``--set`` override running only ``controller`` (keeping its table; its name is checked)."""
+    return f"controllers={json.dumps([controller])}"
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """Run one trial and print its result line (or JSON)."""
     from harness import scenario as sc_mod
@@ -54,8 +56,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         meta = log.metadata.get("trial", {})
         if not meta:
             raise UsageError(f"{args.from_log}: no 'trial' metadata; not a balance-harness trial log")
-        scenario = sc_mod.loads(meta["scenario"], args.set or [])
         controller = args.controller or meta["controller"]
+        scenario = sc_mod.loads(meta["scenario"], [*(args.set or []), _only(controller)])
         mass, com = float(meta["mass_error_pct"]), float(meta["com_error_mm"])
         seed = int(meta["seed"])
         errors = InertialErrors.from_dict(json.loads(meta["errors"]), source=f"{args.from_log}:errors")
@@ -67,8 +69,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         if not args.scenario:
             raise UsageError("run needs SCENARIO.toml (or --from-log TRIAL.mcap)")
-        scenario = sc_mod.load(args.scenario, args.set or [])
-        controller = args.controller or "classic"
+        sets = list(args.set or [])
+        if args.controller:
+            sets.append(_only(args.controller))
+        scenario = sc_mod.load(args.scenario, sets)
+        controller = args.controller or scenario.controllers[0]
         mass, com, seed = args.mass_error, args.com_error, args.seed
         check_bounds(mass, com)
         errors = None
@@ -84,8 +89,6 @@ def cmd_run(args: argparse.Namespace) -> int:
                     f"{ec:.2f} mm > {com:g} mm): the robust controller's polytope is mis-specified",
                     stacklevel=1,
                 )
-    if controller not in CONTROLLERS:
-        raise UsageError(f"--controller {controller!r}: allowed {', '.join(map(repr, CONTROLLERS))}")
     log_path = None
     if args.out and not args.no_log:
         out = Path(args.out)
@@ -118,16 +121,74 @@ def cmd_plot_cp(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_list(args: argparse.Namespace) -> int:
+    """``list controllers|robots|scenarios``: what is available, one line each (a controller's parameters)."""
+    if args.what == "controllers":
+        from controllers.params import schema_rows
+        from controllers.registry import available, resolve
+
+        if args.name:
+            res = resolve(args.name)
+            print(f"{res.name} ({res.source}): {res.plugin.description}")
+            schema = res.plugin.params
+            if schema is None:
+                print("  no parameters")
+            for key, default, allowed, doc in (
+                schema_rows(schema, f"controllers.{res.name}.") if schema else []
+            ):
+                print(f"  {key} = {default!r}  ({allowed})  {doc}")
+            return 0
+        rows = available()
+        width = max(len(n) for n, _, _ in rows)
+        for name, source, desc in rows:
+            print(f"{name:<{width}}  {desc}  [{source}]")
+        print(
+            "or any package.module:factory importable in the workers (docs/controllers.md); "
+            "`list controllers NAME` shows a controller's parameters"
+        )
+        return 0
+    if args.what == "robots":
+        from models.robot import ROBOTS
+
+        width = max(len(n) for n in ROBOTS)
+        for name, r in ROBOTS.items():
+            hands = ", ".join(f"{h}={link}" for h, link in r.hands)
+            print(f"{name:<{width}}  {r.description}  (soles {', '.join(r.sole_links)}; hands {hands})")
+        return 0
+    from harness.scenario import ScenarioError, load, shipped_scenarios
+
+    shipped = shipped_scenarios()
+    width = max((len(n) for n in shipped), default=4)
+    for name, path in shipped.items():
+        try:
+            s = load(path, resolve_controllers=False)
+            desc = f"{s.description}  (robot {s.robot}; {', '.join(s.controllers)})"
+        except ScenarioError as exc:
+            desc = f"(invalid: {exc})"
+        print(f"{name:<{width}}  {desc}")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
-    """Register ``run`` and ``plot-cp``."""
+    """Register ``run``, ``plot-cp`` and ``list``."""
+    p = sub.add_parser("list", help="list the available controllers, robots or shipped scenarios")
+    p.add_argument("what", choices=("controllers", "robots", "scenarios"))
+    p.add_argument("name", nargs="?", help="with controllers: show this controller's parameters")
+    p.set_defaults(func=cmd_list)
+
     p = sub.add_parser("plot-cp", help="plot a trial's real and estimated capture points over the polygon")
     p.add_argument("log", help="trial .mcap log")
     p.add_argument("--out", help="output PNG (default: beside the log)")
     p.set_defaults(func=cmd_plot_cp)
 
     p = sub.add_parser("run", help="run one trial and print its result line")
-    p.add_argument("scenario", nargs="?", help="scenario TOML file")
-    p.add_argument("--controller", choices=CONTROLLERS, default=None, help="default: classic")
+    p.add_argument("scenario", nargs="?", help="scenario TOML file, or the name of a shipped scenario")
+    p.add_argument(
+        "--controller",
+        default=None,
+        help="a built-in (classic, robust, robust_plus), an entry point or package.module:factory "
+        "(balance-harness list controllers); default: the scenario's first controller",
+    )
     p.add_argument(
         "--mass-error", type=float, default=0.0, help="mass error bound [%%]: sampling and robust bound"
     )

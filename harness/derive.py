@@ -326,9 +326,11 @@ def log_polytopes(
 
     method, horizon = "exact", 0.002
     try:
-        sc = loads(log.trial.get("scenario", ""))
-        method = sc.balance.robust_bound
-        horizon = sc.balance.cp_horizon if sc.balance.cp_horizon > 0 else sc.control_period
+        sc = loads(log.trial.get("scenario", ""), resolve_controllers=False)
+        params = sc.params_of(log.controller)
+        method = str(params.get("bound", method))
+        h = float(params.get("cp_horizon", -1.0))
+        horizon = h if h > 0 else sc.control_period
     except ScenarioError:  # no scenario in the log: the defaults
         pass
     return capture_point_polytopes(

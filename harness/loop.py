@@ -1,8 +1,22 @@
 """The 500 Hz trial loop: true state from MuJoCo → controller → torques held → MuJoCo substeps → fall check.
 
-The loop knows nothing of which controller runs: it talks to the :class:`controllers.base.Controller`
-protocol through the :class:`models.bridge.StateBridge`. Real (true) quantities — CoM, CoM velocity,
-capture point, hand position, sole poses — come from MuJoCo's own kinematics of the simulated robot.
+The loop knows nothing of which controller runs: it builds it by name (:mod:`controllers.registry`, in
+the process that runs the trial) and talks to the :class:`controllers.base.Controller` protocol through
+the :class:`models.bridge.StateBridge`.
+
+The harness owns the truth. Every metric comes from the simulated robot and the scenario, never from a
+controller's output: the task (:func:`reach_task`: the hand of ``task.hand``, its target = its initial
+position + ``task.target_offset``), the hand's true position, the true CoM and capture point, the
+**support polygon of the true contacts** (the registry's sole rectangle at each sole's pose in MuJoCo,
+the same polygon replay draws), the capture-point violations against it, tipping and falls. A controller's
+optional diagnostics (its estimated capture point, its QP status) add the metrics that need them
+(``max_cp_violation_est_mm`` against the true polygon, ``qp_failures``, ``qp_relaxed``; None when the
+controller gives none).
+
+Pushes (``[[disturbance]]``): a constant force on a link, applied at the link's frame origin through
+MuJoCo's ``xfrc_applied`` (at the body's CoM, with the moment of the lever arm), held over whole control
+steps: from step ``round(start/Δt)`` for ``max(1, round(duration/Δt))`` steps. The force applied at each
+step is logged (``disturbance_forces``).
 
 Fall criterion (physical, fixed before any fall rate was looked at; ``docs/fall-criterion.md``): the
 robot has fallen at the first control step where the true CoM height is below
@@ -20,15 +34,25 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import mujoco
 import numpy as np
+import pinocchio as pin
 
-from controllers.base import Controller, ControlOutput, QPStatus, RobotState
+from controllers.base import (
+    Controller,
+    ControllerContext,
+    ControllerError,
+    ControlOutput,
+    QPStatus,
+    ReachTask,
+    RobotState,
+)
+from controllers.polygon import support_polygon_rows
 from harness.recorder import StepRecorder
-from harness.scenario import Scenario
+from harness.scenario import DisturbanceConfig, Scenario
 from harness.trial import TrialSpec
 from models.bridge import StateBridge
 from models.inertial import InertialErrors
@@ -46,7 +70,12 @@ class TrueQuantities:
         com: true CoM [m].  # (3,)
         com_vel: true CoM velocity [m/s].  # (3,)
         cp: true capture point ``c + ċ/ω`` with ``ω = sqrt(g / c_z)`` [m].  # (2,)
-        hand: true hand position [m].  # (3,)
+        hand: true position of the task's hand [m].  # (3,)
+        points: the contact points: each sole's rectangle corners at its true pose [m].  # (4 n_soles, 3)
+        B: the support polygon of ``points``, ``B x ≤ b`` (first ``ns`` rows), unit outward normals.
+            # (4 n_soles, 2)
+        b: its offsets [m].  # (4 n_soles,)
+        ns: its rows (0 when the points span no area).
         base_tilt: angle of the base z axis from the vertical [rad].
         sole_tilt: largest sole tilt from flat [rad].
         sole_lift: largest height of a sole corner above the floor [m].
@@ -56,9 +85,59 @@ class TrueQuantities:
     com_vel: np.ndarray
     cp: np.ndarray
     hand: np.ndarray
+    points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    B: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    b: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    ns: int = 0
     base_tilt: float = 0.0
     sole_tilt: float = 0.0
     sole_lift: float = 0.0
+
+
+class Pushes:
+    """The scenario's disturbances on the simulated robot (see the module docstring).
+
+    Args:
+        model: the simulated robot.
+        disturbances: the scenario's ``[[disturbance]]`` tables.
+        root_link: the body of a disturbance whose ``body`` is ``""``.
+        dt: the control period [s].
+
+    Attributes:
+        forces: the force of each disturbance at the current step, world frame [N].  # (nd, 3)
+    """
+
+    def __init__(
+        self, model: mujoco.MjModel, disturbances: list[DisturbanceConfig], root_link: str, dt: float
+    ) -> None:
+        self.bodies = [model.body(d.body or root_link).id for d in disturbances]
+        self.vectors = [d.force * np.array(d.unit_direction) for d in disturbances]
+        self.steps = []
+        for d in disturbances:
+            k0 = int(round(d.start / dt))
+            self.steps.append((k0, k0 + max(1, int(round(d.duration / dt)))))
+        self.forces = np.zeros((len(disturbances), 3))
+        self._flat = self.forces.reshape(-1)
+
+    @property
+    def flat(self) -> np.ndarray:
+        """:attr:`forces` flattened, a view [N]: ``(3 nd,)``."""
+        return self._flat
+
+    def apply(self, k: int, data: mujoco.MjData) -> None:
+        """Set ``data.xfrc_applied`` of the pushed bodies for control step ``k`` (kinematics up to date)."""
+        if not self.bodies:
+            return
+        for body in self.bodies:
+            data.xfrc_applied[body] = 0.0
+        for i, (body, f, (k0, k1)) in enumerate(zip(self.bodies, self.vectors, self.steps, strict=True)):
+            if k0 <= k < k1:
+                self.forces[i] = f
+                data.xfrc_applied[body, :3] += f
+                # the force at the body's frame origin: at its CoM, plus the moment of the lever arm
+                data.xfrc_applied[body, 3:] += np.cross(data.xpos[body] - data.xipos[body], f)
+            else:
+                self.forces[i] = 0.0
 
 
 class TrueRobot:
@@ -67,21 +146,31 @@ class TrueRobot:
     Args:
         true: the true robot model.
         nom: the nominal model (for the bridge's joint mapping).
+        hand_link: the task's hand (None: the robot's default hand).
     """
 
-    def __init__(self, true: TrueModel, nom: NominalModel) -> None:
+    def __init__(self, true: TrueModel, nom: NominalModel, hand_link: str | None = None) -> None:
         self.true = true
         self.model = true.model
         self.data = mujoco.MjData(self.model)
         self.bridge = StateBridge(self.model, nom)
         self.nom = nom
         self.root_body = self.model.body(nom.robot.root_link).id
-        self.hand_body = self.model.body(nom.robot.hand_link).id
+        self.hand_body = self.model.body(hand_link or nom.robot.hand_link).id
         self.sole_bodies = [self.model.body(n).id for n in nom.robot.sole_links]
         self.corners = nom.robot.sole_corners()
         self.q = np.zeros(nom.nq)
         self.v = np.zeros(nom.nv)
-        self.tq = TrueQuantities(np.zeros(3), np.zeros(3), np.zeros(2), np.zeros(3))
+        npts = len(self.corners) * len(self.sole_bodies)
+        self.tq = TrueQuantities(
+            np.zeros(3),
+            np.zeros(3),
+            np.zeros(2),
+            np.zeros(3),
+            np.zeros((npts, 3)),
+            np.zeros((npts, 2)),
+            np.zeros(npts),
+        )
 
     def set_state(self, q: np.ndarray, v: np.ndarray) -> None:
         """Set the simulator state from Pinocchio ``q, v``."""
@@ -94,7 +183,7 @@ class TrueRobot:
         return RobotState(self.q, self.v)
 
     def update_true_quantities(self) -> TrueQuantities:
-        """Recompute kinematics at the current state and the true CoM, capture point, tilts."""
+        """Recompute kinematics at the current state: true CoM, capture point, contacts, polygon, tilts."""
         m, d = self.model, self.data
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
@@ -108,12 +197,16 @@ class TrueRobot:
         tq.hand[:] = d.xpos[self.hand_body]
         tq.base_tilt = math.acos(max(-1.0, min(1.0, d.xmat[self.root_body][8])))
         tilt = lift = 0.0
-        for b in self.sole_bodies:
+        nk = len(self.corners)
+        for i, b in enumerate(self.sole_bodies):
             rot = d.xmat[b].reshape(3, 3)
             tilt = max(tilt, math.acos(max(-1.0, min(1.0, rot[2, 2]))))
             # z + max_k(c_k · r) = max_k(z + c_k · r), bit for bit: rounding is monotone
             lift = max(lift, float(d.xpos[b][2] + (self.corners @ rot[2]).max()))
+            np.matmul(self.corners, rot.T, out=tq.points[i * nk : (i + 1) * nk])
+            tq.points[i * nk : (i + 1) * nk] += d.xpos[b]
         tq.sole_tilt, tq.sole_lift = tilt, lift
+        tq.ns = int(support_polygon_rows(tq.points, tq.B, tq.b))
         return tq
 
     def step(self, tau: np.ndarray, substeps: int) -> None:
@@ -123,47 +216,62 @@ class TrueRobot:
             mujoco.mj_step(self.model, self.data)
 
 
-def make_controller(
-    name: str, nom: NominalModel, scenario: Scenario, mass_pct: float, com_mm: float
-) -> Controller:
-    """Build the named controller from the scenario (the robust ones get the uncertainty bounds)."""
-    from controllers.tsid import TSIDConfig, TSIDController
+def reach_task(scenario: Scenario, nom: NominalModel, q0: np.ndarray) -> ReachTask:
+    """The scenario's task for a robot starting at ``q0``: its hand, target and reference gains.
 
-    t, b = scenario.task, scenario.balance
-    cfg = TSIDConfig(
-        dt=scenario.control_period,
-        target_offset=(t.target_offset[0], t.target_offset[1], t.target_offset[2]),
-        kp_reach=t.kp_reach,
-        kd_reach=t.kd_reach,
-        kp_posture=t.kp_posture,
-        kd_posture=t.kd_posture,
-        w_reach=t.w_reach,
-        w_posture=t.w_posture,
-        w_force=t.w_force,
-        mu=b.mu,
-        max_joint_acc=b.max_joint_acc,
-        max_joint_vel=b.max_joint_vel,
-        cp_discretization=b.cp_discretization,
-        cp_horizon=b.cp_horizon,
-        cp_margin=b.cp_margin,
-        slack_weight=b.slack_weight,
-        qp_solver=b.qp_solver,
-        wrench_regularization=b.wrench_regularization,
-        eps_abs=b.eps_abs,
-        max_iter=b.max_iter,
+    The target is the hand's initial position plus ``task.target_offset``. The initial position is the
+    robot's forward kinematics at the measured initial state ``q0`` (the kinematics are the robot's own:
+    the true robot and the nominal model differ only in their inertia; MuJoCo's position of the hand
+    agrees with it to 2e-16 m).
+
+    Raises:
+        models.robot.RobotError: ``task.hand`` is neither a hand of the robot nor one of its links.
+    """
+    t = scenario.task
+    frame = nom.robot.hand(t.hand)
+    data = nom.model.createData()
+    pin.framesForwardKinematics(nom.model, data, q0)
+    target = data.oMf[nom.frame_id(frame)].translation + np.asarray(
+        (t.target_offset[0], t.target_offset[1], t.target_offset[2])
     )
-    if name == "classic":
-        return TSIDController(nom, cfg)
-    if name in ("robust", "robust_plus"):
-        from controllers.robust import RobustPlusTSIDController, RobustTSIDController
+    kd = t.kd_reach if t.kd_reach >= 0 else 2.0 * math.sqrt(t.kp_reach)
+    x, y, z = (float(c) for c in target)
+    ox, oy, oz = (float(c) for c in t.target_offset)
+    return ReachTask(frame, (x, y, z), float(t.kp_reach), float(kd), (ox, oy, oz))
 
-        cls = RobustTSIDController if name == "robust" else RobustPlusTSIDController
-        return cls(nom, cfg, mass_error_pct=mass_pct, com_error_mm=com_mm, method=b.robust_bound)
-    raise ValueError(f"controller {name!r}: allowed 'classic', 'robust', 'robust_plus'")
+
+def make_controller(
+    name: str,
+    nom: NominalModel,
+    scenario: Scenario,
+    mass_pct: float,
+    com_mm: float,
+    task: ReachTask | None = None,
+) -> Controller:
+    """Build the named controller for a trial of ``scenario`` (:func:`controllers.registry.make`).
+
+    Args:
+        name: the controller (a built-in, an entry point, ``module:factory``).
+        nom: the nominal model.
+        scenario: the scenario (the control period, the controller's ``[controllers.<name>]`` table).
+        mass_pct: the mass error bound it is told [%].
+        com_mm: the CoM error bound it is told [mm].
+        task: the trial's task (None: :func:`reach_task` at the reference posture).
+
+    Raises:
+        controllers.base.ControllerError: an unknown name, a bad parameter, or the factory failed.
+    """
+    from controllers.registry import make
+
+    task = reach_task(scenario, nom, nom.q_ref) if task is None else task
+    ctx = ControllerContext(name, scenario.control_period, task, mass_pct, com_mm)
+    return make(name, nom, ctx, scenario.params_of(name))
 
 
 def cp_violation(B: np.ndarray, b: np.ndarray, xi: np.ndarray) -> float:
-    """How far ``xi`` lies outside ``B x ≤ b`` [m] (0 inside)."""
+    """How far ``xi`` lies outside ``B x ≤ b`` [m] (0 inside, or without rows)."""
+    if len(b) == 0:
+        return 0.0
     return max(0.0, float((B @ xi - b).max()))
 
 
@@ -175,10 +283,29 @@ def resolve_errors(spec: TrialSpec, nom: NominalModel) -> InertialErrors:
     return InertialErrors.sample(nom.links, spec.mass_error_pct, spec.com_error_mm, spec.seed)
 
 
+def _output(out: ControlOutput | np.ndarray, na: int, t: float, name: str) -> ControlOutput:
+    """A controller's return value as a :class:`ControlOutput`, its torques checked.
+
+    Raises:
+        ControllerError: torques of another shape than (na,), or not finite.
+    """
+    if not isinstance(out, ControlOutput):
+        out = ControlOutput(np.asarray(out, dtype=float))
+    tau = out.tau
+    if getattr(tau, "shape", None) != (na,):
+        raise ControllerError(
+            f"controller {name!r} returned torques of shape {np.shape(tau)} at t = {t:.3f} s; expected "
+            f"({na},) (the actuated joints, Pinocchio order)"
+        )
+    if not np.isfinite(tau).all():
+        raise ControllerError(f"controller {name!r} returned non-finite torques at t = {t:.3f} s")
+    return out
+
+
 def run_trial(
     spec: TrialSpec, true_model: TrueModel | None = None, recorder: StepRecorder | None = None
 ) -> dict[str, Any]:
-    """Run one trial (see the module docstring for the loop and the fall criterion).
+    """Run one trial (see the module docstring for the loop, the metrics and the fall criterion).
 
     Args:
         spec: the trial.
@@ -187,7 +314,11 @@ def run_trial(
             :class:`harness.mcap_log.TrialRecorder`); None: build one when ``spec.log_path`` is set.
 
     Returns:
-        The result row (:data:`harness.trial.RESULT_FIELDS` plus ``cell``, ``trial``).
+        The result row (:data:`harness.trial.RESULT_FIELDS` plus ``fall_reason``, ``max_base_tilt_deg``,
+        ``control_step_median_us``, ``cell``, ``trial``).
+
+    Raises:
+        controllers.base.ControllerError: the controller cannot be built, or returned bad torques.
     """
     wall0 = time.perf_counter()
     sc = spec.scenario
@@ -197,12 +328,15 @@ def run_trial(
         true_model = build_true_model(
             nom.robot, errors, SimOptions(timestep=sc.sim.timestep, friction=sc.sim.friction)
         )
-    sim = TrueRobot(true_model, nom)
-    ctrl = make_controller(spec.controller, nom, sc, spec.mass_error_pct, spec.com_error_mm)
+    hand = nom.robot.hand(sc.task.hand)
+    sim = TrueRobot(true_model, nom, hand)
+    pushes = Pushes(sim.model, sc.disturbance, nom.robot.root_link, sc.control_period)
     sim.set_state(nom.q_ref, np.zeros(nom.nv))
     state = sim.read_state()
-    ctrl.reset(state)
-    target = np.asarray(getattr(ctrl, "target", np.zeros(3)), dtype=float).copy()
+    task = reach_task(sc, nom, state.q)
+    ctrl = make_controller(spec.controller, nom, sc, spec.mass_error_pct, spec.com_error_mm, task)
+    ctrl.reset(state, task)
+    target = np.array(task.target)
     n_steps = int(round(sc.duration / sc.control_period))
     substeps = sc.substeps
     if recorder is None and spec.log_path is not None:
@@ -219,11 +353,13 @@ def run_trial(
     fall_reason = ""
     tip_time: float | None = None
     task_time: float | None = None
-    max_viol_real = max_viol_est = 0.0
-    qp_held = qp_relaxed = 0
+    max_viol_real = 0.0
+    max_viol_est: float | None = None
+    qp_held: int | None = None
+    qp_relaxed: int | None = None
     step_times = np.zeros(n_steps)
     steps = 0
-    out: ControlOutput | None = None
+    na = nom.na
     t = 0.0
     try:
         for k in range(n_steps):
@@ -242,18 +378,25 @@ def run_trial(
             c0 = time.perf_counter()
             out = ctrl.compute(t, state)
             step_times[k] = time.perf_counter() - c0
-            if out.qp_status == QPStatus.HELD:
-                qp_held += 1
-            elif out.qp_status == QPStatus.RELAXED:
-                qp_relaxed += 1
-            max_viol_real = max(max_viol_real, cp_violation(out.polygon_B, out.polygon_b, tq.cp))
-            max_viol_est = max(max_viol_est, cp_violation(out.polygon_B, out.polygon_b, out.capture_point))
+            out = _output(out, na, t, spec.controller)
+            diag = out.diagnostics
+            B, b = tq.B[: tq.ns], tq.b[: tq.ns]
+            max_viol_real = max(max_viol_real, cp_violation(B, b, tq.cp))
+            if diag is not None:
+                if diag.qp_status is not None:
+                    qp_held = (qp_held or 0) + (diag.qp_status == QPStatus.HELD)
+                    qp_relaxed = (qp_relaxed or 0) + (diag.qp_status == QPStatus.RELAXED)
+                if diag.capture_point is not None:
+                    max_viol_est = max(max_viol_est or 0.0, cp_violation(B, b, diag.capture_point))
             if task_time is None:
                 dh = tq.hand - target
                 if math.sqrt(dh.dot(dh)) <= sc.task.settle_tol:  # = np.linalg.norm, without its overhead
                     task_time = t
+            pushes.apply(k, sim.data)
             if recorder is not None:
-                recorder.record(t, state.q, state.v, out, tq.com, tq.com_vel, tq.cp, target, tq.hand)
+                recorder.record(
+                    t, state.q, state.v, out, tq.com, tq.com_vel, tq.cp, target, tq.hand, pushes.flat
+                )
                 if (k + 1) % flush_every == 0:
                     recorder.flush()
             sim.step(out.tau, substeps)
@@ -277,7 +420,7 @@ def run_trial(
         "task_time_s": task_time,
         "task_error_mm": float(np.linalg.norm(tq.hand - target)) * 1000.0,
         "max_cp_violation_real_mm": max_viol_real * 1000.0,
-        "max_cp_violation_est_mm": max_viol_est * 1000.0,
+        "max_cp_violation_est_mm": None if max_viol_est is None else max_viol_est * 1000.0,
         "max_base_tilt_deg": math.degrees(max_tilt),
         "qp_failures": qp_held,
         "qp_relaxed": qp_relaxed,

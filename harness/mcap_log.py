@@ -102,9 +102,19 @@ _OP_METADATA = 0x0C
 _FOOTER_RECORD = 9 + 20  # opcode, length, summary_start, summary_offset_start, summary_crc [bytes]
 
 #: the harness arrays, in table order: the order :meth:`TrialRecorder.record` receives them (``q, v``,
-#: ``out.tau``, ``com, com_vel, cp, target, hand``)
+#: ``out.tau``, ``com, com_vel, cp, target, hand, disturbance``)
 _HARNESS_ARGS = tuple(f.name for f in STEP_FIELDS if f.group == "harness" and f.kind == "floats")
-if _HARNESS_ARGS != ("q", "v", "tau", "com_real", "com_vel_real", "cp_real", "hand_target", "hand_pos"):
+if _HARNESS_ARGS != (
+    "q",
+    "v",
+    "tau",
+    "com_real",
+    "com_vel_real",
+    "cp_real",
+    "hand_target",
+    "hand_pos",
+    "disturbance_forces",
+):
     raise ImportError(f"harness.mcap_log: record()'s arguments are not the harness fields {_HARNESS_ARGS}")
 
 
@@ -322,6 +332,7 @@ class TrialRecorder:
         cp: np.ndarray,
         target: np.ndarray,
         hand: np.ndarray,
+        disturbance: np.ndarray,
         /,
     ) -> None:
         """Copy one control step into the buffers (no encoding, no I/O).
@@ -337,6 +348,7 @@ class TrialRecorder:
             cp: true capture point [m].  # (2,)
             target: hand target [m].  # (3,)
             hand: true hand position [m].  # (3,)
+            disturbance: the force of each disturbance applied, world frame [N], flattened.  # (3 nd,)
 
         Raises:
             LogError: the recorder is closed, or an array's size differs from the first step's (or an
@@ -348,7 +360,7 @@ class TrialRecorder:
         i = self._n
         if i == self._cap:
             self._grow()
-        values = (q, v, out.tau, com, com_vel, cp, target, hand)
+        values = (q, v, out.tau, com, com_vel, cp, target, hand, disturbance)
         if self._slices is None:
             self._allocate(values)
         name = "t"
@@ -453,6 +465,7 @@ class TrialRecorder:
             "nv": str(w["v"]),
             "na": str(na),
             "nc": str(forces.width // 3),
+            "nd": str(w["disturbance_forces"] // 3),
             "max_rows": str(MAX_ROWS),
             "n_steps_hint": str(self.n_steps_hint),
             "flush_every": str(self.flush_every),
@@ -855,7 +868,7 @@ def _steps_to_arrays(
     """
     nt = len(msgs)
     sizes: dict[str, int] = {}
-    for key in ("nq", "nv", "na", "nc"):
+    for key in ("nq", "nv", "na", "nc", "nd"):
         try:
             sizes[key] = int(layout[key])
         except (KeyError, ValueError):

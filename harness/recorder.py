@@ -35,6 +35,7 @@ class StepRecorder(Protocol):
         cp: np.ndarray,
         target: np.ndarray,
         hand: np.ndarray,
+        disturbance: np.ndarray,
         /,
     ) -> None:
         """Record one control step (must not keep references to the arrays: the loop reuses them).
@@ -44,12 +45,14 @@ class StepRecorder(Protocol):
             q: measured configuration, Pinocchio conventions.  # (nq,)
             v: measured velocity, Pinocchio conventions.  # (nv,)
             out: the controller's output of the step (``controllers.base.ControlOutput``): ``out.tau``
-                are the torques applied [N·m] (na,); every other attribute is an optional diagnostic.
+                are the torques applied [N·m] (na,); ``out.diagnostics`` (optional) the controller's
+                diagnostics.
             com: true CoM [m].  # (3,)
             com_vel: true CoM velocity [m/s].  # (3,)
             cp: true capture point [m].  # (2,)
             target: hand target [m].  # (3,)
             hand: true hand position [m].  # (3,)
+            disturbance: the force of each disturbance applied, world frame [N], flattened.  # (3 nd,)
         """
         ...
 

@@ -19,9 +19,11 @@ Entities (see ``docs/log-format.md``):
   (robust controllers), ``world/capture_point/{real,estimated}`` (``Points3D``) and their ``.../trail``
   (the last second), ``world/capture_point/polytope`` (robust controllers),
   ``world/com/{real,estimated}``, ``world/contact_forces`` (``Arrows3D``, 1 mm per N),
+  ``world/disturbance`` (the pushes, ``Arrows3D`` ending at the pushed body, 1 mm per N),
   ``world/hand/{position,target}``;
 - ``plots/cp_margin/{real,estimated}`` [m], ``plots/com_error/{x,y,z}`` (real − estimated) [m],
-  ``plots/hand_error`` [m], ``plots/tau/<joint>`` [N·m], ``plots/qp/{solve_time_ms,iterations,status,slack}``.
+  ``plots/hand_error`` [m], ``plots/tau/<joint>`` [N·m], ``plots/qp/{solve_time_ms,iterations,status,slack}``,
+  ``plots/disturbance/<i>`` [N].
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ _BLUE = (25, 90, 240, 255)
 _YELLOW = (240, 215, 25, 255)
 _GOLD = (255, 190, 0, 255)
 _CYAN = (0, 205, 205, 255)
+_MAGENTA = (230, 40, 200, 255)
 _LINK = (190, 190, 200, 255)
 _FLOOR = (120, 120, 125, 255)
 _MESH_TYPES = {
@@ -128,6 +131,7 @@ def build_blueprint(log: TrialLog, kin: derive.Kinematics | None = None, polytop
         rrb.Tabs(
             rrb.TimeSeriesView(name="torques [N·m]", origin="plots/tau"),
             rrb.TimeSeriesView(name="QP", origin="plots/qp"),
+            rrb.TimeSeriesView(name="pushes [N]", origin="plots/disturbance"),
         ),
     ]
     # the paper's Fig. 1: support polygon, capture points and polytope seen from above the feet
@@ -273,6 +277,16 @@ def log_to_rerun(
             ).partition(np.full(n, nc)),
         )
         static("world/contact_forces", rr.Arrows3D.from_fields(colors=[_YELLOW], radii=[0.003]))
+    pushes = _disturbances(log, pics)
+    if pushes is not None:
+        origins, vectors, active = pushes
+        send(
+            "world/disturbance",
+            rr.Arrows3D.columns(origins=origins[active], vectors=vectors[active]).partition(
+                active.sum(axis=1)
+            ),
+        )
+        static("world/disturbance", rr.Arrows3D.from_fields(colors=[_MAGENTA], radii=[0.008]))
     send("world/hand/position", rr.Points3D.columns(positions=st["hand_pos"]))
     static("world/hand/position", rr.Points3D.from_fields(colors=[_CYAN], radii=[0.015]))
     send("world/hand/target", rr.Points3D.columns(positions=st["hand_target"]))
@@ -293,6 +307,10 @@ def log_to_rerun(
         for k, ax in enumerate("xyz"):
             series(f"plots/com_error/{ax}", err[:, k], ax)
     series("plots/hand_error", np.linalg.norm(st["hand_pos"] - st["hand_target"], axis=1), "|hand − target|")
+    if pushes is not None:
+        mags = np.linalg.norm(st["disturbance_forces"], axis=2)
+        for i, body in enumerate(_disturbance_bodies(log, mags.shape[1])):
+            series(f"plots/disturbance/{i}", mags[:, i], f"push {i} on {body} [N]", _MAGENTA)
     tau = st["tau"]
     names = (
         log.joint_names
@@ -310,6 +328,37 @@ def log_to_rerun(
         if log.has(key):
             series(path, st[key] * scale, label)
     return ReplayStats(steps=n, entities=sent, meshes=n_vis, seconds=time.perf_counter() - t0)
+
+
+def _disturbance_bodies(log: TrialLog, nd: int) -> list[str]:
+    """The body of each logged disturbance (the scenario's ``[[disturbance]]``; '' → the root link)."""
+    from models.robot import RobotError, get_robot
+
+    tables = _scenario(log).get("disturbance", [])
+    try:
+        root = get_robot(derive.robot_name(log)).root_link
+    except RobotError:
+        root = ""
+    bodies = [str(d.get("body") or root) if isinstance(d, dict) else root for d in tables]
+    return (bodies + [root] * nd)[:nd]
+
+
+def _disturbances(log: TrialLog, pics: derive.Pictures) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The pushes as arrows ending at their bodies' frame origins, :data:`FORCE_ARROW_SCALE` per newton.
+
+    Returns:
+        ``(origins, vectors, active)`` [m], (T, nd, 3) each and (T, nd); None when the log has no push.
+    """
+    if not log.has("disturbance_forces") or log.steps["disturbance_forces"].shape[1] == 0:
+        return None
+    kin = pics.kin
+    forces = np.nan_to_num(log.steps["disturbance_forces"][pics.steps])
+    nd = forces.shape[1]
+    idx = [kin.body_names.index(b) if b in kin.body_names else -1 for b in _disturbance_bodies(log, nd)]
+    at = np.stack([kin.body_pos[:, j] if j >= 0 else np.full((len(forces), 3), np.nan) for j in idx], axis=1)
+    vectors = forces * FORCE_ARROW_SCALE
+    active = (np.linalg.norm(forces, axis=2) > 0) & np.all(np.isfinite(at), axis=2)
+    return at - vectors, vectors, active
 
 
 def _points_columns(pts: np.ndarray) -> Any:

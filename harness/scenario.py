@@ -1,10 +1,21 @@
 """Scenarios: TOML data validated into frozen dataclasses.
 
-A scenario file has top-level keys and four tables (``[sim]``, ``[task]``, ``[balance]``,
-``[uncertainty]``, ``[fall]``). Every field below is optional in the file and has a documented default;
-an unknown key, a wrong type or a value out of range is a :class:`ScenarioError` naming the key, the
-value and what is allowed. ``--set key=value`` (``duration=1.0``, ``task.kp_reach=200``) overrides any
-field after loading, with the same checks.
+A scenario file has top-level keys and tables: ``[sim]`` (the simulated world), ``[task]`` (what the
+harness asks and measures: the reaching hand, its target and reference gains), ``[uncertainty]`` (the
+grid), ``[fall]`` (the fall criterion), ``[[disturbance]]`` (pushes, any number) and
+``[controllers.<name>]`` (the controllers compared, in order, each with its own parameter table,
+validated by that controller's schema; ``controllers = ["classic", "robust"]`` lists names with their
+default parameters). Every field is optional and has a documented default; an unknown key, a wrong type
+or a value out of range is a :class:`ScenarioError` naming the key, the value and what is allowed.
+``--set key=value`` (``duration=1.0``, ``task.kp_reach=200``, ``controllers.classic.cp_margin=0.01``)
+overrides any field after loading, with the same checks.
+
+Controller names resolve through :mod:`controllers.registry` (built-ins, entry points,
+``module:factory`` paths) when a scenario is loaded, so that an unknown controller or a bad parameter is
+reported before any trial runs.
+
+Files of the first layout (the TSID parameters in ``[balance]`` and ``[task]``) still load: those keys
+go into each built-in TSID controller's table (:func:`migrate`).
 """
 
 from __future__ import annotations
@@ -12,21 +23,33 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, get_args, get_origin, get_type_hints
+from typing import Any, get_type_hints
+
+from controllers.params import (
+    ParamsError,
+    allowed_text,
+    build,
+    check_value,
+    default_of,
+    param,
+    schema_rows,
+)
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ParamsError):
     """A scenario field is unknown, of the wrong type, or out of range."""
 
 
 def _f(default: Any, doc: str, lo: float | None = None, hi: float | None = None, **kw: Any) -> Any:
     """A dataclass field with its documentation and allowed range (inclusive unless ``lo_open``)."""
-    meta = {"doc": doc, "lo": lo, "hi": hi, **kw}
-    if isinstance(default, list):
-        return field(default_factory=lambda: list(default), metadata=meta)
-    return field(default=default, metadata=meta)
+    return param(default, doc, lo, hi, **kw)
+
+
+#: the controllers a scenario compares unless it says otherwise
+DEFAULT_CONTROLLERS = ("classic", "robust", "robust_plus")
 
 
 @dataclass(frozen=True)
@@ -39,64 +62,49 @@ class SimConfig:
 
 @dataclass(frozen=True)
 class TaskConfig:
-    """The reaching task and the posture and force tasks (paper §4.2, Table 1)."""
+    """The task the harness sets and measures: reach a target with a hand while balancing (paper §4.2)."""
 
-    target_offset: list[float] = _f(
-        [0.3, 0.0, 0.0], "hand target minus initial hand position, world frame [m] (3 numbers)", -3.0, 3.0
+    hand: str = _f(
+        "right", "the reaching hand: 'right', 'left' (the robot registry's hands) or a link name of the robot"
     )
-    kp_reach: float = _f(10.0, "reaching proportional gain [1/s²]", 0.0, 1e5)
-    kd_reach: float = _f(-1.0, "reaching derivative gain [1/s]; < 0 means 2·sqrt(kp_reach)", -1.0, 1e4)
-    kp_posture: float = _f(100.0, "posture proportional gain [1/s²]", 0.0, 1e5)
-    kd_posture: float = _f(-1.0, "posture derivative gain [1/s]; < 0 means 2·sqrt(kp_posture)", -1.0, 1e4)
-    w_reach: float = _f(1.0, "reaching weight [-]", 0.0, 1e6)
-    w_posture: float = _f(1e-2, "posture weight [-]", 0.0, 1e6)
-    w_force: float = _f(1e-5, "contact moment and tangential force minimization weight [-]", 0.0, 1e6)
+    target_offset: list[float] = _f(
+        [0.3, 0.0, 0.0],
+        "hand target minus initial hand position, world frame [m] (3 numbers)",
+        -3.0,
+        3.0,
+        length=3,
+    )
+    kp_reach: float = _f(10.0, "reaching reference proportional gain [1/s²]", 0.0, 1e5)
+    kd_reach: float = _f(
+        -1.0, "reaching reference derivative gain [1/s]; < 0 means 2·sqrt(kp_reach)", -1.0, 1e4
+    )
     settle_tol: float = _f(
         0.01, "task time: first time the hand is within this distance of the target [m]", 0.0, 1.0
     )
 
 
 @dataclass(frozen=True)
-class BalanceConfig:
-    """Contact model and balance constraints of the controllers."""
+class DisturbanceConfig:
+    """A push: a constant force on one link for a while (``[[disturbance]]``, any number of them)."""
 
-    mu: float = _f(
-        0.3, "friction coefficient of the controller's linearized cones [-]", 0.0, 2.0, lo_open=True
+    body: str = _f("", "link pushed, at its frame origin; '' means the robot's root link")
+    force: float = _f(100.0, "force magnitude [N]", 0.0, 1e5)
+    direction: list[float] = _f(
+        [1.0, 0.0, 0.0],
+        "direction of the force, world frame (normalized; 3 numbers) [-]",
+        -1e3,
+        1e3,
+        length=3,
     )
-    max_joint_acc: float = _f(10.0, "joint acceleration bound [rad/s²]", 0.0, 1e4, lo_open=True)
-    max_joint_vel: float = _f(9.14, "joint velocity bound [rad/s] (also the URDF limit applies)", 0.0, 100.0)
-    cp_discretization: str = _f(
-        "paper",
-        "capture-point prediction: 'paper' (ξ + Δt ξ̇, eq. 2) or 'exact' (Δt²/2 + Δt/ω on c̈, TSID library)",
-        choices=("paper", "exact"),
-    )
-    cp_horizon: float = _f(-1.0, "Δt of eq. (2) [s]; < 0 means the control period", -1.0, 1.0)
-    cp_margin: float = _f(
-        0.0,
-        "the capture-point rows use the support polygon shrunk by this distance [m] (both controllers)",
-        0.0,
-        0.1,
-    )
-    slack_weight: float = _f(
-        1e4, "weight of the capture-point slack in the relaxed fallback QP [-]", 0.0, 1e12
-    )
-    robust_bound: str = _f(
-        "exact",
-        "robust controllers' bound: 'exact' (worst case of the true mass-weighted CoM ratio) or 'paper' "
-        "(eqs. 4–6 as written, total mass taken as known)",
-        choices=("exact", "paper"),
-    )
-    qp_solver: str = _f(
-        "proxsuite", "QP solver of the TSID controllers: 'proxsuite' or 'daqp'", choices=("proxsuite", "daqp")
-    )
-    wrench_regularization: float = _f(
-        1e-8,
-        "weight of ‖w‖² on every contact wrench component [1/N²]: keeps the QP's Hessian positive definite",
-        0.0,
-        1e-2,
-    )
-    eps_abs: float = _f(1e-6, "QP solver absolute tolerance [-]", 1e-12, 1e-2, lo_open=True)
-    max_iter: int = _f(100, "QP solver iteration limit per solve attempt [-]", 1, 100000)
+    start: float = _f(1.0, "time the push starts [s]", 0.0, 600.0)
+    duration: float = _f(0.1, "how long it lasts [s]", 0.0, 600.0, lo_open=True)
+
+    @property
+    def unit_direction(self) -> tuple[float, float, float]:
+        """The direction, normalized."""
+        n = math.sqrt(sum(x * x for x in self.direction))
+        x, y, z = (c / n for c in self.direction)
+        return x, y, z
 
 
 @dataclass(frozen=True)
@@ -126,23 +134,29 @@ class FallConfig:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A whole experiment."""
+    """A whole experiment.
+
+    ``controllers`` are the names compared, in order; ``controller_params`` holds each one's parameter
+    table (every key, defaults included, once validated by its schema): in TOML, ``[controllers.<name>]``.
+    """
 
     name: str = _f("unnamed", "scenario name")
     description: str = _f("", "free text")
-    robot: str = _f("talos", "robot registry key")
+    robot: str = _f("talos", "robot registry key (balance-harness list robots)")
     duration: float = _f(5.0, "trial duration [s]", 0.0, 600.0, lo_open=True)
     control_period: float = _f(0.002, "controller period [s] (paper Table 1: 0.002)", 1e-4, 0.1)
     controllers: list[str] = _f(
-        ["classic", "robust", "robust_plus"],
-        "controllers compared",
-        choices=("classic", "robust", "robust_plus"),
+        list(DEFAULT_CONTROLLERS),
+        "controllers compared, in order: built-in names, entry points (group balance_harness.controllers) "
+        "or package.module:factory paths (balance-harness list controllers); each one's parameters are "
+        "the table [controllers.<name>]",
     )
     sim: SimConfig = field(default_factory=SimConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
-    balance: BalanceConfig = field(default_factory=BalanceConfig)
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
     fall: FallConfig = field(default_factory=FallConfig)
+    disturbance: list[DisturbanceConfig] = field(default_factory=list)
+    controller_params: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def substeps(self) -> int:
@@ -154,79 +168,184 @@ class Scenario:
         """Grid cells ``(mass_error_pct, com_error_mm)``, mass-major as in the paper's tables."""
         return [(m, c) for m in self.uncertainty.mass_error_pct for c in self.uncertainty.com_error_mm]
 
+    def params_of(self, controller: str) -> dict[str, Any]:
+        """The parameter table of ``controller`` ({} when it has none)."""
+        return dict(self.controller_params.get(controller, {}))
+
     def to_dict(self) -> dict[str, Any]:
-        """Plain nested dict (TOML-serializable)."""
-        return dataclasses.asdict(self)
+        """Plain nested dict (TOML-serializable): ``controllers`` as ``{name: parameter table}``."""
+        d = dataclasses.asdict(self)
+        d.pop("controller_params")
+        d["controllers"] = {n: dict(self.controller_params.get(n, {})) for n in self.controllers}
+        if not self.disturbance:
+            d.pop("disturbance")
+        return d
 
     def to_toml(self) -> str:
         """The resolved scenario as TOML text (every field, defaults included)."""
         return dump_toml(self.to_dict())
 
 
-_SECTIONS = {
+#: the tables of a scenario file built from a schema
+_SECTIONS: dict[str, type] = {
     "sim": SimConfig,
     "task": TaskConfig,
-    "balance": BalanceConfig,
     "uncertainty": UncertaintyConfig,
     "fall": FallConfig,
 }
+#: the built-in TSID controllers, whose tables the first layout's keys go into (:func:`migrate`)
+TSID_BUILTINS = ("classic", "robust", "robust_plus")
+#: first-layout ``[task]`` keys that are TSID parameters
+_LEGACY_TASK_KEYS = ("kp_posture", "kd_posture", "w_reach", "w_posture", "w_force")
+#: first-layout ``[balance]`` keys renamed in the TSID tables
+_LEGACY_RENAMES = {"robust_bound": "bound"}
 
 
-def _check_value(key: str, value: Any, typ: Any, meta: dict[str, Any]) -> Any:
-    """Check one value against its field type and metadata; return it normalized (int → float)."""
-    origin = get_origin(typ)
-    if origin is list:
-        (inner,) = get_args(typ)
-        if not isinstance(value, list):
-            raise ScenarioError(f"{key} = {value!r}: expected a list of {inner.__name__}")
-        if key.endswith("target_offset") and len(value) != 3:
-            raise ScenarioError(f"{key} = {value!r}: expected exactly 3 numbers [m]")
+def _schema(cls: type, data: Any, prefix: str) -> Any:
+    try:
+        return build(cls, data, prefix)
+    except ParamsError as exc:
+        raise ScenarioError(str(exc)) from exc
+
+
+def _controller_tables(value: Any) -> dict[str, dict[str, Any]]:
+    """``controllers`` as ``{name: table}``: from a list of names, or from the ``[controllers.*]`` tables."""
+    if isinstance(value, list):
         if not value:
-            raise ScenarioError(f"{key} = {value!r}: expected a non-empty list")
-        return [_check_value(f"{key}[{i}]", v, inner, meta) for i, v in enumerate(value)]
-    if typ is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ScenarioError(f"{key} = {value!r}: expected a number")
-        value = float(value)
-        if not math.isfinite(value):
-            raise ScenarioError(f"{key} = {value!r}: expected a finite number")
-    elif typ is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(f"{key} = {value!r}: expected an integer")
-    elif typ is str:
-        if not isinstance(value, str):
-            raise ScenarioError(f"{key} = {value!r}: expected a string")
-    lo, hi = meta.get("lo"), meta.get("hi")
-    if lo is not None and hi is not None:
-        lo_open = meta.get("lo_open", False)
-        if value < lo or value > hi or (lo_open and value == lo):
-            br = "(" if lo_open else "["
-            raise ScenarioError(f"{key} = {value!r} is out of range: allowed {br}{lo}, {hi}] ({meta['doc']})")
-    choices = meta.get("choices")
-    if choices is not None and value not in choices:
-        raise ScenarioError(f"{key} = {value!r}: allowed values are {', '.join(map(repr, choices))}")
-    return value
+            raise ScenarioError("controllers = []: expected at least one controller")
+        bad = [(i, v) for i, v in enumerate(value) if not isinstance(v, str) or not v]
+        if bad:
+            i, v = bad[0]
+            raise ScenarioError(f"controllers[{i}] = {v!r}: expected a controller name (a string)")
+        if len(set(value)) != len(value):
+            raise ScenarioError(f"controllers = {value!r}: each controller may appear once")
+        return {n: {} for n in value}
+    if isinstance(value, Mapping):
+        if not value:
+            raise ScenarioError("[controllers] is empty: expected at least one [controllers.<name>] table")
+        for n, tab in value.items():
+            if not isinstance(tab, Mapping):
+                raise ScenarioError(
+                    f"controllers.{n} = {tab!r}: expected a table [controllers.{n}] of its parameters"
+                )
+        return {str(n): dict(tab) for n, tab in value.items()}
+    raise ScenarioError(f"controllers = {value!r}: expected a list of names or [controllers.<name>] tables")
 
 
-def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
-    hints = get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+def migrate(data: Mapping[str, Any]) -> dict[str, Any]:
+    """A first-layout scenario dict in this layout (a dict already in it is returned as it is).
+
+    The first layout held the TSID controllers' parameters in ``[balance]`` (every key, ``robust_bound``
+    renamed ``bound``) and in ``[task]`` (``kp_posture``, ``kd_posture``, ``w_reach``, ``w_posture``,
+    ``w_force``), shared by the controllers of its ``controllers`` list. They go into the table of each
+    built-in TSID controller listed (``bound`` only into the robust ones').
+
+    Raises:
+        ScenarioError: ``[balance]`` is not a table, or one of its keys is also set in a controller's table.
+    """
+    out = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in data.items()}
+    task = out.get("task")
+    legacy: dict[str, Any] = {}
+    if isinstance(task, dict):
+        legacy.update({k: task.pop(k) for k in _LEGACY_TASK_KEYS if k in task})
+    if "balance" in out:
+        bal = out.pop("balance")
+        if not isinstance(bal, Mapping):
+            raise ScenarioError(f"balance = {bal!r}: expected a table [balance]")
+        legacy.update(bal)
+    if not legacy:
+        return out
+    names = out.get("controllers", list(DEFAULT_CONTROLLERS))
+    tables = _controller_tables(names)
+    for name, tab in tables.items():
+        if name not in TSID_BUILTINS:
+            continue
+        for k, v in legacy.items():
+            key = _LEGACY_RENAMES.get(k, k)
+            if key == "bound" and name == "classic":
+                continue
+            if key in tab and tab[key] != v:
+                raise ScenarioError(
+                    f"{'balance' if k not in _LEGACY_TASK_KEYS else 'task'}.{k} = {v!r} and "
+                    f"controllers.{name}.{key} = {tab[key]!r}: set it in [controllers.{name}] only"
+                )
+            tab[key] = v
+    out["controllers"] = tables
+    return out
+
+
+def _resolve_controllers(tables: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Resolve every controller name and validate its table; return the full tables (defaults included)."""
+    from controllers.base import ControllerError
+    from controllers.registry import params_table, parse_params, resolve
+
+    out = {}
+    for i, (name, tab) in enumerate(tables.items()):
+        try:
+            res = resolve(name)
+            params = parse_params(res, tab, f"controllers.{name}.")
+        except ParamsError as exc:
+            raise ScenarioError(str(exc)) from exc
+        except ControllerError as exc:
+            raise ScenarioError(f"controllers[{i}] = {name!r}: {exc}") from exc
+        out[name] = params_table(params)
+    return out
+
+
+def from_dict(data: Mapping[str, Any], *, resolve_controllers: bool = True) -> Scenario:
+    """Validate a nested dict into a :class:`Scenario`.
+
+    Args:
+        data: the scenario (either layout, :func:`migrate`).
+        resolve_controllers: resolve the controllers and validate their tables against their schemas
+            (importing them); False keeps the tables as given (reading a log whose controller is not
+            importable here).
+
+    Raises:
+        ScenarioError: a bad field (named, with its value and what is allowed).
+    """
+    if not isinstance(data, Mapping):
+        raise ScenarioError(f"scenario = {data!r}: expected a table")
+    data = migrate(data)
+    fields = {f.name: f for f in dataclasses.fields(Scenario) if f.name != "controller_params"}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        where = f"[{prefix[:-1]}]" if prefix else "top level"
         raise ScenarioError(
-            f"unknown key '{prefix}{unknown[0]}' ({where}); allowed keys: {', '.join(sorted(fields))}"
+            f"unknown key '{unknown[0]}' (top level); allowed keys: {', '.join(sorted(fields))}"
         )
     kwargs: dict[str, Any] = {}
-    for name, val in data.items():
-        f = fields[name]
-        if name in _SECTIONS and cls is Scenario:
-            if not isinstance(val, dict):
-                raise ScenarioError(f"{name} = {val!r}: expected a table [{name}]")
-            kwargs[name] = _build(_SECTIONS[name], val, f"{name}.")
-        else:
-            kwargs[name] = _check_value(prefix + name, val, hints[name], dict(f.metadata))
-    return cls(**kwargs)
+    hints = get_type_hints(Scenario)
+    for name in _TOP_LEVEL:
+        if name in data:
+            try:
+                kwargs[name] = check_value(name, data[name], hints[name], fields[name].metadata)
+            except ParamsError as exc:
+                raise ScenarioError(str(exc)) from exc
+    for name, cls in _SECTIONS.items():
+        if name in data:
+            if not isinstance(data[name], Mapping):
+                raise ScenarioError(f"{name} = {data[name]!r}: expected a table [{name}]")
+            kwargs[name] = _schema(cls, data[name], f"{name}.")
+    dist = data.get("disturbance", [])
+    if not isinstance(dist, list) or not all(isinstance(d, Mapping) for d in dist):
+        raise ScenarioError(f"disturbance = {dist!r}: expected [[disturbance]] tables")
+    kwargs["disturbance"] = [_schema(DisturbanceConfig, d, f"disturbance[{i}].") for i, d in enumerate(dist)]
+    tables = (
+        _controller_tables(data["controllers"])
+        if "controllers" in data
+        else {n: {} for n in DEFAULT_CONTROLLERS}
+    )
+    if resolve_controllers:
+        tables = _resolve_controllers(tables)
+    kwargs["controllers"] = list(tables)
+    kwargs["controller_params"] = tables
+    s = Scenario(**kwargs)
+    _cross_checks(s)
+    return s
+
+
+#: the scalar top-level keys of :class:`Scenario`
+_TOP_LEVEL = ("name", "description", "robot", "duration", "control_period")
 
 
 def _cross_checks(s: Scenario) -> None:
@@ -236,19 +355,25 @@ def _cross_checks(s: Scenario) -> None:
             f"control_period = {s.control_period} is not allowed: must be a whole multiple of "
             f"sim.timestep = {s.sim.timestep}"
         )
-    if len(set(s.controllers)) != len(s.controllers):
-        raise ScenarioError(f"controllers = {s.controllers!r}: each controller may appear once")
-    from models.robot import ROBOTS
+    from models.robot import ROBOTS, RobotError, link_names
 
     if s.robot not in ROBOTS:
         raise ScenarioError(f"robot = {s.robot!r}: known robots are {', '.join(sorted(ROBOTS))}")
-
-
-def from_dict(data: dict[str, Any]) -> Scenario:
-    """Validate a nested dict into a :class:`Scenario`."""
-    s = _build(Scenario, data, "")
-    _cross_checks(s)
-    return s
+    robot = ROBOTS[s.robot]
+    try:
+        robot.hand(s.task.hand)
+    except RobotError as exc:
+        raise ScenarioError(f"task.hand = {s.task.hand!r}: {exc}") from exc
+    links = link_names(robot)
+    for i, d in enumerate(s.disturbance):
+        if d.body and d.body not in links:
+            close = sorted(n for n in links if d.body.split("_")[0] in n)[:8]
+            raise ScenarioError(
+                f"disturbance[{i}].body = {d.body!r}: not a link of robot '{s.robot}'"
+                + (f"; similar links: {', '.join(close)}" if close else "")
+            )
+        if math.sqrt(sum(x * x for x in d.direction)) < 1e-9:
+            raise ScenarioError(f"disturbance[{i}].direction = {d.direction!r}: expected a non-zero vector")
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -264,32 +389,115 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key, value
 
 
+def _split_key(key: str) -> list[str]:
+    """``controllers."mod:make".gain`` → ``['controllers', 'mod:make', 'gain']`` (TOML-style quoting)."""
+    parts, cur, quoted = [], "", False
+    for ch in key:
+        if ch == '"':
+            quoted = not quoted
+        elif ch == "." and not quoted:
+            parts.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    parts.append(cur)
+    return parts
+
+
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
-    """Apply ``--set`` overrides to a raw scenario dict (validated afterwards with the file's checks)."""
-    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    """Apply ``--set`` overrides to a raw scenario dict (validated afterwards with the file's checks).
+
+    Keys: ``field``, ``table.field``, ``controllers.<name>.field`` (a name with dots or colons quoted:
+    ``controllers."pkg.mod:make".gain``) and ``disturbance.<index>.field``; ``controllers=[...]``
+    selects and orders the controllers, keeping the tables of those the file configures. The first
+    layout's ``balance.field`` is accepted (:func:`migrate`).
+    """
+    out = migrate(data) if overrides else dict(data)
+    out = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in out.items()}
+    tables_allowed = (*_SECTIONS, "balance")
     for text in overrides:
         key, value = parse_override(text)
-        parts = key.split(".")
+        parts = _split_key(key)
         if len(parts) == 1:
+            if parts[0] == "controllers" and isinstance(value, list):
+                old = out.get("controllers")
+                old_tables = old if isinstance(old, dict) else {}
+                value = (
+                    {n: dict(old_tables.get(n, {})) for n in value}
+                    if all(isinstance(n, str) for n in value)
+                    else value
+                )
             out[parts[0]] = value
-        elif len(parts) == 2:
-            if parts[0] not in _SECTIONS:
+        elif parts[0] == "controllers" and len(parts) == 3:
+            cur = out.get("controllers", list(DEFAULT_CONTROLLERS))
+            tables = _controller_tables(cur)
+            if parts[1] not in tables:
                 raise ScenarioError(
-                    f"--set {key}: unknown table '{parts[0]}'; tables: {', '.join(_SECTIONS)}"
+                    f"--set {key}: controller {parts[1]!r} is not among the scenario's controllers "
+                    f"({', '.join(tables)})"
+                )
+            tables[parts[1]][parts[2]] = value
+            out["controllers"] = tables
+        elif parts[0] == "disturbance" and len(parts) == 3:
+            dist = [dict(d) for d in out.get("disturbance", [])]
+            if not parts[1].isdigit() or int(parts[1]) >= len(dist):
+                raise ScenarioError(f"--set {key}: the scenario has {len(dist)} [[disturbance]] table(s)")
+            dist[int(parts[1])][parts[2]] = value
+            out["disturbance"] = dist
+        elif len(parts) == 2:
+            if parts[0] not in tables_allowed:
+                raise ScenarioError(
+                    f"--set {key}: unknown table '{parts[0]}'; tables: {', '.join(_SECTIONS)}, "
+                    "controllers.<name>, disturbance.<index>"
                 )
             out.setdefault(parts[0], {})[parts[1]] = value
+            if parts[0] == "balance":
+                out = migrate(out)
         else:
-            raise ScenarioError(f"--set {key}: keys are 'field' or 'table.field'")
+            raise ScenarioError(
+                f"--set {key}: keys are 'field', 'table.field', 'controllers.<name>.field' or "
+                "'disturbance.<index>.field'"
+            )
     return out
 
 
-def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
-    """Load and validate a scenario file, then apply ``--set`` overrides.
+def shipped_scenarios() -> dict[str, Path]:
+    """The scenario files shipped with the package (``harness.scenarios``), by name (the file's stem)."""
+    import importlib.resources
+
+    root = importlib.resources.files("harness.scenarios")
+    files = sorted((e for e in root.iterdir() if e.name.endswith(".toml")), key=lambda e: e.name)
+    return {Path(e.name).stem: Path(str(e)) for e in files}
+
+
+def scenario_path(name_or_path: str | Path) -> Path:
+    """A scenario file: ``name_or_path`` if it is a file, else the shipped scenario of that name.
 
     Raises:
-        ScenarioError: unreadable file, bad TOML, or a bad field.
+        ScenarioError: neither a file nor a shipped scenario (the message lists the shipped ones).
     """
-    p = Path(path)
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    shipped = shipped_scenarios()
+    stem = p.name[:-5] if p.name.endswith(".toml") else p.name
+    if p.parent == Path(".") and stem in shipped:
+        return shipped[stem]
+    raise ScenarioError(
+        f"cannot read scenario '{name_or_path}': no such file, and no shipped scenario of that name "
+        f"(shipped: {', '.join(shipped)})"
+    )
+
+
+def load(
+    path: str | Path, overrides: list[str] | None = None, *, resolve_controllers: bool = True
+) -> Scenario:
+    """Load and validate a scenario file (or a shipped scenario by name), then apply ``--set`` overrides.
+
+    Raises:
+        ScenarioError: no such file or shipped scenario, unreadable file, bad TOML, or a bad field.
+    """
+    p = scenario_path(path)
     try:
         text = p.read_text()
     except OSError as exc:
@@ -299,16 +507,16 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario '{path}' is not valid TOML: {exc}") from exc
     data = apply_overrides(data, overrides or [])
-    return from_dict(data)
+    return from_dict(data, resolve_controllers=resolve_controllers)
 
 
-def loads(text: str, overrides: list[str] | None = None) -> Scenario:
+def loads(text: str, overrides: list[str] | None = None, *, resolve_controllers: bool = True) -> Scenario:
     """Like :func:`load`, from TOML text (e.g. the resolved scenario stored in a log)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario text is not valid TOML: {exc}") from exc
-    return from_dict(apply_overrides(data, overrides or []))
+    return from_dict(apply_overrides(data, overrides or []), resolve_controllers=resolve_controllers)
 
 
 def _toml_value(v: Any) -> str:
@@ -323,35 +531,74 @@ def _toml_value(v: Any) -> str:
     return str(v)
 
 
+_BARE_KEY = set("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-")
+
+
+def _toml_key(k: str) -> str:
+    return k if k and set(k) <= _BARE_KEY else _toml_value(k)
+
+
 def dump_toml(d: dict[str, Any]) -> str:
-    """Minimal TOML writer for scenario dicts (scalars, lists, one level of tables)."""
-    lines = [f"{k} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, dict)]
+    """Minimal TOML writer for scenario dicts: scalars, lists, tables, tables of tables, arrays of tables."""
+    lines = [
+        f"{_toml_key(k)} = {_toml_value(v)}"
+        for k, v in d.items()
+        if not isinstance(v, dict | list) or (isinstance(v, list) and not any(isinstance(x, dict) for x in v))
+    ]
+
+    def table(path: str, t: Mapping[str, Any]) -> None:
+        scalars = {k: v for k, v in t.items() if not isinstance(v, dict)}
+        subs = {k: v for k, v in t.items() if isinstance(v, dict)}
+        if scalars or not subs:
+            lines.append(f"\n[{path}]")
+            lines.extend(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in scalars.items())
+        for k, v in subs.items():
+            table(f"{path}.{_toml_key(k)}", v)
+
     for k, v in d.items():
         if isinstance(v, dict):
-            lines.append(f"\n[{k}]")
-            lines.extend(f"{kk} = {_toml_value(vv)}" for kk, vv in v.items())
+            table(_toml_key(k), v)
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            for x in v:
+                lines.append(f"\n[[{_toml_key(k)}]]")
+                lines.extend(f"{_toml_key(kk)} = {_toml_value(vv)}" for kk, vv in x.items())
     return "\n".join(lines) + "\n"
 
 
 def schema_markdown() -> str:
-    """Every field with its default, range and meaning, as a Markdown table (for docs/scenarios.md)."""
-    rows = ["| key | default | allowed | meaning |", "|---|---|---|---|"]
+    """Every key with its default, range and meaning, as Markdown tables (for docs/scenarios.md).
 
-    def add(cls: type, prefix: str) -> None:
-        for f in dataclasses.fields(cls):
-            if f.name in _SECTIONS and cls is Scenario:
-                continue
-            m = f.metadata
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc,operator]
-            if m.get("choices"):
-                allowed = ", ".join(map(str, m["choices"]))
-            elif m.get("lo") is not None:
-                allowed = f"{'(' if m.get('lo_open') else '['}{m['lo']}, {m['hi']}]"
-            else:
-                allowed = "any"
-            rows.append(f"| `{prefix}{f.name}` | `{default}` | {allowed} | {m.get('doc', '')} |")
+    The scenario's own keys, then the parameters of the built-in controllers (their schemas).
+    """
+    from controllers.robust import RobustConfig
+    from controllers.tsid import TSIDConfig
 
-    add(Scenario, "")
+    head = ["| key | default | allowed | meaning |", "|---|---|---|---|"]
+    rows = list(head)
+
+    def add(items: list[tuple[str, Any, str, str]]) -> None:
+        rows.extend(f"| `{k}` | `{d}` | {a} | {m} |" for k, d, a, m in items)
+
+    top = {f.name: f for f in dataclasses.fields(Scenario)}
+    add([(n, default_of(top[n]), allowed_text(top[n].metadata), top[n].metadata["doc"]) for n in _TOP_LEVEL])
+    add([("controllers", default_of(top["controllers"]), "names", top["controllers"].metadata["doc"])])
     for name, cls in _SECTIONS.items():
-        add(cls, f"{name}.")
+        add(schema_rows(cls, f"{name}."))
+    add(schema_rows(DisturbanceConfig, "disturbance[]."))
+    rows += [
+        "",
+        "Parameters of the built-in TSID controllers, `[controllers.classic]`, `[controllers.robust]` and "
+        "`[controllers.robust_plus]` (`controllers.<name>.<key>`; `bound`: the robust ones only):",
+        "",
+        *head,
+    ]
+    add(schema_rows(TSIDConfig, "controllers.<name>."))
+    tsid_keys = {f.name for f in dataclasses.fields(TSIDConfig)}
+    add(
+        [
+            r
+            for r in schema_rows(RobustConfig, "controllers.<name>.")
+            if r[0].rsplit(".", 1)[1] not in tsid_keys
+        ]
+    )
     return "\n".join(rows) + "\n"

@@ -56,15 +56,20 @@ class TrueModel:
         xml: the full-precision MJCF text (goes into every trial's log).
         model: MuJoCo model compiled from ``xml``.
         errors: the inertial errors it carries.
-        sole_geoms: geom ids of the left and right sole boxes.
+        sole_geoms: geom ids of the sole boxes (``RobotDescription.sole_links`` order).
         floor_geom: geom id of the floor.
     """
 
     xml: str
     model: mujoco.MjModel
     errors: InertialErrors
-    sole_geoms: tuple[int, int]
+    sole_geoms: tuple[int, ...]
     floor_geom: int
+
+
+def sole_geom_name(robot: RobotDescription, k: int) -> str:
+    """The simulated box of sole ``k``: ``left_sole``, ``right_sole`` for two soles, else ``sole_<k>``."""
+    return ("left_sole", "right_sole")[k] if len(robot.sole_links) == 2 else f"sole_{k}"
 
 
 def _urdf_without_geometry(urdf_text: str) -> str:
@@ -119,11 +124,10 @@ def build_spec(
         name=FLOOR_NAME, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05], pos=[0.0, 0.0, 0.0]
     )
     floor.friction = [options.friction, 0.005, 0.0001]
-    for side, link in zip(("left", "right"), robot.sole_links, strict=True):
-        xb, xf = robot.sim_sole_x or robot.sole_x
-        yr, yl = robot.sim_sole_y or robot.sole_y
+    for k, link in enumerate(robot.sole_links):
+        xb, xf, yr, yl = robot.sim_sole_box(k)
         g = spec.body(link).add_geom(
-            name=f"{side}_sole",
+            name=sole_geom_name(robot, k),
             type=mujoco.mjtGeom.mjGEOM_BOX,
             size=[(xf - xb) / 2.0, (yl - yr) / 2.0, SOLE_BOX_THICKNESS / 2.0],
             pos=[(xf + xb) / 2.0, (yl + yr) / 2.0, SOLE_BOX_THICKNESS / 2.0],
@@ -224,8 +228,19 @@ def build_true_model(
         xml=xml,
         model=model,
         errors=errors,
-        sole_geoms=(model.geom("left_sole").id, model.geom("right_sole").id),
+        sole_geoms=_sole_geoms(model),
         floor_geom=model.geom(FLOOR_NAME).id,
+    )
+
+
+def _sole_geoms(model: mujoco.MjModel) -> tuple[int, ...]:
+    """The sole boxes' geom ids, in sole order (the geoms named by :func:`sole_geom_name`)."""
+    names = [model.geom(i).name for i in range(model.ngeom)]
+    if "left_sole" in names:
+        return (model.geom("left_sole").id, model.geom("right_sole").id)
+    return tuple(
+        model.geom(n).id
+        for n in sorted((n for n in names if n.startswith("sole_")), key=lambda s: int(s[5:]))
     )
 
 
@@ -236,6 +251,6 @@ def load_true_model(xml: str, errors: InertialErrors | None = None) -> TrueModel
         xml=xml,
         model=model,
         errors=errors or InertialErrors.zero(),
-        sole_geoms=(model.geom("left_sole").id, model.geom("right_sole").id),
+        sole_geoms=_sole_geoms(model),
         floor_geom=model.geom(FLOOR_NAME).id,
     )

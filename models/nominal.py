@@ -39,8 +39,8 @@ class NominalModel:
         idx_q: index in q of each actuated joint.  # (na,)
         idx_v: index in v of each actuated joint.  # (na,)
         limits: joint limits of the actuated joints.
-        sole_frames: frame ids of the left and right soles.
-        hand_frame: frame id of the reaching hand.
+        sole_frames: frame ids of the soles (``RobotDescription.sole_links`` order).
+        hand_frame: frame id of the default reaching hand (``RobotDescription.hand_link``).
         links: moving links (uncertain inertia), root first.
         link_frames: Pinocchio BODY frame id of each moving link.  # (nlinks,)
         link_inertials: nominal URDF inertial of each moving link.
@@ -57,7 +57,7 @@ class NominalModel:
     idx_q: np.ndarray
     idx_v: np.ndarray
     limits: JointLimits
-    sole_frames: tuple[int, int]
+    sole_frames: tuple[int, ...]
     hand_frame: int
     links: tuple[str, ...]
     link_frames: np.ndarray
@@ -136,7 +136,8 @@ def build_nominal(robot: RobotDescription, errors: InertialErrors | None = None)
     inertials = parse_urdf_inertials(urdf_text)
     link_frames = np.array([fid(n) for n in links], dtype=np.int64)
 
-    q_ref = _reference_configuration(robot, model, fid(robot.sole_links[0]), fid(robot.sole_links[1]))
+    sole_frames = tuple(fid(n) for n in robot.sole_links)
+    q_ref = _reference_configuration(robot, model, sole_frames)
     return NominalModel(
         robot=robot,
         model=model,
@@ -145,7 +146,7 @@ def build_nominal(robot: RobotDescription, errors: InertialErrors | None = None)
         idx_q=idx_q,
         idx_v=idx_v,
         limits=limits,
-        sole_frames=(fid(robot.sole_links[0]), fid(robot.sole_links[1])),
+        sole_frames=sole_frames,
         hand_frame=fid(robot.hand_link),
         links=links,
         link_frames=link_frames,
@@ -156,8 +157,8 @@ def build_nominal(robot: RobotDescription, errors: InertialErrors | None = None)
     )
 
 
-def _reference_configuration(robot: RobotDescription, model: pin.Model, lf: int, rf: int) -> np.ndarray:
-    """SRDF posture with the base height set so that the lower sole lies on z = 0."""
+def _reference_configuration(robot: RobotDescription, model: pin.Model, soles: tuple[int, ...]) -> np.ndarray:
+    """SRDF posture with the base height set so that the lowest sole lies on z = 0."""
     state = read_group_state(robot.srdf_path, robot.reference_posture)
     q = pin.neutral(model)
     for name, vals in state.items():
@@ -167,7 +168,7 @@ def _reference_configuration(robot: RobotDescription, model: pin.Model, lf: int,
         q[j.idx_q : j.idx_q + j.nq] = vals
     data = model.createData()
     pin.framesForwardKinematics(model, data, q)
-    z = min(data.oMf[lf].translation[2], data.oMf[rf].translation[2])
+    z = min(data.oMf[f].translation[2] for f in soles)
     q[2] -= z
     return q
 

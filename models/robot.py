@@ -58,12 +58,19 @@ class RobotDescription:
         urdf_relpath: URDF path relative to the package's ``share/example-robot-data/robots``.
         srdf_relpath: SRDF path, same root.
         root_link: the floating-base link (gets a free joint in MuJoCo).
-        sole_links: link names of the left and right soles (frame origin on the sole plane).
-        hand_link: link used for the reaching task.
+        sole_links: link names of the soles, left then right (frame origin on the sole plane, z up);
+            the number of feet of every robot-specific count (contact points: 4 per sole).
+        hands: ``(name, link)`` of each hand the reaching task may use (``task.hand``), the default first.
         sole_x: sole rectangle extent along the sole frame x axis, (back, front) [m].
         sole_y: sole rectangle extent along the sole frame y axis, (right, left) [m].
         sim_sole_x: extent of the simulated sole box along x [m] (None: ``sole_x``); the true foot.
-        sim_sole_y: extent of the simulated sole box along y [m] (None: ``sole_y``).
+        sim_sole_y: extent of the simulated sole box along y [m] (None: ``sole_y``), for the first (left)
+            sole; see ``sim_sole_mirror``.
+        sim_sole_mirror: the other soles' boxes are the first one's mirrored about the sole's x axis
+            (``y → −y``): feet that are mirror images, wider on their outer side.
+        description: one line shown by ``balance-harness list robots``.
+        floating_base: the robot stands free (a free joint in MuJoCo, a free-flyer in Pinocchio). Every
+            robot of the registry does: the models and the log's layout need it.
         reference_posture: SRDF ``group_state`` used as initial and posture-task reference.
         locked_joints: joints welded at their reference position in both models (each one a fixed joint
             of the URDF text the models are built from, :meth:`urdf_text`); their child links become
@@ -80,12 +87,15 @@ class RobotDescription:
     urdf_relpath: str
     srdf_relpath: str
     root_link: str
-    sole_links: tuple[str, str]
-    hand_link: str
+    sole_links: tuple[str, ...]
+    hands: tuple[tuple[str, str], ...]
     sole_x: tuple[float, float]
     sole_y: tuple[float, float]
     sim_sole_x: tuple[float, float] | None = None
     sim_sole_y: tuple[float, float] | None = None
+    sim_sole_mirror: bool = False
+    description: str = ""
+    floating_base: bool = True
     reference_posture: str = "half_sitting"
     locked_joints: tuple[str, ...] = ()
     locked_reason: str = ""
@@ -93,6 +103,10 @@ class RobotDescription:
     rotor_source: str = ""
 
     def __post_init__(self) -> None:
+        if not self.floating_base:
+            raise RobotError(f"robot '{self.name}': only floating-base robots are supported (floating_base)")
+        if not self.sole_links or not self.hands:
+            raise RobotError(f"robot '{self.name}': needs at least one sole link and one hand")
         if self.rotor_overrides and not self.rotor_source:
             raise RobotError(f"robot '{self.name}': rotor_overrides need a rotor_source (a citation)")
         for j, inertia, ratio in self.rotor_overrides:
@@ -101,6 +115,36 @@ class RobotDescription:
                     f"robot '{self.name}': rotor_overrides[{j!r}] = ({inertia}, {ratio}): the rotor inertia "
                     "must be ≥ 0 kg·m² and the gear ratio > 0"
                 )
+
+    @property
+    def hand_link(self) -> str:
+        """The default hand's link (the first of :attr:`hands`)."""
+        return self.hands[0][1]
+
+    def hand(self, name: str) -> str:
+        """The link of a hand given by its name in :attr:`hands` (``"right"``, ``"left"``) or as a link.
+
+        Raises:
+            RobotError: neither a hand name nor a link of the URDF (the message lists both).
+        """
+        for hand, link in self.hands:
+            if name == hand:
+                return link
+        if name in link_names(self):
+            return name
+        names = ", ".join(repr(h) for h, _ in self.hands)
+        raise RobotError(
+            f"robot '{self.name}' has no hand or link {name!r}: hands are {names}, or give a link name "
+            f"(e.g. {', '.join(sorted(link_names(self))[:6])}, ...)"
+        )
+
+    def sim_sole_box(self, k: int) -> tuple[float, float, float, float]:
+        """The simulated box of sole ``k`` in its sole frame: ``(x_back, x_front, y_right, y_left)`` [m]."""
+        xb, xf = self.sim_sole_x or self.sole_x
+        yr, yl = self.sim_sole_y or self.sole_y
+        if self.sim_sole_mirror and k > 0:
+            yr, yl = -yl, -yr
+        return xb, xf, yr, yl
 
     def urdf_text(self) -> str:
         """The URDF text both models are built from: the file, with :attr:`locked_joints` made fixed.
@@ -170,6 +214,12 @@ def _urdf_text(robot: RobotDescription) -> str:
             for e in j.findall(tag):
                 j.remove(e)
     return ET.tostring(root, encoding="unicode")
+
+
+@functools.cache
+def link_names(robot: RobotDescription) -> frozenset[str]:
+    """Every link of the robot's URDF (each one a frame of the nominal model and a simulated body)."""
+    return frozenset(e.get("name", "") for e in ET.fromstring(robot.urdf_text()).findall("link"))
 
 
 @dataclass(frozen=True)
@@ -266,8 +316,9 @@ ROBOTS: dict[str, RobotDescription] = {
         urdf_relpath="talos_data/robots/talos_reduced.urdf",
         srdf_relpath="talos_data/srdf/talos.srdf",
         root_link="base_link",
+        description="PAL Robotics Talos (talos_reduced.urdf), 1.75 m, 90 kg; the paper's tests",
         sole_links=("left_sole_link", "right_sole_link"),
-        hand_link="wrist_right_ft_tool_link",
+        hands=(("right", "wrist_right_ft_tool_link"), ("left", "wrist_left_ft_tool_link")),
         # The controllers' sole rectangle is the flat part of the Talos foot; the simulated foot is the
         # bounding box of its collision mesh (ankle_X_collision.stl: x in [-0.1163, 0.1046],
         # y in ±0.0672 m at z = -0.107 m), a few millimetres larger on every side.

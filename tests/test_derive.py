@@ -26,11 +26,11 @@ class Tee:
         self.flush_every = rec.flush_every
         self.kept: list[dict[str, Any]] = []
 
-    def record(self, t, q, v, out, com, com_vel, cp, target, hand, /):  # noqa: ANN001, ANN201
-        self.rec.record(t, q, v, out, com, com_vel, cp, target, hand)
+    def record(self, t, q, v, out, com, com_vel, cp, target, hand, pushes, /):  # noqa: ANN001, ANN201
+        self.rec.record(t, q, v, out, com, com_vel, cp, target, hand, pushes)
         keep = {"q": q.copy(), "v": v.copy(), "hand": hand.copy(), "cp_real": cp.copy()}
         for name in ("contact_points", "polygon_B", "polygon_b", "robust_offset", "capture_point"):
-            val = getattr(out, name, None)
+            val = getattr(out.diagnostics, name, None)
             keep[name] = None if val is None else np.array(val, dtype=float)
         self.kept.append(keep)
 

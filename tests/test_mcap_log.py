@@ -61,6 +61,11 @@ class FakeOutput:
     slack: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def diagnostics(self) -> FakeOutput:
+        """The recorder reads the diagnostics from ``out.diagnostics`` (here the same record)."""
+        return self
+
 
 @dataclass
 class MinimalOutput:
@@ -154,6 +159,7 @@ def synthetic_trial(
                 cp=cp + 0.004,
                 target=np.array([0.6, -0.3, 0.9]),
                 hand=np.array([0.3, -0.3, 0.9]) + 0.01 * math.sin(t),
+                pushes=np.array([40.0, -20.0, 0.0]) if 20 <= k < 30 else np.zeros(3),
             )
         )
     return {"metadata": metadata, "attachments": attachments if attach else {}, "steps": steps}
@@ -161,7 +167,9 @@ def synthetic_trial(
 
 def record(rec: TrialRecorder, s: dict[str, Any]) -> None:
     """One synthetic step into a recorder (the loop's positional call)."""
-    rec.record(s["t"], s["q"], s["v"], s["out"], s["com"], s["com_vel"], s["cp"], s["target"], s["hand"])
+    rec.record(
+        s["t"], s["q"], s["v"], s["out"], s["com"], s["com_vel"], s["cp"], s["target"], s["hand"], s["pushes"]
+    )
 
 
 def write_log(path: Path, trial: dict[str, Any], flush_every: int = 50, close: bool = True) -> TrialRecorder:
@@ -236,6 +244,7 @@ def test_standard_decoders_read_every_field_and_value(log_path: Path, trial: dic
             "cp_real": s["cp"],
             "hand_pos": s["hand"],
             "hand_target": s["target"],
+            "disturbance_forces": s["pushes"],
             "contact_forces": out.contact_forces,
             "com_est": out.com,
             "com_vel_est": out.com_vel,
@@ -262,6 +271,7 @@ def test_standard_decoders_read_every_field_and_value(log_path: Path, trial: dic
     assert lay["format"] == FORMAT == "balance-harness-trial/2"
     nom = nominal("talos")
     assert (int(lay["nq"]), int(lay["nv"]), int(lay["na"]), int(lay["nc"])) == (nom.nq, nom.nv, nom.na, 8)
+    assert int(lay["nd"]) == 1
     assert json.loads(lay["joint_names"]) == list(nominal("talos").actuated_joints)
     assert {k: json.loads(v) for k, v in md[MD_RESULT].items()} == {
         "fell": False,
@@ -289,6 +299,8 @@ def test_read_trial_returns_the_recorded_arrays(log_path: Path, trial: dict[str,
     np.testing.assert_array_equal(log.steps["q"], f32([s["q"] for s in steps]))
     np.testing.assert_array_equal(log.steps["tau"], f32([s["out"].tau for s in steps]))
     np.testing.assert_array_equal(log.steps["hand_pos"], f32([s["hand"] for s in steps]))
+    assert log.steps["disturbance_forces"].shape == (n, 1, 3)  # (steps, nd, 3)
+    np.testing.assert_array_equal(log.steps["disturbance_forces"][:, 0], f32([s["pushes"] for s in steps]))
     assert log.steps["contact_forces"].shape == (n, 8, 3)
     np.testing.assert_array_equal(log.steps["contact_forces"], f32([s["out"].contact_forces for s in steps]))
     # rows: 4 then 6 per step, NaN beyond a step's count
@@ -398,7 +410,7 @@ def test_killed_process_leaves_its_flushed_steps(tmp_path: Path) -> None:
         rec = TrialRecorder({str(p)!r}, metadata={{"robot": "talos"}}, flush_every=25)
         z3 = np.zeros(3)
         for k in range(10**6):
-            rec.record(k * 0.002, np.zeros(39), np.zeros(38), Out(), z3, z3, np.zeros(2), z3, z3)
+            rec.record(k * 0.002, np.zeros(39), np.zeros(38), Out(), z3, z3, np.zeros(2), z3, z3, np.zeros(0))
             if (k + 1) % 25 == 0:
                 rec.flush()
                 if k + 1 == 100:

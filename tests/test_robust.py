@@ -8,7 +8,7 @@ from controllers.base import QPStatus, RobotState
 from controllers.robust import RobustTSIDController
 from controllers.robust_bound import RobustBound, box_polytopes, com_affine, com_velocity_affine
 from controllers.tsid import TSIDController
-from harness.loop import make_controller, run_trial
+from harness.loop import make_controller, reach_task, run_trial
 from harness.scenario import load
 from harness.trial import TrialSpec
 from models.inertial import InertialErrors, LinkError
@@ -38,8 +38,12 @@ def active_state(nom):
     r = run_trial(TrialSpec(sc, "robust", 0.0, COM_MM), recorder=Keep())
     assert not r["fell"]
     q, v, out = Keep.state
+    out = out.diagnostics
     robust_margin = np.min(
-        out.polygon_b - sc.balance.cp_margin - out.robust_offset - out.polygon_B @ out.capture_point
+        out.polygon_b
+        - sc.params_of("robust")["cp_margin"]
+        - out.robust_offset
+        - out.polygon_B @ out.capture_point
     )
     assert abs(robust_margin) < 5e-4  # the robust rows are active there
     return q, v, sc
@@ -52,11 +56,11 @@ def test_robust_rows_are_classic_rows_minus_offsets(nom, active_state, name):
     q, v, sc = active_state
     classic = make_controller("classic", nom, sc, 10.0, COM_MM)
     robust = make_controller(name, nom, sc, 10.0, COM_MM)
-    assert robust.name == name and robust.bound.method == sc.balance.robust_bound == "exact"
+    assert robust.name == name and robust.bound.method == sc.params_of(name)["bound"] == "exact"
     for c in (classic, robust):
-        c.reset(RobotState(nom.q_ref.copy(), np.zeros(nom.nv)))
-    oc = classic.compute(0.0, RobotState(q, v))
-    orb = robust.compute(0.0, RobotState(q, v))
+        c.reset(RobotState(nom.q_ref.copy(), np.zeros(nom.nv)), reach_task(sc, nom, nom.q_ref))
+    oc = classic.compute(0.0, RobotState(q, v)).diagnostics
+    orb = robust.compute(0.0, RobotState(q, v)).diagnostics
     np.testing.assert_allclose(orb.cp_rows_A, oc.cp_rows_A, atol=1e-12)
     np.testing.assert_allclose(orb.cp_rows_u, oc.cp_rows_u - orb.robust_offset, atol=1e-12)
     assert np.all(orb.robust_offset > 0.0) and np.all(oc.robust_offset == 0.0)
@@ -83,8 +87,8 @@ def test_robust_rows_are_classic_rows_minus_offsets(nom, active_state, name):
     want = RobustBound(nom, box_polytopes(nom, 10.0, COM_MM), "exact").offsets(a, g, y, oc.polygon_B)
     np.testing.assert_allclose(orb.robust_offset, want, atol=1e-12)
     zero = make_controller(name, nom, sc, 0.0, 0.0)
-    zero.reset(RobotState(nom.q_ref.copy(), np.zeros(nom.nv)))
-    np.testing.assert_allclose(zero.compute(0.0, RobotState(q, v)).robust_offset, 0.0, atol=1e-15)
+    zero.reset(RobotState(nom.q_ref.copy(), np.zeros(nom.nv)), reach_task(sc, nom, nom.q_ref))
+    np.testing.assert_allclose(zero.compute(0.0, RobotState(q, v)).diagnostics.robust_offset, 0.0, atol=1e-15)
 
 
 def test_robust_plus_offsets_grow_with_the_velocity(nom, active_state):
@@ -95,9 +99,9 @@ def test_robust_plus_offsets_grow_with_the_velocity(nom, active_state):
     for name in ("robust", "robust_plus"):
         for vel in ("rest", "moving"):
             c = make_controller(name, nom, sc, 20.0, COM_MM)
-            c.reset(RobotState(nom.q_ref.copy(), np.zeros(nom.nv)))
+            c.reset(RobotState(nom.q_ref.copy(), np.zeros(nom.nv)), reach_task(sc, nom, nom.q_ref))
             vv = np.zeros(nom.nv) if vel == "rest" else 5.0 * v
-            outs[name, vel] = c.compute(0.0, RobotState(q, vv)).robust_offset
+            outs[name, vel] = c.compute(0.0, RobotState(q, vv)).diagnostics.robust_offset
     np.testing.assert_allclose(outs["robust_plus", "rest"], outs["robust", "rest"], atol=1e-14)
     assert np.max(np.abs(outs["robust_plus", "moving"] - outs["robust", "moving"])) > 1e-5
 
@@ -121,14 +125,14 @@ def test_every_vertex_capture_point_satisfies_the_polygon(nom, active_state):
     q, v, sc = active_state
     robust = make_controller("robust", nom, sc, 0.0, COM_MM)
     assert isinstance(robust, RobustTSIDController) and isinstance(robust, TSIDController)
-    robust.reset(RobotState(nom.q_ref.copy(), np.zeros(nom.nv)))
-    out = robust.compute(0.0, RobotState(q, v))
+    robust.reset(RobotState(nom.q_ref.copy(), np.zeros(nom.nv)), reach_task(sc, nom, nom.q_ref))
+    out = robust.compute(0.0, RobotState(q, v)).diagnostics
     assert out.qp_status == QPStatus.SOLVED
     dt = sc.control_period
     c_nom, cd, cdd, z = _predicted_cp(nom, q, v, out.dv, dt)
     omega = np.sqrt(9.81 / (c_nom[2] - z))
     tail = (dt + 1.0 / omega) * cd[:2] + (dt / omega) * cdd[:2]  # α ċ + (Δt/ω) c̈, nominal
-    B, b = out.polygon_B, out.polygon_b - sc.balance.cp_margin
+    B, b = out.polygon_B, out.polygon_b - sc.params_of("robust")["cp_margin"]
     assert np.max(B @ (c_nom[:2] + tail) - b) < -1e-3  # the nominal prediction is strictly inside
 
     d = nom.data()

@@ -2,16 +2,18 @@ from pathlib import Path
 
 import pytest
 
-from harness.scenario import ScenarioError, from_dict, load, loads, schema_markdown
+from harness.scenario import ScenarioError, from_dict, load, loads, migrate, schema_markdown
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("name", ["reach_far", "reach_fast"])
+@pytest.mark.parametrize("name", ["reach_far", "reach_fast", "push_recovery", "romeo_reach"])
 def test_shipped_scenarios_load_and_round_trip(name):
     s = load(ROOT / "scenarios" / f"{name}.toml")
-    assert s.name == name and s.substeps == 2 and len(s.cells) == 6
+    assert s.name == name and s.substeps == 2 and len(s.cells) >= 1
     assert loads(s.to_toml()) == s
+    # every controller's table is complete: its schema's every key
+    assert all(s.params_of(c) for c in s.controllers if c in ("classic", "robust", "robust_plus"))
 
 
 @pytest.mark.parametrize(
@@ -27,10 +29,28 @@ def test_shipped_scenarios_load_and_round_trip(name):
             "uncertainty.mass_error_pct[1] = 120.0 is out of range",
         ),
         ({"balance": {"cp_discretization": "euler"}}, "allowed values are 'paper', 'exact'"),
-        ({"controllers": ["classic", "mpc"]}, "controllers[1] = 'mpc'"),
-        ({"task": {"target_offset": [0.1, 0.2]}}, "expected exactly 3 numbers"),
+        (
+            {"controllers": ["classic", "mpc"]},
+            "controllers[1] = 'mpc': unknown controller 'mpc'; available: classic",
+        ),
+        ({"controllers": ["classic", "classic"]}, "each controller may appear once"),
+        ({"controllers": {"classic": {"cp_margn": 0.01}}}, "unknown key 'controllers.classic.cp_margn'"),
+        (
+            {"controllers": {"robust": {"bound": "loose"}}},
+            "controllers.robust.bound = 'loose': allowed values",
+        ),
+        ({"controllers": {"classic": {"bound": "exact"}}}, "unknown key 'controllers.classic.bound'"),
+        ({"controllers": ["no_such_module_xyz:make"]}, "cannot import module 'no_such_module_xyz'"),
+        ({"controllers": ["harness.scenario:nothing"]}, "module 'harness.scenario' has no 'nothing'"),
+        ({"controllers": ["harness.scenario:DEFAULT_CONTROLLERS"]}, "not a controller factory"),
+        ({"task": {"target_offset": [0.1, 0.2]}}, "expected exactly 3 values"),
+        ({"task": {"hand": "middle"}}, "task.hand = 'middle': robot 'talos' has no hand or link 'middle'"),
+        ({"disturbance": [{"body": "torso_3_link"}]}, "disturbance[0].body = 'torso_3_link': not a link"),
+        ({"disturbance": [{"direction": [0.0, 0.0, 0.0]}]}, "disturbance[0].direction"),
+        ({"disturbance": [{"force": -5.0}]}, "disturbance[0].force = -5.0 is out of range"),
+        ({"disturbance": {"force": 5.0}}, "expected [[disturbance]] tables"),
         ({"control_period": 0.0015}, "whole multiple of sim.timestep"),
-        ({"robot": "hrp2"}, "known robots are talos"),
+        ({"robot": "hrp2"}, "known robots are romeo, talos"),
         ({"sim": 3}, "expected a table [sim]"),
     ],
 )
@@ -40,17 +60,95 @@ def test_bad_fields_are_named_with_value_and_allowed(data, msg):
     assert msg in str(exc.value)
 
 
+def test_first_layout_goes_into_the_tsid_tables():
+    old = {
+        "controllers": ["classic", "robust"],
+        "task": {"kp_reach": 5.0, "kp_posture": 50.0, "w_force": 1e-4},
+        "balance": {"cp_margin": 0.004, "robust_bound": "paper", "qp_solver": "daqp"},
+    }
+    s = from_dict(old)
+    assert s.task.kp_reach == 5.0
+    for c in ("classic", "robust"):
+        p = s.params_of(c)
+        assert (p["kp_posture"], p["w_force"], p["cp_margin"], p["qp_solver"]) == (50.0, 1e-4, 0.004, "daqp")
+    assert s.params_of("robust")["bound"] == "paper" and "bound" not in s.params_of("classic")
+    assert from_dict(migrate(old)) == s == loads(s.to_toml())
+    with pytest.raises(
+        ScenarioError, match="balance.cp_margin = 0.004 and controllers.classic.cp_margin = 0.01"
+    ):
+        from_dict({"controllers": {"classic": {"cp_margin": 0.01}}, "balance": {"cp_margin": 0.004}})
+
+
+def test_the_committed_results_scenarios_load():
+    for test in ("reach_far", "reach_fast"):
+        s = load(ROOT / "docs" / "results" / "reproduce-100" / test / "scenario.toml")
+        assert s.controllers == ["classic", "robust"] and s.params_of("classic")["cp_margin"] == 0.005
+
+
 def test_set_overrides_with_the_same_checks(tmp_path):
     p = tmp_path / "s.toml"
-    p.write_text('name = "x"\n[task]\nkp_reach = 5.0\n')
-    s = load(p, ["duration=1.0", "task.kp_reach=200", "balance.cp_discretization=exact"])
-    assert s.duration == 1.0 and s.task.kp_reach == 200.0 and s.balance.cp_discretization == "exact"
+    p.write_text('name = "x"\ncontrollers = ["classic", "robust"]\n[task]\nkp_reach = 5.0\n')
+    s = load(
+        p,
+        ["duration=1.0", "task.kp_reach=200", "controllers.robust.cp_discretization=exact", "task.hand=left"],
+    )
+    assert s.duration == 1.0 and s.task.kp_reach == 200.0 and s.task.hand == "left"
+    assert (
+        s.params_of("robust")["cp_discretization"] == "exact"
+        and s.params_of("classic")["cp_discretization"] == "paper"
+    )
+    s = load(p, ["balance.cp_margin=0.003"])  # the first layout's key, for both TSID controllers
+    assert s.params_of("classic")["cp_margin"] == s.params_of("robust")["cp_margin"] == 0.003
     with pytest.raises(ScenarioError, match="task.kp_reach = -3.0 is out of range"):
         load(p, ["task.kp_reach=-3"])
     with pytest.raises(ScenarioError, match="unknown table 'tsak'"):
         load(p, ["tsak.kp_reach=3"])
+    with pytest.raises(
+        ScenarioError, match="controller 'robust_plus' is not among the scenario's controllers"
+    ):
+        load(p, ["controllers.robust_plus.cp_margin=0.01"])
     with pytest.raises(ScenarioError, match="expected key=value"):
         load(p, ["duration"])
+
+
+def test_controllers_override_selects_and_keeps_the_tables(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text("[controllers.classic]\ncp_margin = 0.002\n[controllers.robust]\ncp_margin = 0.003\n")
+    s = load(p, ["controllers=['robust_plus', 'classic']"])
+    assert s.controllers == ["robust_plus", "classic"]
+    assert s.params_of("classic")["cp_margin"] == 0.002 and s.params_of("robust_plus")["cp_margin"] == 0.0
+
+
+def test_disturbances_parse_and_round_trip(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(
+        'controllers = ["classic"]\n[[disturbance]]\nbody = "torso_2_link"\nforce = 150.0\n'
+        "direction = [0, 2, 0]\nstart = 0.5\nduration = 0.2\n[[disturbance]]\nforce = 10\n"
+    )
+    s = load(p, ["disturbance.1.start=2.0"])
+    d0, d1 = s.disturbance
+    assert (d0.body, d0.force, d0.unit_direction, d0.start, d0.duration) == (
+        "torso_2_link",
+        150.0,
+        (0.0, 1.0, 0.0),
+        0.5,
+        0.2,
+    )
+    assert (d1.body, d1.force, d1.start) == ("", 10.0, 2.0)
+    assert loads(s.to_toml()) == s
+    with pytest.raises(ScenarioError, match="has 2 \\[\\[disturbance\\]\\] table"):
+        load(p, ["disturbance.2.force=1"])
+
+
+def test_unresolved_controllers_keep_their_tables():
+    text = '[controllers."not_importable_here:make"]\ngain = 3.0\n'
+    with pytest.raises(ScenarioError, match="cannot import module"):
+        loads(text)
+    s = loads(text, resolve_controllers=False)
+    assert s.controllers == ["not_importable_here:make"] and s.params_of("not_importable_here:make") == {
+        "gain": 3.0
+    }
+    assert loads(s.to_toml(), resolve_controllers=False) == s
 
 
 def test_unreadable_and_invalid_files(tmp_path):

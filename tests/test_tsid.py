@@ -7,7 +7,7 @@ import pytest
 from controllers.base import QPStatus, RobotState
 from controllers.kernels import joint_acceleration_bounds as _bounds
 from controllers.tsid import TSIDConfig, TSIDController
-from harness.loop import run_trial
+from harness.loop import reach_task, run_trial
 from harness.scenario import load
 from harness.trial import TrialSpec
 from models.inertial import InertialErrors, LinkError
@@ -30,10 +30,12 @@ def corner_decomposition(w, half_x, half_y, mu):
     return None if r.status != 0 else G @ r.x
 
 
-def _check_solution(c: TSIDController, q, v, out, tol=1e-4):
+def _check_solution(c: TSIDController, q, v, res, tol=1e-4):
     """Independently of the controller: the dynamics with the feet's wrenches, every wrench produced by
     corner forces inside the friction pyramids (LP), the torque limits and the capture-point rows."""
     nom = c.nom
+    out = res.diagnostics
+    out.tau = res.tau
     m, d = nom.model, nom.model.createData()
     M = pin.crba(m, d, q)
     M = np.triu(M) + np.triu(M, 1).T
@@ -66,15 +68,15 @@ def _check_solution(c: TSIDController, q, v, out, tol=1e-4):
 
 
 def test_qp_solution_satisfies_constraints(nom):
-    c = TSIDController(nom, TSIDConfig(target_offset=(0.3, 0.0, 0.0), kp_reach=10.0, kp_posture=100.0))
+    c = TSIDController(nom, TSIDConfig(kp_posture=100.0))
     rng = np.random.default_rng(3)
     q = nom.q_ref.copy()
-    c.reset(RobotState(q, np.zeros(nom.nv)))
+    c.reset(RobotState(q, np.zeros(nom.nv)), reach_task(load("scenarios/reach_far.toml"), nom, q))
     for _ in range(5):
         v = np.zeros(nom.nv)
         v[nom.idx_v] = rng.normal(scale=0.2, size=nom.na)
         out = c.compute(0.0, RobotState(q, v))
-        assert out.qp_status == QPStatus.SOLVED
+        assert out.diagnostics.qp_status == QPStatus.SOLVED
         _check_solution(c, q, v, out)
 
 
@@ -118,11 +120,12 @@ class _Margins:
     def __init__(self):
         self.margin_est, self.com, self.hand, self.qp = [], [], [], []
 
-    def record(self, t, q, v, out, com, com_vel, cp, target, hand):
-        self.margin_est.append(float(np.min(out.polygon_b - out.polygon_B @ out.capture_point)))
+    def record(self, t, q, v, out, com, com_vel, cp, target, hand, pushes):
+        d = out.diagnostics
+        self.margin_est.append(float(np.min(d.polygon_b - d.polygon_B @ d.capture_point)))
         self.com.append(com.copy())
-        self.hand.append(out.hand_pos.copy())
-        self.qp.append(int(out.qp_status))
+        self.hand.append(d.hand_pos.copy())
+        self.qp.append(int(d.qp_status))
 
     def flush(self):
         pass
@@ -132,7 +135,7 @@ class _Margins:
 
 
 def test_posture_alone_holds_half_sitting_5s(reach_fast):
-    sc = load("scenarios/reach_fast.toml", ["task.w_reach=0.0", "duration=5.0"])
+    sc = load("scenarios/reach_fast.toml", ["controllers.classic.w_reach=0.0", "duration=5.0"])
     rec = _Margins()
     r = run_trial(TrialSpec(sc, "classic", 0.0, 0.0), recorder=rec)
     assert not r["fell"] and r["steps"] == 2500
@@ -156,8 +159,9 @@ def test_capture_point_constraint_active_far_target(reach_far):
     sc = load("scenarios/reach_far.toml", ["duration=1.4"])
     rec = _Margins()
     r = run_trial(TrialSpec(sc, "classic", 0.0, 0.0), recorder=rec)
-    m = np.array(rec.margin_est) - sc.balance.cp_margin  # margin to the polygon the rows impose
-    assert sc.balance.cp_margin > 0.0
+    margin = sc.params_of("classic")["cp_margin"]
+    m = np.array(rec.margin_est) - margin  # margin to the polygon the rows impose
+    assert margin > 0.0
     assert not r["fell"]
     # inside up to 1 mm: eq. (2) bounds the one-step prediction of the nominal model, while the simulated
     # robot integrates held torques through soft contacts (measured overshoot: 0.54 mm)
@@ -215,7 +219,7 @@ def test_failure_mode_gives_up_only_on_infeasible_qps(monkeypatch, solver):
         return result
 
     monkeypatch.setattr(TSIDController, "_solve", checking_solve)
-    sc = load("scenarios/reach_fast.toml", ["duration=1.0", f"balance.qp_solver={solver}"])
+    sc = load("scenarios/reach_fast.toml", ["duration=1.0", f"controllers.classic.qp_solver={solver}"])
     e = InertialErrors({"torso_2_link": LinkError(1.9, (0.25, 0.0, 0.0))})
     r = run_trial(TrialSpec(sc, "classic", 0.0, 0.0, errors=e))
     assert r["qp_relaxed"] > 30
@@ -235,7 +239,9 @@ def test_held_steps_hold_the_previous_torques(monkeypatch):
 
     def failing_relaxed(*args, **kwargs):
         c = original(*args, **kwargs)
-        c.blocks.block("torque_limits").tau_max[:] = 1e-3  # the hard QP fails at once
+        # the hard QP fails at once (a new array: the block's own aliases the cached nominal model's limits)
+        limits = c.blocks.block("torque_limits")
+        limits.tau_max = np.full_like(limits.tau_max, 1e-3)
         monkeypatch.setattr(c.relaxed_solver, "solve", lambda *a, **k: False)
         made.append(c)
         return c

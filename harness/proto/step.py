@@ -10,9 +10,10 @@ diagnostic, the attribute (or function) of the controller's output the entry nam
 Two groups of fields:
 
 - ``harness``: owned by the trial loop, present at every step (time, measured state, the torques
-  applied, the true CoM and capture point, the hand and its target);
-- ``controller``: optional diagnostics read from the controller's output. A controller that does not
-  provide one (no such attribute, or ``None``) leaves it absent at that step: empty on the wire for a
+  applied, the true CoM and capture point, the hand and its target, the pushes applied);
+- ``controller``: optional diagnostics read from the controller's output (``out.diagnostics``, a
+  ``controllers.base.Diagnostics``). A controller that does not provide one (no diagnostics, no such
+  attribute, or ``None``) leaves it absent at that step: empty on the wire for a
   repeated field, unset for a scalar (proto3 ``optional``, so that absence differs from zero). The reader
   returns NaN for an absent step and leaves a field out when no step has it.
 
@@ -67,11 +68,12 @@ class StepField:
         group: ``"harness"`` (always present) or ``"controller"`` (optional diagnostic).
         unit: physical unit.
         shape: logical shape of a ``floats`` field: symbols ``nq``, ``nv``, ``na``, ``nc`` (contact
-            points) fixed for a trial, ``ns`` (support-polygon rows) varying per step, or integers; ``()``
-            for a scalar.
+            points), ``nw`` (contact wrenches), ``nd`` (disturbances) fixed for a trial, ``ns``
+            (support-polygon rows) varying per step, or integers; ``()`` for a scalar.
         doc: meaning.
-        source: controller fields: the attribute of the controller's output holding the value (default:
-            ``name``), or a function of the output; the value may be missing or None (absent).
+        source: controller fields: the attribute path in the controller's output holding the value
+            (default: ``diagnostics.<name>``), or a function of the output; the value may be missing or
+            None (absent).
     """
 
     name: str
@@ -95,7 +97,7 @@ class StepField:
 
     def reader(self) -> Callable[[Any], Any]:
         """``output -> value or None`` for a controller field (missing attributes give None)."""
-        src = self.source or self.name
+        src = self.source or f"diagnostics.{self.name}"
         get = operator.attrgetter(src) if isinstance(src, str) else src
 
         def read(out: Any) -> Any:
@@ -109,7 +111,8 @@ class StepField:
 
 def _cp_rows_slack(out: Any) -> np.ndarray | None:
     """``u − A v̇`` of the capture-point rows ``A v̇ ≤ u`` the QP was given (None if not provided)."""
-    a, u, dv = out.cp_rows_A, out.cp_rows_u, out.dv
+    d = out.diagnostics
+    a, u, dv = d.cp_rows_A, d.cp_rows_u, d.dv
     if a is None or u is None or dv is None:
         return None
     return u - a @ dv
@@ -158,9 +161,9 @@ STEP_FIELDS: tuple[StepField, ...] = (
         ("nc", 3),
         "contact forces of the QP at the sole corners (4 per sole, RobotDescription order), world frame",
     ),
-    _c("com_est", 12, "floats", "m", (3,), "estimated (nominal-model) CoM, world frame", "com"),
-    _c("com_vel_est", 13, "floats", "m/s", (3,), "estimated CoM velocity", "com_vel"),
-    _c("cp_est", 14, "floats", "m", (2,), "estimated capture point (xy)", "capture_point"),
+    _c("com_est", 12, "floats", "m", (3,), "estimated (nominal-model) CoM, world frame", "diagnostics.com"),
+    _c("com_vel_est", 13, "floats", "m/s", (3,), "estimated CoM velocity", "diagnostics.com_vel"),
+    _c("cp_est", 14, "floats", "m", (2,), "estimated capture point (xy)", "diagnostics.capture_point"),
     _c(
         "cp_rows_slack",
         15,
@@ -181,6 +184,15 @@ STEP_FIELDS: tuple[StepField, ...] = (
         "N, N·m",
         ("nw", 6),
         "contact wrenches of the QP (f, τ) per foot, sole axes at the sole rectangle's centre",
+    ),
+    _h(
+        "disturbance_forces",
+        21,
+        "floats",
+        "N",
+        ("nd", 3),
+        "force of each [[disturbance]] applied during the step (0 when inactive), world frame, at its body's "
+        "frame origin",
     ),
 )
 
