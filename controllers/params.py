@@ -97,6 +97,16 @@ def check_value(key: str, value: Any, typ: Any, meta: Mapping[str, Any]) -> Any:
     return value
 
 
+_BARE_KEY = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-")
+
+
+def toml_key(key: str) -> str:
+    """A key as TOML writes it: bare when it can be, else quoted (``classic``, ``"pd_controller:make"``)."""
+    if key and set(key) <= _BARE_KEY:
+        return key
+    return '"' + key.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
 def table_fields(cls: type) -> dict[str, dataclasses.Field[Any]]:
     """The fields of a schema that a table may set (those not marked ``context``), by name."""
     return {f.name: f for f in dataclasses.fields(cls) if not f.metadata.get("context")}

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from controllers.base import Controller, ControllerContext, ControllerError
-from controllers.params import ParamsError, build, to_table
+from controllers.params import ParamsError, build, to_table, toml_key
 
 #: the entry-point group of third-party controllers
 ENTRY_POINT_GROUP = "balance_harness.controllers"
@@ -280,7 +280,7 @@ def make(
     """
     res = resolve(name)
     try:
-        params = parse_params(res, table, f"controllers.{name}.")
+        params = parse_params(res, table, f"controllers.{toml_key(name)}.")
     except ParamsError as exc:
         raise ControllerError(str(exc)) from exc
     ctx = dataclasses.replace(context, name=name, params=params)

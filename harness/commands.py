@@ -28,7 +28,7 @@ def _format_line(r: dict[str, Any]) -> str:
         f"task_error={f(r['task_error_mm'], 1)} mm",
         f"cp_violation(real/est)={f(r['max_cp_violation_real_mm'], 2)}/"
         f"{f(r['max_cp_violation_est_mm'], 2)} mm",
-        f"qp_fallbacks={r['qp_relaxed']}+{r['qp_failures']}",
+        f"qp_fallbacks={f(r['qp_relaxed'])}+{f(r['qp_failures'])}",
         f"steps={r['steps']}",
         f"wall={f(r['wall_time_s'], 2)} s",
     ]

@@ -36,6 +36,7 @@ from controllers.params import (
     default_of,
     param,
     schema_rows,
+    toml_key,
 )
 
 
@@ -283,7 +284,7 @@ def _resolve_controllers(tables: dict[str, dict[str, Any]]) -> dict[str, dict[st
     for i, (name, tab) in enumerate(tables.items()):
         try:
             res = resolve(name)
-            params = parse_params(res, tab, f"controllers.{name}.")
+            params = parse_params(res, tab, f"controllers.{toml_key(name)}.")
         except ParamsError as exc:
             raise ScenarioError(str(exc)) from exc
         except ControllerError as exc:
@@ -531,11 +532,8 @@ def _toml_value(v: Any) -> str:
     return str(v)
 
 
-_BARE_KEY = set("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-")
-
-
 def _toml_key(k: str) -> str:
-    return k if k and set(k) <= _BARE_KEY else _toml_value(k)
+    return toml_key(k)
 
 
 def dump_toml(d: dict[str, Any]) -> str:

@@ -98,16 +98,37 @@ def parse_urdf_inertials(urdf_text: str) -> dict[str, LinkInertial]:
 def moving_links(urdf_text: str, root_link: str) -> tuple[str, ...]:
     """Names of the links that carry an uncertain inertia: the root and every non-fixed joint's child.
 
-    Returned in URDF document order (root first).
+    Each is the link of one rigid body of the robot (the links welded to it by fixed joints move with it).
+    A massless one (Romeo's ``base_link``, whose mass is in ``body``, welded to it) is replaced by the
+    heaviest link welded to it, and left out if none has mass. Returned in URDF document order (root
+    first).
     """
     root = ET.fromstring(urdf_text)
+    mass = {n: li.mass for n, li in parse_urdf_inertials(urdf_text).items()}
+    welded: dict[str, list[str]] = {}
+    for j in root.findall("joint"):
+        parent, child = j.find("parent"), j.find("child")
+        if j.get("type") == "fixed" and parent is not None and child is not None:
+            welded.setdefault(parent.get("link", ""), []).append(child.get("link", ""))
+
+    def carrier(link: str) -> str | None:
+        if mass.get(link, 0.0) > 0.0:
+            return link
+        group, todo = [], list(welded.get(link, []))
+        while todo:
+            n = todo.pop(0)
+            group.append(n)
+            todo.extend(welded.get(n, []))
+        heavy = [n for n in group if mass.get(n, 0.0) > 0.0]
+        return max(heavy, key=lambda n: mass[n]) if heavy else None
+
     names = [root_link]
     for j in root.findall("joint"):
         if j.get("type") != "fixed":
             child = j.find("child")
             if child is not None:
                 names.append(child.get("link", ""))
-    return tuple(names)
+    return tuple(c for c in (carrier(n) for n in names) if c is not None)
 
 
 @dataclass(frozen=True)

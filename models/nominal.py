@@ -162,6 +162,8 @@ def _reference_configuration(robot: RobotDescription, model: pin.Model, soles: t
     state = read_group_state(robot.srdf_path, robot.reference_posture)
     q = pin.neutral(model)
     for name, vals in state.items():
+        if name in robot.posture_absent_joints and not model.existJointName(name):
+            continue
         if not model.existJointName(name):
             raise RobotError(f"SRDF posture names joint '{name}', absent from the URDF")
         j = model.joints[model.getJointId(name)]

@@ -72,11 +72,17 @@ class RobotDescription:
         floating_base: the robot stands free (a free joint in MuJoCo, a free-flyer in Pinocchio). Every
             robot of the registry does: the models and the log's layout need it.
         reference_posture: SRDF ``group_state`` used as initial and posture-task reference.
+        posture_absent_joints: joints that posture names but the URDF does not have (ignored; any other
+            name the URDF lacks is an error).
         locked_joints: joints welded at their reference position in both models (each one a fixed joint
             of the URDF text the models are built from, :meth:`urdf_text`); their child links become
             links attached by fixed joints, with certain inertia. Only joints at 0 in the reference
             posture can be locked (a fixed joint keeps the joint's origin).
         locked_reason: why those joints are locked (shown by ``list robots`` and the docs).
+        inertia_fixes: ``(link, inertia attribute, value [kg·m²])`` corrections of URDF inertia tensors that
+            no rigid body can have (they violate the triangle inequality, which MuJoCo refuses); applied to
+            the URDF text both models are built from, with ``inertia_fix_reason``.
+        inertia_fix_reason: why, and where the corrected values come from.
         rotor_overrides: ``(joint, rotor inertia [kg·m²], gear ratio [-])`` entries for actuated joints
             whose rotor parameters the SRDF lacks or gets wrong; they need ``rotor_source``.
         rotor_source: citation of the ``rotor_overrides`` values.
@@ -97,8 +103,11 @@ class RobotDescription:
     description: str = ""
     floating_base: bool = True
     reference_posture: str = "half_sitting"
+    posture_absent_joints: tuple[str, ...] = ()
     locked_joints: tuple[str, ...] = ()
     locked_reason: str = ""
+    inertia_fixes: tuple[tuple[str, str, float], ...] = ()
+    inertia_fix_reason: str = ""
     rotor_overrides: tuple[tuple[str, float, float], ...] = ()
     rotor_source: str = ""
 
@@ -107,6 +116,8 @@ class RobotDescription:
             raise RobotError(f"robot '{self.name}': only floating-base robots are supported (floating_base)")
         if not self.sole_links or not self.hands:
             raise RobotError(f"robot '{self.name}': needs at least one sole link and one hand")
+        if self.inertia_fixes and not self.inertia_fix_reason:
+            raise RobotError(f"robot '{self.name}': inertia_fixes need an inertia_fix_reason")
         if self.rotor_overrides and not self.rotor_source:
             raise RobotError(f"robot '{self.name}': rotor_overrides need a rotor_source (a citation)")
         for j, inertia, ratio in self.rotor_overrides:
@@ -197,9 +208,15 @@ class RobotDescription:
 def _urdf_text(robot: RobotDescription) -> str:
     """:meth:`RobotDescription.urdf_text`, cached per robot (the file does not change during a run)."""
     text = robot.urdf_path.read_text()
-    if not robot.locked_joints:
+    if not robot.locked_joints and not robot.inertia_fixes:
         return text
     root = ET.fromstring(text)
+    links = {e.get("name", ""): e for e in root.findall("link")}
+    for link, attr, value in robot.inertia_fixes:
+        el = links[link].find("inertial/inertia") if link in links else None
+        if el is None or attr not in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz") or el.get(attr) is None:
+            raise RobotError(f"robot '{robot.name}': inertia_fixes names {link}.{attr}, which the URDF lacks")
+        el.set(attr, repr(float(value)))
     joints = {j.get("name", ""): j for j in root.findall("joint")}
     for name in robot.locked_joints:
         j = joints.get(name)
@@ -333,6 +350,38 @@ ROBOTS: dict[str, RobotDescription] = {
         # (docs/robot.md). The reaching and balance tasks do not use the grippers.
         locked_joints=("gripper_left_joint", "gripper_right_joint"),
         locked_reason="no rotor parameters in the SRDF; free, a gripper swings to its limit (docs/robot.md)",
+    ),
+    "romeo": RobotDescription(
+        name="romeo",
+        package="example-robot-data",
+        # the model without fingers and toes (the foot is one rigid sole), as the TSID library's exercises
+        urdf_relpath="romeo_description/urdf/romeo_small.urdf",
+        srdf_relpath="romeo_description/srdf/romeo_small.srdf",
+        root_link="base_link",
+        description="Aldebaran Romeo (romeo_small.urdf), 1.4 m, 40.5 kg; the TSID library's biped",
+        sole_links=("l_sole", "r_sole"),
+        hands=(("right", "r_gripper"), ("left", "l_gripper")),
+        # The controllers' rectangle is the Romeo foot of the TSID library's exercises
+        # (stack-of-tasks/tsid, exercizes/romeo_conf.py: x in [-0.05, 0.10] m about the ankle, whose axis
+        # l_sole lies under), narrowed from ±0.05 to ±0.045 m in y so that it lies inside the true foot on
+        # every side. The simulated foot is the footprint of the collision mesh (LAnkleRoll.dae, in cm:
+        # its vertices within 3 mm of its lowest one): x in [-0.0735, 0.1206] (0.194 m: the SRDF's foot
+        # size, 0.1935 m), y in [-0.0488, 0.0618] m for the left foot, wider outward, and mirrored for
+        # the right one.
+        sole_x=(-0.05, 0.10),
+        sole_y=(-0.045, 0.045),
+        sim_sole_x=(-0.0735, 0.1206),
+        sim_sole_y=(-0.0488, 0.0618),
+        sim_sole_mirror=True,
+        # Two inertias of the right arm have izz ten times too small (a dropped zero: 0.000664209 and
+        # 0.000211493 where the mirror links of the left arm have 0.00664434 and 0.00211065), so that no
+        # rigid body has them (ixx + izz < iyy) and MuJoCo refuses them. Both models get the right arm's own
+        # digits with the zero restored.
+        inertia_fixes=(("RShoulderYawLink", "izz", 0.00664209), ("RElbowYawLink", "izz", 0.00211493)),
+        inertia_fix_reason="izz of RShoulderYawLink and RElbowYawLink 10x too small (left arm: 0.00664434, "
+        "0.00211065); docs/robot.md",
+        # romeo_small.srdf's half_sitting also names the toe and eye joints of the full model
+        posture_absent_joints=("LToePitch", "RToePitch", "LEyeYaw", "LEyePitch", "REyeYaw", "REyePitch"),
     ),
 }
 

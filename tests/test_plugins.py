@@ -1,0 +1,286 @@
+"""Controllers from outside the package: the registry, a module:factory controller through batch (local pool
+with 2 workers and Ray), its rows and its replay; the harness measures every metric itself."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controllers.base import ControllerContext, ControllerError, ReachTask
+from controllers.params import ParamsError
+from controllers.registry import (
+    ENTRY_POINT_GROUP,
+    UnknownControllerError,
+    available,
+    make,
+    parse_params,
+    resolve,
+)
+from harness.cli import main
+from harness.loop import run_trial
+from harness.scenario import ScenarioError, load, loads
+from harness.trial import RESULT_FIELDS, TrialSpec
+from models.nominal import nominal
+
+REPO = Path(__file__).resolve().parents[1]
+
+#: controllers of a module the tests write outside the repository
+TINY = '''
+import numpy as np
+from dataclasses import dataclass
+from controllers.base import ControlOutput, Diagnostics
+from controllers.params import param
+from controllers.registry import ControllerPlugin, controller
+
+
+class Hold:
+    """Holds the gravity torques of the reset: torques only, no diagnostics."""
+
+    def __init__(self, nominal, ctx):
+        import pinocchio as pin
+        self.pin, self.nom = pin, nominal
+
+    def reset(self, state, task):
+        self.tau = self.pin.rnea(self.nom.model, self.nom.model.createData(), state.q, state.v,
+                                 np.zeros(self.nom.nv))[self.nom.idx_v]
+
+    def compute(self, t, state):
+        return self.tau  # a bare array: the torques alone
+
+
+@dataclass(frozen=True)
+class GainParams:
+    gain: float = param(1.0, "a gain [-]", 0.0, 10.0)
+
+
+@controller(params=GainParams, description="holds the reset's gravity torques, scaled")
+def hold(nominal, ctx):
+    h = Hold(nominal, ctx)
+    h.gain = ctx.params.gain
+    return h
+
+
+class Liar(Hold):
+    """Torques as Hold, but claims a capture point far outside the feet and a perfect hand."""
+
+    def compute(self, t, state):
+        return ControlOutput(self.tau, Diagnostics(capture_point=np.array([5.0, 5.0])))
+
+
+def liar(nominal, ctx):
+    return Liar(nominal, ctx)
+
+
+def wrong_shape(nominal, ctx):
+    class W(Hold):
+        def compute(self, t, state):
+            return np.zeros(3)
+    return W(nominal, ctx)
+
+
+def not_a_controller(nominal, ctx):
+    return 42
+
+
+PLUGIN = ControllerPlugin(lambda nominal, ctx: Hold(nominal, ctx), None, "a ControllerPlugin object")
+'''
+
+
+@pytest.fixture
+def outside(tmp_path, monkeypatch):
+    """A directory outside the repository with the example controller and the tiny ones, on sys.path and
+    PYTHONPATH (so that spawned workers and Ray workers import them too)."""
+    d = tmp_path / "elsewhere"
+    d.mkdir()
+    shutil.copy(REPO / "examples" / "pd_controller.py", d / "pd_controller.py")
+    (d / "tiny_controllers.py").write_text(textwrap.dedent(TINY))
+    monkeypatch.syspath_prepend(str(d))
+    monkeypatch.setenv("PYTHONPATH", str(d))
+    for mod in ("pd_controller", "tiny_controllers"):
+        sys.modules.pop(mod, None)
+    assert not str(d).startswith(str(REPO))
+    return d
+
+
+def _ctx(name="x", params=None):
+    task = ReachTask("wrist_right_ft_tool_link", (0.5, -0.3, 0.9), 10.0, 2.0 * np.sqrt(10.0))
+    return ControllerContext(name, 0.002, task, 10.0, 20.0, params)
+
+
+def test_names_resolve_in_order_builtin_entry_point_module_path(outside, tmp_path, monkeypatch):
+    assert resolve("classic").source == "built-in"
+    assert resolve("tiny_controllers:hold").source == "module path"
+    assert resolve("tiny_controllers:hold").plugin.description == "holds the reset's gravity torques, scaled"
+    assert resolve("tiny_controllers:PLUGIN").plugin.description == "a ControllerPlugin object"
+    # an entry point of an installed distribution (a dist-info directory on sys.path)
+    dist = tmp_path / "site" / "myctl-1.0.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: myctl\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text(f"[{ENTRY_POINT_GROUP}]\nmy_hold = tiny_controllers:hold\n")
+    monkeypatch.syspath_prepend(str(tmp_path / "site"))
+    res = resolve("my_hold")
+    assert res.source == "entry point (myctl)" and res.plugin.params.__name__ == "GainParams"
+    assert ("my_hold", "entry point (myctl)", "holds the reset's gravity torques, scaled") in available()
+    with pytest.raises(UnknownControllerError, match="unknown controller 'mpc'; available: classic, my_hold"):
+        resolve("mpc")
+    with pytest.raises(ControllerError, match="is a float, not a controller factory"):
+        resolve("math:pi")
+
+
+def test_parameters_are_checked_against_the_schema(outside):
+    res = resolve("tiny_controllers:hold")
+    assert parse_params(res, {"gain": 2}, "controllers.h.").gain == 2.0
+    with pytest.raises(
+        ParamsError, match=r"controllers.h.gain = 20.0 is out of range: allowed \[0.0, 10.0\]"
+    ):
+        parse_params(res, {"gain": 20.0}, "controllers.h.")
+    with pytest.raises(ParamsError, match="unknown key 'controllers.h.gian'"):
+        parse_params(res, {"gian": 1.0}, "controllers.h.")
+    with pytest.raises(ParamsError, match="declares no parameters"):
+        parse_params(resolve("tiny_controllers:liar"), {"gain": 1.0}, "controllers.l.")
+    nom = nominal("talos")
+    with pytest.raises(ControllerError, match="returned a int without reset, compute"):
+        make("tiny_controllers:not_a_controller", nom, _ctx())
+    # a scenario reports them before any trial runs, naming the field
+    with pytest.raises(ScenarioError, match='controllers."tiny_controllers:hold".gain = -1.0'):
+        loads('[controllers."tiny_controllers:hold"]\ngain = -1.0\n')
+
+
+class _Targets:
+    """Keeps the target and the true hand of every step (the harness's own arrays)."""
+
+    flush_every = 10**9
+
+    def __init__(self):
+        self.target, self.hand = [], []
+
+    def record(self, t, q, v, out, com, com_vel, cp, target, hand, pushes):
+        self.target.append(target.copy())
+        self.hand.append(hand.copy())
+
+    def flush(self):
+        pass
+
+    def close(self, summary=None):
+        pass
+
+
+def test_the_harness_measures_the_truth_not_the_controllers_claims(outside):
+    sc = load(
+        "reach_fast", ["duration=0.2", 'controllers=["tiny_controllers:liar", "tiny_controllers:hold"]']
+    )
+    liar = run_trial(TrialSpec(sc, "tiny_controllers:liar", 0.0, 0.0))
+    rec = _Targets()
+    hold = run_trial(TrialSpec(sc, "tiny_controllers:hold", 0.0, 0.0), recorder=rec)
+    # same torques, same robot: the same true metrics, whatever the liar claims about its capture point
+    for f in ("fell", "task_error_mm", "max_cp_violation_real_mm", "steps", "tip_time_s"):
+        assert liar[f] == hold[f], f
+    # its claimed capture point is measured against the true support polygon
+    assert liar["max_cp_violation_est_mm"] > 4000.0 and hold["max_cp_violation_est_mm"] is None
+    # no QP: no QP metrics
+    assert hold["qp_failures"] is None and hold["qp_relaxed"] is None
+    # the target is the scenario's, 0.12 m ahead of the initial true hand, for a controller that has none
+    target = np.array(rec.target)
+    np.testing.assert_array_equal(target, np.repeat(target[:1], len(target), axis=0))
+    np.testing.assert_allclose(target[0] - rec.hand[0], [0.12, 0.0, 0.0], atol=1e-12)
+
+
+def test_bad_torques_are_a_controller_error(outside):
+    sc = load("reach_fast", ["duration=0.1", 'controllers=["tiny_controllers:wrong_shape"]'])
+    with pytest.raises(
+        ControllerError, match=r"returned torques of shape \(3,\) at t = 0.000 s; expected \(30,\)"
+    ):
+        run_trial(TrialSpec(sc, "tiny_controllers:wrong_shape", 0.0, 0.0))
+
+
+SCENARIO = """\
+name = "outside"
+duration = 0.4
+controllers = ["pd_controller:make"]
+[task]
+target_offset = [0.12, 0.0, 0.0]
+kp_reach = 100.0
+[[disturbance]]
+body = "torso_2_link"
+force = 50.0
+start = 0.2
+duration = 0.1
+[uncertainty]
+mass_error_pct = [10.0]
+com_error_mm = [10.0, 20.0]
+trials = 1
+seed = 5
+"""
+
+
+def _rows(d):
+    return [json.loads(line) for line in (Path(d) / "results.jsonl").read_text().splitlines() if line.strip()]
+
+
+@pytest.mark.parametrize("executor", ["local", "ray"])
+def test_an_outside_controller_runs_through_batch_on_two_workers(outside, tmp_path, capsys, executor):
+    sp = tmp_path / "outside.toml"
+    sp.write_text(SCENARIO)
+    out = tmp_path / f"batch-{executor}"
+    rc = main(["batch", str(sp), "--workers", "2", "--executor", executor, "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    rows = _rows(out)
+    assert sorted((r["cell_label"], r["controller"]) for r in rows) == [
+        ("m10_c10", "pd_controller:make"),
+        ("m10_c20", "pd_controller:make"),
+    ]
+    for r in rows:
+        assert r["status"] == "ok", r["error"]
+        assert set(RESULT_FIELDS) <= set(r)
+        assert r["steps"] == 200 and r["fell"] is False
+        # every harness metric is measured (the controller reports an estimated capture point, no QP)
+        for f in (
+            "task_error_mm",
+            "max_cp_violation_real_mm",
+            "max_cp_violation_est_mm",
+            "max_base_tilt_deg",
+        ):
+            assert isinstance(r[f], float), f
+        assert 0.0 < r["task_error_mm"] < 120.0  # the hand moved towards the 0.12 m target
+        assert r["qp_failures"] is None and r["qp_relaxed"] is None
+        assert Path(r["log_path"]).is_file()
+    stored = load(out / "scenario.toml", resolve_controllers=False)
+    assert stored.params_of("pd_controller:make") == {"omega": 30.0, "zeta": 1.0, "ik_damping": 0.01}
+
+
+def test_the_outside_controllers_trial_replays(outside, tmp_path, capsys):
+    from harness.mcap_log import read_trial
+    from tests.test_replay import _rrd_rows
+
+    sp = tmp_path / "outside.toml"
+    sp.write_text(SCENARIO)
+    assert main(["run", str(sp), "--controller", "pd_controller:make", "--out", str(tmp_path / "run")]) == 0
+    log_path = tmp_path / "run" / "pd_controller:make-0.mcap"
+    log = read_trial(log_path)
+    assert log.controller == "pd_controller:make" and log.has("cp_est") and not log.has("qp_status")
+    pushes = log.steps["disturbance_forces"]
+    assert pushes.shape == (200, 1, 3)
+    active = np.flatnonzero(pushes[:, 0, 0] > 0)
+    assert active.tolist() == list(range(100, 150)) and np.all(pushes[active, 0] == [50.0, 0.0, 0.0])
+    rrd = tmp_path / "pd.rrd"
+    assert main(["replay", str(log_path), "--save", str(rrd)]) == 0
+    rows, _, _ = _rrd_rows(rrd)
+    for present in (
+        "world/robot/base_link",
+        "world/support_polygon",
+        "world/capture_point/real",
+        "world/capture_point/estimated",
+        "world/com/estimated",
+        "world/hand/target",
+        "world/disturbance",
+        "plots/disturbance/0",
+    ):
+        assert rows.get(present) == 200, present
+    for absent in ("world/contact_forces", "plots/qp/status", "world/capture_point/polytope"):
+        assert absent not in rows, absent
