@@ -461,6 +461,14 @@ def run_batch(
     if n_workers < 1:
         raise UsageError(f"--workers {n_workers} is not allowed: must be >= 1")
     jobs = plan_jobs(scenario, out, cells, log)
+    if fn is run_trial and jobs:  # every controller is built once here, before any trial runs
+        from controllers.base import ControllerError
+        from harness.loop import check_controllers
+
+        try:
+            check_controllers(scenario)
+        except ControllerError as exc:
+            raise UsageError(str(exc)) from exc
     out.mkdir(parents=True, exist_ok=True)
     with _dir_lock(out):
         prepare_dir(out, scenario)

@@ -268,6 +268,26 @@ def make_controller(
     return make(name, nom, ctx, scenario.params_of(name))
 
 
+def check_controllers(scenario: Scenario) -> None:
+    """Build and reset each controller of ``scenario`` once (the first cell's bounds, the reference state).
+
+    A batch calls it before its first trial, so that a controller that cannot be built (beyond the names
+    and parameters the scenario already checked) is reported once instead of failing every trial.
+
+    Raises:
+        controllers.base.ControllerError: a controller cannot be built or reset (the message names it).
+    """
+    nom = nominal(scenario.robot)
+    mass, com = scenario.cells[0] if scenario.cells else (0.0, 0.0)
+    task = reach_task(scenario, nom, nom.q_ref)
+    state = RobotState(nom.q_ref.copy(), np.zeros(nom.nv))
+    for name in scenario.controllers:
+        try:
+            make_controller(name, nom, scenario, mass, com, task).reset(state, task)
+        except ControllerError as exc:
+            raise ControllerError(f"controller {name!r} cannot be built: {exc}") from exc
+
+
 def cp_violation(B: np.ndarray, b: np.ndarray, xi: np.ndarray) -> float:
     """How far ``xi`` lies outside ``B x ≤ b`` [m] (0 inside, or without rows)."""
     if len(b) == 0:

@@ -74,3 +74,46 @@ def test_python_dash_m_harness(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "a.xml").read_text().startswith("<mujoco")
+
+
+def test_list_controllers_robots_scenarios(capsys):
+    assert main(["list", "controllers"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert [ln.split()[0] for ln in out[:3]] == ["classic", "robust", "robust_plus"]
+    assert all("[built-in]" in ln for ln in out[:3]) and "package.module:factory" in out[-1]
+    assert main(["list", "controllers", "robust"]) == 0
+    out = capsys.readouterr().out
+    assert "controllers.robust.bound = 'exact'  (exact, paper)" in out
+    assert "controllers.robust.cp_margin = 0.0  ([0.0, 0.1])" in out
+    assert main(["list", "scenarios"]) == 0
+    names = [ln.split()[0] for ln in capsys.readouterr().out.splitlines()]
+    assert names == ["push_recovery", "reach_far", "reach_fast", "romeo_reach"]
+    assert main(["list", "controllers", "mpc"]) == 2
+    assert "unknown controller 'mpc'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "args,msg",
+    [
+        (["run", "reach_fart"], "no shipped scenario of that name (shipped: push_recovery, reach_far"),
+        (["run", "reach_far", "--controller", "mpc"], "controllers[0] = 'mpc': unknown controller 'mpc'"),
+        (
+            ["run", "reach_far", "--set", "controllers.classic.cp_margin=0.5"],
+            "controllers.classic.cp_margin = 0.5",
+        ),
+        (
+            ["run", "reach_far", "--set", "task.hand=foot"],
+            "task.hand = 'foot': robot 'talos' has no hand or link",
+        ),
+    ],
+)
+def test_run_reports_bad_controllers_and_fields(capsys, args, msg):
+    assert main(args) == 2
+    assert msg in capsys.readouterr().err
+
+
+def test_run_a_shipped_scenario_by_name_from_elsewhere(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "reach_fast", "--controller", "robust_plus", "--set", "duration=0.02", "--json"]) == 0
+    row = json.loads(capsys.readouterr().out)
+    assert row["controller"] == "robust_plus" and row["steps"] == 10

@@ -1,6 +1,8 @@
+import mujoco
 import numpy as np
+import pytest
 
-from harness.loop import TrueRobot, cp_violation, run_trial
+from harness.loop import Pushes, TrueRobot, cp_violation, run_trial
 from harness.scenario import load
 from harness.trial import RESULT_FIELDS, TrialSpec, trial_seed
 
@@ -32,3 +34,72 @@ def test_cp_violation():
     b = np.array([0.1, 0.1])
     assert cp_violation(B, b, np.array([0.05, 0.0])) == 0.0
     assert abs(cp_violation(B, b, np.array([0.13, 0.0])) - 0.03) < 1e-12
+
+
+class _Hands:
+    flush_every = 10**9
+
+    def __init__(self):
+        self.hand, self.target = [], []
+
+    def record(self, t, q, v, out, com, com_vel, cp, target, hand, pushes):
+        self.hand.append(hand.copy())
+        self.target.append(target.copy())
+
+    def flush(self):
+        pass
+
+    def close(self, summary=None):
+        pass
+
+
+@pytest.mark.parametrize("hand,side", [("right", -1.0), ("left", 1.0)])
+def test_either_hand_reaches(hand, side):
+    """Test 2's target with either hand, zero error: the hand of that side reaches it (1.4 mm both)."""
+    sc = load("scenarios/reach_fast.toml", ["duration=1.5", f"task.hand={hand}"])
+    rec = _Hands()
+    r = run_trial(TrialSpec(sc, "classic", 0.0, 0.0), recorder=rec)
+    assert not r["fell"] and r["task_error_mm"] < 3.0 and r["task_time_s"] < 0.5
+    hand0, target = rec.hand[0], rec.target[0]
+    assert side * hand0[1] > 0.1  # the hand measured is on that side of the robot
+    np.testing.assert_allclose(target - hand0, [0.12, 0.0, 0.0], atol=1e-12)
+    assert np.linalg.norm(rec.hand[-1] - target) < 3e-3
+
+
+def test_pushes_act_at_the_body_origin_on_their_steps(nom, true_zero):
+    from harness.scenario import DisturbanceConfig
+
+    sim = TrueRobot(true_zero, nom)
+    sim.set_state(nom.q_ref, np.zeros(nom.nv))
+    sim.update_true_quantities()
+    d = DisturbanceConfig(
+        body="torso_2_link", force=100.0, direction=[0.0, 3.0, 4.0], start=0.01, duration=0.004
+    )
+    p = Pushes(sim.model, [d, DisturbanceConfig(force=10.0)], nom.robot.root_link, 0.002)
+    assert p.steps == [(5, 7), (500, 550)]
+    body = sim.model.body("torso_2_link").id
+    for k, on in ((4, False), (5, True), (6, True), (7, False)):
+        p.apply(k, sim.data)
+        f = sim.data.xfrc_applied[body]
+        if on:
+            np.testing.assert_allclose(f[:3], [0.0, 60.0, 80.0])
+            # a force at the frame origin: its moment about the body's CoM
+            lever = sim.data.xpos[body] - sim.data.xipos[body]
+            np.testing.assert_allclose(f[3:], np.cross(lever, [0.0, 60.0, 80.0]))
+            np.testing.assert_allclose(p.forces[0], [0.0, 60.0, 80.0])
+        else:
+            assert not f.any() and not p.forces[0].any()
+    assert p.flat.shape == (6,) and np.shares_memory(p.flat, p.forces)
+    mujoco.mj_step(sim.model, sim.data)  # the simulator accepts it
+
+
+@pytest.mark.parametrize("force,falls", [(100.0, False), (400.0, True)])
+def test_a_large_push_fells_the_classic_controller_and_a_small_one_does_not(force, falls):
+    """push_recovery at zero error, 0.1 s forward on the torso (measured: 250 N is recovered, 270 N fells)."""
+    sc = load("push_recovery", ["duration=2.5", f"disturbance.0.force={force}"])
+    r = run_trial(TrialSpec(sc, "classic", 0.0, 0.0))
+    assert r["fell"] is falls
+    if falls:
+        assert 1.1 < r["fall_time_s"] < 2.5 and r["max_cp_violation_real_mm"] > 100.0
+    else:
+        assert r["max_cp_violation_real_mm"] == 0.0 and r["task_error_mm"] < 5.0

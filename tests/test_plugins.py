@@ -88,6 +88,11 @@ def not_a_controller(nominal, ctx):
     return 42
 
 
+def broken(nominal, ctx):
+    from controllers.base import ControllerError
+    raise ControllerError("needs a gripper")
+
+
 PLUGIN = ControllerPlugin(lambda nominal, ctx: Hold(nominal, ctx), None, "a ControllerPlugin object")
 '''
 
@@ -284,3 +289,15 @@ def test_the_outside_controllers_trial_replays(outside, tmp_path, capsys):
         assert rows.get(present) == 200, present
     for absent in ("world/contact_forces", "plots/qp/status", "world/capture_point/polytope"):
         assert absent not in rows, absent
+
+
+def test_a_controller_that_cannot_be_built_stops_the_batch_before_any_trial(outside, tmp_path):
+    from harness.batch import run_batch
+    from harness.errors import UsageError
+
+    sc = loads(SCENARIO.replace('["pd_controller:make"]', '["tiny_controllers:broken"]'))
+    with pytest.raises(
+        UsageError, match="controller 'tiny_controllers:broken' cannot be built: needs a gripper"
+    ):
+        run_batch(sc, tmp_path / "b", workers=1, progress=False)
+    assert not (tmp_path / "b" / "results.jsonl").exists()
