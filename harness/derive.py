@@ -422,11 +422,51 @@ def pictures(log: TrialLog, steps: Steps = None, polytope_stride: int = 1) -> Pi
     return Pictures(idx, kin, polygons, margins(log, polygons, idx), at, polytopes, robust)
 
 
+def disturbance_bodies(log: TrialLog, nd: int) -> list[str]:
+    """The body of each logged disturbance (the scenario's ``[[disturbance]]``; '' → the root link)."""
+    import tomllib
+
+    from models.robot import RobotError, get_robot
+
+    try:
+        tables = tomllib.loads(log.trial.get("scenario", "")).get("disturbance", [])
+    except tomllib.TOMLDecodeError:
+        tables = []
+    try:
+        root = get_robot(robot_name(log)).root_link
+    except RobotError:
+        root = ""
+    bodies = [str(d.get("body") or root) if isinstance(d, dict) else root for d in tables]
+    return (bodies + [root] * nd)[:nd]
+
+
+def disturbance_arrows(
+    log: TrialLog, pics: Pictures, scale: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The pushes at the steps of ``pics``: arrows ending at their bodies' frame origins, ``scale`` [m/N].
+
+    Returns:
+        ``(origins, vectors, active)`` [m], (T, nd, 3) each and (T, nd); None when the log has no push.
+    """
+    if not log.has("disturbance_forces") or log.steps["disturbance_forces"].shape[1] == 0:
+        return None
+    kin = pics.kin
+    forces = np.nan_to_num(log.steps["disturbance_forces"][pics.steps])
+    nd = forces.shape[1]
+    idx = [kin.body_names.index(b) if b in kin.body_names else -1 for b in disturbance_bodies(log, nd)]
+    at = np.stack([kin.body_pos[:, j] if j >= 0 else np.full((len(forces), 3), np.nan) for j in idx], axis=1)
+    vectors = forces * scale
+    active = (np.linalg.norm(forces, axis=2) > 0) & np.all(np.isfinite(at), axis=2)
+    return at - vectors, vectors, active
+
+
 __all__ = [
     "Kinematics",
     "Pictures",
     "SupportPolygons",
     "capture_point_polytopes",
+    "disturbance_arrows",
+    "disturbance_bodies",
     "kinematics",
     "log_polytopes",
     "margins",

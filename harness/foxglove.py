@@ -70,6 +70,7 @@ _COM_REAL: _RGBA = {"r": 0.90, "g": 0.40, "b": 0.40, "a": 1.0}
 _COM_EST: _RGBA = {"r": 0.40, "g": 0.55, "b": 0.95, "a": 1.0}
 _FORCE: _RGBA = {"r": 0.95, "g": 0.85, "b": 0.10, "a": 1.0}
 _TARGET: _RGBA = {"r": 1.00, "g": 0.75, "b": 0.00, "a": 0.8}
+_PUSH: _RGBA = {"r": 0.90, "g": 0.15, "b": 0.80, "a": 1.0}
 _HAND: _RGBA = {"r": 0.00, "g": 0.80, "b": 0.80, "a": 1.0}
 _LINK: _RGBA = {"r": 0.75, "g": 0.75, "b": 0.78, "a": 1.0}
 
@@ -286,6 +287,21 @@ def _scene(log: TrialLog, pics: derive.Pictures, i: int, k: int, lt: int, cls: A
                 head_length=0.2 * length,
                 head_diameter=0.01,
                 color=_FORCE,
+            )
+    pushes = derive.disturbance_arrows(log, pics, FORCE_ARROW_SCALE)
+    if pushes is not None:
+        origins, vectors, active = pushes
+        arrows = entity("disturbance")
+        quats = arrow_quaternions(vectors[i])
+        for j in np.flatnonzero(active[i]).tolist():
+            length = float(np.linalg.norm(vectors[i, j]))
+            arrows.arrows.add(
+                pose=_pose(origins[i, j].tolist(), quats[j].tolist()),
+                shaft_length=0.8 * length,
+                shaft_diameter=0.012,
+                head_length=0.2 * length,
+                head_diameter=0.03,
+                color=_PUSH,
             )
     hand = entity("hand")
     sphere(hand, st["hand_target"][k].tolist(), 0.05, _TARGET)

@@ -277,7 +277,7 @@ def log_to_rerun(
             ).partition(np.full(n, nc)),
         )
         static("world/contact_forces", rr.Arrows3D.from_fields(colors=[_YELLOW], radii=[0.003]))
-    pushes = _disturbances(log, pics)
+    pushes = derive.disturbance_arrows(log, pics, FORCE_ARROW_SCALE)
     if pushes is not None:
         origins, vectors, active = pushes
         send(
@@ -309,7 +309,7 @@ def log_to_rerun(
     series("plots/hand_error", np.linalg.norm(st["hand_pos"] - st["hand_target"], axis=1), "|hand − target|")
     if pushes is not None:
         mags = np.linalg.norm(st["disturbance_forces"], axis=2)
-        for i, body in enumerate(_disturbance_bodies(log, mags.shape[1])):
+        for i, body in enumerate(derive.disturbance_bodies(log, mags.shape[1])):
             series(f"plots/disturbance/{i}", mags[:, i], f"push {i} on {body} [N]", _MAGENTA)
     tau = st["tau"]
     names = (
@@ -328,37 +328,6 @@ def log_to_rerun(
         if log.has(key):
             series(path, st[key] * scale, label)
     return ReplayStats(steps=n, entities=sent, meshes=n_vis, seconds=time.perf_counter() - t0)
-
-
-def _disturbance_bodies(log: TrialLog, nd: int) -> list[str]:
-    """The body of each logged disturbance (the scenario's ``[[disturbance]]``; '' → the root link)."""
-    from models.robot import RobotError, get_robot
-
-    tables = _scenario(log).get("disturbance", [])
-    try:
-        root = get_robot(derive.robot_name(log)).root_link
-    except RobotError:
-        root = ""
-    bodies = [str(d.get("body") or root) if isinstance(d, dict) else root for d in tables]
-    return (bodies + [root] * nd)[:nd]
-
-
-def _disturbances(log: TrialLog, pics: derive.Pictures) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """The pushes as arrows ending at their bodies' frame origins, :data:`FORCE_ARROW_SCALE` per newton.
-
-    Returns:
-        ``(origins, vectors, active)`` [m], (T, nd, 3) each and (T, nd); None when the log has no push.
-    """
-    if not log.has("disturbance_forces") or log.steps["disturbance_forces"].shape[1] == 0:
-        return None
-    kin = pics.kin
-    forces = np.nan_to_num(log.steps["disturbance_forces"][pics.steps])
-    nd = forces.shape[1]
-    idx = [kin.body_names.index(b) if b in kin.body_names else -1 for b in _disturbance_bodies(log, nd)]
-    at = np.stack([kin.body_pos[:, j] if j >= 0 else np.full((len(forces), 3), np.nan) for j in idx], axis=1)
-    vectors = forces * FORCE_ARROW_SCALE
-    active = (np.linalg.norm(forces, axis=2) > 0) & np.all(np.isfinite(at), axis=2)
-    return at - vectors, vectors, active
 
 
 def _points_columns(pts: np.ndarray) -> Any:

@@ -797,7 +797,7 @@ def _scenario_info(directory: Path) -> tuple[str, list[str] | None, str | None]:
         from harness.scenario import ScenarioError, loads
 
         try:
-            s = loads(p.read_text())
+            s = loads(p.read_text(), resolve_controllers=False)  # the report needs no controller
             return s.name, list(s.controllers), s.robot
         except ScenarioError:
             pass

@@ -65,8 +65,9 @@ class TrialSpec:
 
     Attributes:
         scenario: the resolved scenario.
-        controller: ``"classic"`` or ``"robust"``.
-        mass_error_pct: mass error bound [%]: the sampling bound, and the robust controller's bound.
+        controller: the controller's name (a built-in, an entry point or ``module:factory``; resolved by
+            :mod:`controllers.registry` where the trial runs).
+        mass_error_pct: mass error bound [%]: the sampling bound, and the bound the controller is told.
         com_error_mm: CoM error bound [mm], same roles.
         seed: seed of the sampled errors (ignored when ``errors`` is given).
         errors: explicit true-robot errors (e.g. from ``--errors-file``); None: sample from ``seed``.

@@ -289,6 +289,19 @@ def test_the_outside_controllers_trial_replays(outside, tmp_path, capsys):
         assert rows.get(present) == 200, present
     for absent in ("world/contact_forces", "plots/qp/status", "world/capture_point/polytope"):
         assert absent not in rows, absent
+    # Foxglove's export draws the push too, while it acts (at 100 Hz: the steps 2k)
+    from harness.foxglove import export_foxglove
+    from tests.test_foxglove import _decoded
+
+    fox = tmp_path / "pd.foxglove.mcap"
+    export_foxglove(log_path, fox, rate=100.0)
+    _, by = _decoded(fox)
+    pushed = [
+        round(msg.log_time * 1e-6)
+        for msg, sc in by["/scene"]
+        if any(e.id == "disturbance" and len(e.arrows) == 1 for e in sc.entities)
+    ]
+    assert pushed == list(range(200, 300, 10))  # [ms]: 0.2 s to 0.3 s
 
 
 def test_a_controller_that_cannot_be_built_stops_the_batch_before_any_trial(outside, tmp_path):
