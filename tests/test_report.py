@@ -223,7 +223,11 @@ def test_reproduce_runs_both_tests_and_compares_with_the_paper(tmp_path, monkeyp
             f'name = "{stem}"\nduration = 1.0\n'
             f"[uncertainty]\nmass_error_pct = {m}\ncom_error_mm = [10.0, 40.0]\n"
         )
-    monkeypatch.setattr(batch, "SCENARIOS_DIR", sdir)
+    import harness.scenario
+
+    monkeypatch.setattr(
+        harness.scenario, "shipped_scenarios", lambda: {p.stem: p for p in sdir.glob("*.toml")}
+    )
     monkeypatch.setenv(batch.FAKE_TRIAL_ENV, "tests.fake_trial:fake_trial")
     monkeypatch.delenv("FAKE_TRIAL_FAIL", raising=False)
     out = tmp_path / "repro"
@@ -243,14 +247,21 @@ def test_reproduce_runs_both_tests_and_compares_with_the_paper(tmp_path, monkeyp
 
 
 def test_reproduce_without_scenario_files(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(batch, "SCENARIOS_DIR", tmp_path)
+    import harness.scenario
+
+    monkeypatch.setattr(harness.scenario, "shipped_scenarios", lambda: {})
     assert main(["reproduce", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert "reach_far.toml" in err and "reach_fast.toml" in err and "do not exist" in err
+    assert "needs the shipped scenario(s) reach_far, reach_fast, which this installation lacks" in err
 
 
-def test_default_scenarios_dir_is_the_repository_one():
-    assert batch.SCENARIOS_DIR == Path(__file__).resolve().parents[1] / "scenarios"
+def test_the_shipped_scenarios_are_the_repositorys_files():
+    from harness.scenario import shipped_scenarios
+
+    repo = Path(__file__).resolve().parents[1] / "scenarios"
+    shipped = shipped_scenarios()
+    assert sorted(shipped) == sorted(p.stem for p in repo.glob("*.toml"))
+    assert all(p.read_bytes() == (repo / p.name).read_bytes() for p in shipped.values())
 
 
 def test_falls_against_com_shift_recomputed_with_independent_models(batch_dir):
