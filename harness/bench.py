@@ -53,7 +53,8 @@ from typing import Any
 
 import numpy as np
 
-from harness.cli import UsageError
+from harness.errors import UsageError
+from harness.timing import duration_stats as _stats
 
 DEFAULT_SCENARIO = "scenarios/reach_fast.toml"
 #: the project's speed targets on its 2-core reference machine: (quantity, "max" or "min", value); the
@@ -105,7 +106,7 @@ class _StateRecorder:
         self.q.append(q.copy())
         self.v.append(v.copy())
         self.tau.append(out.tau.copy())
-        self.B.append(out.polygon_B.copy())
+        self.B.append(out.diagnostics.polygon_B.copy())
 
     def flush(self) -> None:
         pass
@@ -115,12 +116,6 @@ class _StateRecorder:
 
     def result(self) -> _Recorded:
         return _Recorded(np.array(self.t), np.array(self.q), np.array(self.v), np.array(self.tau), self.B)
-
-
-def _stats(samples_s: np.ndarray) -> dict[str, float]:
-    """Median and 90th percentile of durations given in seconds, in µs."""
-    us = np.asarray(samples_s, dtype=float) * 1e6
-    return {"median": float(np.median(us)), "p90": float(np.percentile(us, 90.0)), "n": int(us.size)}
 
 
 def _record_trial(scenario: Any, controller: str, ticks: int, duration: float) -> _Recorded:
@@ -147,10 +142,11 @@ def _time_controller(nom: Any, scenario: Any, controller: str, rec: _Recorded, t
     from controllers.kinematics import LinkKinematics
     from controllers.robust import RobustTSIDController
     from controllers.robust_bound import RobustBound, box_polytopes, com_affine
-    from harness.loop import make_controller
+    from harness.loop import make_controller, reach_task
 
-    ctrl = make_controller(controller, nom, scenario, 0.0, 0.0)
-    ctrl.reset(RobotState(rec.q[0].copy(), rec.v[0].copy()))
+    task = reach_task(scenario, nom, rec.q[0])
+    ctrl = make_controller(controller, nom, scenario, 0.0, 0.0, task)
+    ctrl.reset(RobotState(rec.q[0].copy(), rec.v[0].copy()), task)
     step = np.empty(ticks)
     solve = np.empty(ticks)
     q = np.empty(nom.nq)
@@ -163,7 +159,7 @@ def _time_controller(nom: Any, scenario: Any, controller: str, rec: _Recorded, t
         t0 = pc()
         out = ctrl.compute(float(rec.times[k]), state)
         step[k] = pc() - t0
-        solve[k] = out.qp_solve_time
+        solve[k] = out.diagnostics.qp_solve_time  # type: ignore[union-attr]
     res: dict[str, Any] = {"step": step, "solve": solve}
     if isinstance(ctrl, RobustTSIDController):
         import pinocchio as pin
@@ -411,11 +407,14 @@ def run_bench(
     robust = _time_controller(nom, sc, "robust", rec_r, ticks)
     report["classic_step_us"] = _stats(classic["step"])
     report["robust_step_us"] = _stats(robust["step"])
-    other = "proxsuite" if sc.balance.qp_solver == "daqp" else "daqp"
-    sc_other = replace(sc, balance=replace(sc.balance, qp_solver=other))
+    solver = sc.params_of("classic").get("qp_solver", "daqp")
+    other = "proxsuite" if solver == "daqp" else "daqp"
+    sc_other = replace(
+        sc, controller_params={n: {**p, "qp_solver": other} for n, p in sc.controller_params.items()}
+    )
     classic_o = _time_controller(nom, sc_other, "classic", rec_c, ticks)
     robust_o = _time_controller(nom, sc_other, "robust", rec_r, ticks)
-    report["qp_solver"] = sc.balance.qp_solver
+    report["qp_solver"] = solver
     report["classic_step_other_solver_us"] = _stats(classic_o["step"])
     report["robust_step_other_solver_us"] = _stats(robust_o["step"])
     report["qp_solve_other_solver_us"] = _stats(robust_o["solve"])

@@ -12,12 +12,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from harness.errors import UsageError
 from models.inertial import InertialErrors, InertialErrorsError, check_bounds
 from models.robot import RobotError
 
-
-class UsageError(Exception):
-    """Bad command-line input; printed as ``error: <message>`` with exit status 2."""
+__all__ = ["UsageError", "build_parser", "main"]
 
 
 def _errors_from_args(robot_name: str, args: argparse.Namespace) -> InertialErrors:
@@ -82,7 +81,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # Each module registers its own sub-commands with ``register(subparsers)``.
-COMMAND_MODULES = ("harness.commands", "harness.batch", "harness.replay", "harness.bench", "harness.compare")
+COMMAND_MODULES = (
+    "harness.commands",
+    "harness.batch",
+    "harness.replay",
+    "harness.foxglove",
+    "harness.bench",
+    "harness.compare",
+)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -102,7 +108,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _user_errors() -> tuple[type[BaseException], ...]:
     """Typed errors from other modules that are the user's input, not a bug."""
-    errs: list[type[BaseException]] = []
+    from controllers.base import ControllerError
+    from controllers.params import ParamsError
+
+    errs: list[type[BaseException]] = [ControllerError, ParamsError]
     try:
         from harness.scenario import ScenarioError
 

@@ -74,7 +74,7 @@ def _err(x: float | None) -> str:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     """Print (and optionally write) the side-by-side table of two batch directories."""
-    from harness.cli import UsageError
+    from harness.errors import UsageError
 
     sums = []
     for d in (args.dir_a, args.dir_b):

@@ -836,7 +836,7 @@ def _scenario_info(directory: Path) -> tuple[str, list[str] | None, str | None, 
         from harness.scenario import ScenarioError, loads
 
         try:
-            s = loads(p.read_text())
+            s = loads(p.read_text(), resolve_controllers=False)  # the report needs no controller
             return s.name, list(s.controllers), s.robot, list(s.uncertainty.exact_com_links)
         except ScenarioError:
             pass
@@ -932,7 +932,7 @@ def write_report(directory: str | Path, paper: PaperTable | None = None, plots: 
 
 def cmd_report(args: argparse.Namespace) -> int:
     """``balance-harness report DIR``."""
-    from harness.cli import UsageError
+    from harness.errors import UsageError
 
     paper = None
     if args.paper is not None:

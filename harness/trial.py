@@ -1,7 +1,8 @@
-"""One trial: build the true robot from its errors, run the 500 Hz loop with one controller, return metrics.
+"""One trial's identity: :class:`TrialSpec`, its seed, its cell's label and the fields of its result row.
 
-``run_trial(spec)`` is the unit every executor (local pool, Ray) runs. It is deterministic: the same
-spec gives bit-identical metrics.
+:func:`harness.loop.run_trial` runs a spec (the unit every executor, local pool or Ray, runs). It is
+deterministic: the same spec gives bit-identical metrics. This module imports no simulator, so that a
+batch can plan its trials without one.
 """
 
 from __future__ import annotations
@@ -9,7 +10,6 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from harness.scenario import Scenario
 from models.inertial import InertialErrors
@@ -45,6 +45,11 @@ SINGLE_THREAD_ENV = {
 }
 
 
+def cell_label(mass_error_pct: float, com_error_mm: float) -> str:
+    """Directory-safe label of a cell: ``m10_c20`` (``m12.5_c7.5``)."""
+    return f"m{mass_error_pct:g}_c{com_error_mm:g}"
+
+
 def trial_seed(base_seed: int, cell: int, trial: int) -> int:
     """Seed of trial ``trial`` of grid cell ``cell``: a hash of (base seed, cell, trial), 63 bits.
 
@@ -60,8 +65,9 @@ class TrialSpec:
 
     Attributes:
         scenario: the resolved scenario.
-        controller: ``"classic"`` or ``"robust"``.
-        mass_error_pct: mass error bound [%]: the sampling bound, and the robust controller's bound.
+        controller: the controller's name (a built-in, an entry point or ``module:factory``; resolved by
+            :mod:`controllers.registry` where the trial runs).
+        mass_error_pct: mass error bound [%]: the sampling bound, and the bound the controller is told.
         com_error_mm: CoM error bound [mm], same roles.
         seed: seed of the sampled errors (ignored when ``errors`` is given).
         errors: explicit true-robot errors (e.g. from ``--errors-file``); None: sample from ``seed``.
@@ -79,10 +85,3 @@ class TrialSpec:
     cell: int = -1
     trial: int = -1
     log_path: Path | None = None
-
-
-def run_trial(spec: TrialSpec) -> dict[str, Any]:
-    """Run one trial and return its result row (keys :data:`RESULT_FIELDS` plus ``cell``, ``trial``)."""
-    from harness.loop import run_trial as _run
-
-    return _run(spec)

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.cli import UsageError
+from harness.errors import UsageError
 
 
 def tsid_available() -> bool:
@@ -44,12 +44,15 @@ class _TsidController:
         scenario: the scenario (gains, limits, control period).
     """
 
-    def __init__(self, nom: Any, scenario: Any) -> None:
+    def __init__(self, nom: Any, scenario: Any, task: Any) -> None:
         import pinocchio as pin
         import tsid
 
+        from controllers.tsid import TSIDConfig
+
         self.nom = nom
-        t, b = scenario.task, scenario.balance
+        # the classic controller's parameters (its [controllers.classic] table) and the harness's task
+        b = TSIDConfig(**{k: v for k, v in scenario.params_of("classic").items() if k != "dt"})
         self.dt = scenario.control_period
         self.robot = tsid.RobotWrapper(nom.model, False)
         self.inv = tsid.InverseDynamicsFormulationAccForce("tsid", self.robot, False)
@@ -64,25 +67,24 @@ class _TsidController:
             c.setKp(10.0 * np.ones(6))
             c.setKd(2.0 * math.sqrt(10.0) * np.ones(6))
             c.setReference(self.robot.framePosition(self.inv.data(), self.robot.model().getFrameId(name)))
-            self.inv.addRigidContact(c, t.w_force)
+            self.inv.addRigidContact(c, b.w_force)
             self.contacts.append(c)
-        hand = tsid.TaskSE3Equality("hand", self.robot, nom.robot.hand_link)
+        hand = tsid.TaskSE3Equality("hand", self.robot, task.frame)
         mask = np.zeros(6)
         mask[:3] = 1.0
         hand.setMask(mask)
-        kd_reach = t.kd_reach if t.kd_reach >= 0 else 2.0 * math.sqrt(t.kp_reach)
-        hand.setKp(t.kp_reach * np.ones(6))
-        hand.setKd(kd_reach * np.ones(6))
-        self.inv.addMotionTask(hand, t.w_reach, 1, 0.0)
-        h0 = self.robot.framePosition(self.inv.data(), self.robot.model().getFrameId(nom.robot.hand_link))
-        target = pin.SE3(h0.rotation, h0.translation + np.asarray(t.target_offset))
+        hand.setKp(task.kp * np.ones(6))
+        hand.setKd(task.kd * np.ones(6))
+        self.inv.addMotionTask(hand, b.w_reach, 1, 0.0)
+        h0 = self.robot.framePosition(self.inv.data(), self.robot.model().getFrameId(task.frame))
+        target = pin.SE3(h0.rotation, np.asarray(task.target, dtype=float))
         self.hand_traj = tsid.TrajectorySE3Constant("hand_traj", target)
         self.hand = hand
         post = tsid.TaskJointPosture("posture", self.robot)
-        kd_post = t.kd_posture if t.kd_posture >= 0 else 2.0 * math.sqrt(t.kp_posture)
-        post.setKp(t.kp_posture * np.ones(nom.na))
+        kd_post = b.kd_posture if b.kd_posture >= 0 else 2.0 * math.sqrt(b.kp_posture)
+        post.setKp(b.kp_posture * np.ones(nom.na))
         post.setKd(kd_post * np.ones(nom.na))
-        self.inv.addMotionTask(post, t.w_posture, 1, 0.0)
+        self.inv.addMotionTask(post, b.w_posture, 1, 0.0)
         self.post_traj = tsid.TrajectoryEuclidianConstant("post_traj", q0[7:])
         self.post = post
         bounds = tsid.TaskJointBounds("joint_bounds", self.robot, self.dt)
@@ -123,14 +125,15 @@ def compare(nom: Any, scenario: Any, rec: Any, ticks: int) -> dict[str, Any]:
     if not tsid_available():
         raise UsageError("--tsid needs the tsid library (import tsid failed); see docs/performance.md")
     from controllers.base import RobotState
-    from harness.bench import _stats
-    from harness.loop import make_controller
+    from harness.loop import make_controller, reach_task
+    from harness.timing import duration_stats
 
-    ours = make_controller("classic", nom, scenario, 0.0, 0.0)
-    theirs = _TsidController(nom, scenario)
+    task = reach_task(scenario, nom, rec.q[0])
+    ours = make_controller("classic", nom, scenario, 0.0, 0.0, task)
+    theirs = _TsidController(nom, scenario, task)
     q, v = np.empty(nom.nq), np.empty(nom.nv)
     state = RobotState(q, v)
-    ours.reset(RobotState(rec.q[0].copy(), rec.v[0].copy()))
+    ours.reset(RobotState(rec.q[0].copy(), rec.v[0].copy()), task)
     a, b = np.empty(ticks), np.empty(ticks)
     pc = time.perf_counter
     for k in range(ticks):
@@ -143,6 +146,6 @@ def compare(nom: Any, scenario: Any, rec: Any, ticks: int) -> dict[str, Any]:
         theirs.compute(tk, q, v)
         t2 = pc()
         a[k], b[k] = t1 - t0, t2 - t1
-    out: dict[str, Any] = {"ours_classic_step_us": _stats(a), "tsid_step_us": _stats(b)}
+    out: dict[str, Any] = {"ours_classic_step_us": duration_stats(a), "tsid_step_us": duration_stats(b)}
     out["ratio"] = out["ours_classic_step_us"]["median"] / out["tsid_step_us"]["median"]
     return out

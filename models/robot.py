@@ -58,18 +58,31 @@ class RobotDescription:
         urdf_relpath: URDF path relative to the package's ``share/example-robot-data/robots``.
         srdf_relpath: SRDF path, same root.
         root_link: the floating-base link (gets a free joint in MuJoCo).
-        sole_links: link names of the left and right soles (frame origin on the sole plane).
-        hand_link: link used for the reaching task.
+        sole_links: link names of the soles, left then right (frame origin on the sole plane, z up);
+            the number of feet of every robot-specific count (contact points: 4 per sole).
+        hands: ``(name, link)`` of each hand the reaching task may use (``task.hand``), the default first.
         sole_x: sole rectangle extent along the sole frame x axis, (back, front) [m].
         sole_y: sole rectangle extent along the sole frame y axis, (right, left) [m].
         sim_sole_x: extent of the simulated sole box along x [m] (None: ``sole_x``); the true foot.
-        sim_sole_y: extent of the simulated sole box along y [m] (None: ``sole_y``).
+        sim_sole_y: extent of the simulated sole box along y [m] (None: ``sole_y``), for the first (left)
+            sole; see ``sim_sole_mirror``.
+        sim_sole_mirror: the other soles' boxes are the first one's mirrored about the sole's x axis
+            (``y → −y``): feet that are mirror images, wider on their outer side.
+        description: one line shown by ``balance-harness list robots``.
+        floating_base: the robot stands free (a free joint in MuJoCo, a free-flyer in Pinocchio). Every
+            robot of the registry does: the models and the log's layout need it.
         reference_posture: SRDF ``group_state`` used as initial and posture-task reference.
+        posture_absent_joints: joints that posture names but the URDF does not have (ignored; any other
+            name the URDF lacks is an error).
         locked_joints: joints welded at their reference position in both models (each one a fixed joint
             of the URDF text the models are built from, :meth:`urdf_text`); their child links become
             links attached by fixed joints, with certain inertia. Only joints at 0 in the reference
             posture can be locked (a fixed joint keeps the joint's origin).
         locked_reason: why those joints are locked (shown by ``list robots`` and the docs).
+        inertia_fixes: ``(link, inertia attribute, value [kg·m²])`` corrections of URDF inertia tensors that
+            no rigid body can have (they violate the triangle inequality, which MuJoCo refuses); applied to
+            the URDF text both models are built from, with ``inertia_fix_reason``.
+        inertia_fix_reason: why, and where the corrected values come from.
         rotor_overrides: ``(joint, rotor inertia [kg·m²], gear ratio [-])`` entries for actuated joints
             whose rotor parameters the SRDF lacks or gets wrong; they need ``rotor_source``.
         rotor_source: citation of the ``rotor_overrides`` values.
@@ -82,20 +95,32 @@ class RobotDescription:
     urdf_relpath: str
     srdf_relpath: str
     root_link: str
-    sole_links: tuple[str, str]
-    hand_link: str
+    sole_links: tuple[str, ...]
+    hands: tuple[tuple[str, str], ...]
     sole_x: tuple[float, float]
     sole_y: tuple[float, float]
     sim_sole_x: tuple[float, float] | None = None
     sim_sole_y: tuple[float, float] | None = None
+    sim_sole_mirror: bool = False
+    description: str = ""
+    floating_base: bool = True
     reference_posture: str = "half_sitting"
+    posture_absent_joints: tuple[str, ...] = ()
     locked_joints: tuple[str, ...] = ()
     locked_reason: str = ""
+    inertia_fixes: tuple[tuple[str, str, float], ...] = ()
+    inertia_fix_reason: str = ""
     rotor_overrides: tuple[tuple[str, float, float], ...] = ()
     rotor_source: str = ""
     rotor_inertia: bool = True
 
     def __post_init__(self) -> None:
+        if not self.floating_base:
+            raise RobotError(f"robot '{self.name}': only floating-base robots are supported (floating_base)")
+        if not self.sole_links or not self.hands:
+            raise RobotError(f"robot '{self.name}': needs at least one sole link and one hand")
+        if self.inertia_fixes and not self.inertia_fix_reason:
+            raise RobotError(f"robot '{self.name}': inertia_fixes need an inertia_fix_reason")
         if self.rotor_overrides and not self.rotor_source:
             raise RobotError(f"robot '{self.name}': rotor_overrides need a rotor_source (a citation)")
         for j, inertia, ratio in self.rotor_overrides:
@@ -104,6 +129,36 @@ class RobotDescription:
                     f"robot '{self.name}': rotor_overrides[{j!r}] = ({inertia}, {ratio}): the rotor inertia "
                     "must be ≥ 0 kg·m² and the gear ratio > 0"
                 )
+
+    @property
+    def hand_link(self) -> str:
+        """The default hand's link (the first of :attr:`hands`)."""
+        return self.hands[0][1]
+
+    def hand(self, name: str) -> str:
+        """The link of a hand given by its name in :attr:`hands` (``"right"``, ``"left"``) or as a link.
+
+        Raises:
+            RobotError: neither a hand name nor a link of the URDF (the message lists both).
+        """
+        for hand, link in self.hands:
+            if name == hand:
+                return link
+        if name in link_names(self):
+            return name
+        names = ", ".join(repr(h) for h, _ in self.hands)
+        raise RobotError(
+            f"robot '{self.name}' has no hand or link {name!r}: hands are {names}, or give a link name "
+            f"(e.g. {', '.join(sorted(link_names(self))[:6])}, ...)"
+        )
+
+    def sim_sole_box(self, k: int) -> tuple[float, float, float, float]:
+        """The simulated box of sole ``k`` in its sole frame: ``(x_back, x_front, y_right, y_left)`` [m]."""
+        xb, xf = self.sim_sole_x or self.sole_x
+        yr, yl = self.sim_sole_y or self.sole_y
+        if self.sim_sole_mirror and k > 0:
+            yr, yl = -yl, -yr
+        return xb, xf, yr, yl
 
     def urdf_text(self) -> str:
         """The URDF text both models are built from: the file, with :attr:`locked_joints` made fixed.
@@ -156,9 +211,15 @@ class RobotDescription:
 def _urdf_text(robot: RobotDescription) -> str:
     """:meth:`RobotDescription.urdf_text`, cached per robot (the file does not change during a run)."""
     text = robot.urdf_path.read_text()
-    if not robot.locked_joints:
+    if not robot.locked_joints and not robot.inertia_fixes:
         return text
     root = ET.fromstring(text)
+    links = {e.get("name", ""): e for e in root.findall("link")}
+    for link, attr, value in robot.inertia_fixes:
+        el = links[link].find("inertial/inertia") if link in links else None
+        if el is None or attr not in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz") or el.get(attr) is None:
+            raise RobotError(f"robot '{robot.name}': inertia_fixes names {link}.{attr}, which the URDF lacks")
+        el.set(attr, repr(float(value)))
     joints = {j.get("name", ""): j for j in root.findall("joint")}
     for name in robot.locked_joints:
         j = joints.get(name)
@@ -173,6 +234,12 @@ def _urdf_text(robot: RobotDescription) -> str:
             for e in j.findall(tag):
                 j.remove(e)
     return ET.tostring(root, encoding="unicode")
+
+
+@functools.cache
+def link_names(robot: RobotDescription) -> frozenset[str]:
+    """Every link of the robot's URDF (each one a frame of the nominal model and a simulated body)."""
+    return frozenset(e.get("name", "") for e in ET.fromstring(robot.urdf_text()).findall("link"))
 
 
 @dataclass(frozen=True)
@@ -269,8 +336,9 @@ ROBOTS: dict[str, RobotDescription] = {
         urdf_relpath="talos_data/robots/talos_reduced.urdf",
         srdf_relpath="talos_data/srdf/talos.srdf",
         root_link="base_link",
+        description="PAL Robotics Talos (talos_reduced.urdf), 1.75 m, 90 kg; the paper's tests",
         sole_links=("left_sole_link", "right_sole_link"),
-        hand_link="wrist_right_ft_tool_link",
+        hands=(("right", "wrist_right_ft_tool_link"), ("left", "wrist_left_ft_tool_link")),
         # The controllers' sole rectangle is the flat part of the Talos foot; the simulated foot is the
         # bounding box of its collision mesh (ankle_X_collision.stl: x in [-0.1163, 0.1046],
         # y in ±0.0672 m at z = -0.107 m), a few millimetres larger on every side.
@@ -285,6 +353,38 @@ ROBOTS: dict[str, RobotDescription] = {
         # (docs/robot.md). The reaching and balance tasks do not use the grippers.
         locked_joints=("gripper_left_joint", "gripper_right_joint"),
         locked_reason="no rotor parameters in the SRDF; free, a gripper swings to its limit (docs/robot.md)",
+    ),
+    "romeo": RobotDescription(
+        name="romeo",
+        package="example-robot-data",
+        # the model without fingers and toes (the foot is one rigid sole), as the TSID library's exercises
+        urdf_relpath="romeo_description/urdf/romeo_small.urdf",
+        srdf_relpath="romeo_description/srdf/romeo_small.srdf",
+        root_link="base_link",
+        description="Aldebaran Romeo (romeo_small.urdf), 1.4 m, 40.5 kg; the TSID library's biped",
+        sole_links=("l_sole", "r_sole"),
+        hands=(("right", "r_gripper"), ("left", "l_gripper")),
+        # The controllers' rectangle is the Romeo foot of the TSID library's exercises
+        # (stack-of-tasks/tsid, exercizes/romeo_conf.py: x in [-0.05, 0.10] m about the ankle, whose axis
+        # l_sole lies under), narrowed from ±0.05 to ±0.045 m in y so that it lies inside the true foot on
+        # every side. The simulated foot is the footprint of the collision mesh (LAnkleRoll.dae, in cm:
+        # its vertices within 3 mm of its lowest one): x in [-0.0735, 0.1206] (0.194 m: the SRDF's foot
+        # size, 0.1935 m), y in [-0.0488, 0.0618] m for the left foot, wider outward, and mirrored for
+        # the right one.
+        sole_x=(-0.05, 0.10),
+        sole_y=(-0.045, 0.045),
+        sim_sole_x=(-0.0735, 0.1206),
+        sim_sole_y=(-0.0488, 0.0618),
+        sim_sole_mirror=True,
+        # Two inertias of the right arm have izz ten times too small (a dropped zero: 0.000664209 and
+        # 0.000211493 where the mirror links of the left arm have 0.00664434 and 0.00211065), so that no
+        # rigid body has them (ixx + izz < iyy) and MuJoCo refuses them. Both models get the right arm's own
+        # digits with the zero restored.
+        inertia_fixes=(("RShoulderYawLink", "izz", 0.00664209), ("RElbowYawLink", "izz", 0.00211493)),
+        inertia_fix_reason="izz of RShoulderYawLink and RElbowYawLink 10x too small (left arm: 0.00664434, "
+        "0.00211065); docs/robot.md",
+        # romeo_small.srdf's half_sitting also names the toe and eye joints of the full model
+        posture_absent_joints=("LToePitch", "RToePitch", "LEyeYaw", "LEyePitch", "REyeYaw", "REyePitch"),
     ),
 }
 

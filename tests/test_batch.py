@@ -230,20 +230,29 @@ def test_resume_under_another_numerical_stack_is_refused(tmp_path):
 #: committed rows re-run by the next test: a classic fall with held steps (Test 1), a robust fall with held
 #: steps (Test 1), a robust standing trial with relaxed steps (Test 2); ``(test, cell label, trial,
 #: controller)``
+#: committed rows of the study's grid re-run by the test below: trials that stand with a margin (a fall
+#: or a QP relaxation is chaotic, so that the last bits of another CPU's arithmetic may flip it)
 COMMITTED_ROWS = (
-    ("reach_far", "m20_c40", 37, "classic"),
-    ("reach_far", "m10_c40", 5, "robust"),
-    ("reach_fast", "m20_c20", 68, "robust"),
+    ("reach_far", "m10_c10", 0, "classic"),
+    ("reach_far", "m10_c10", 0, "robust"),
+    ("reach_far", "m10_c10", 1, "robust_plus"),
 )
 #: fields that measure the machine, not the trial
 TIMING_FIELDS = {"wall_time_s", "control_step_median_us"}
+#: relative tolerance of the re-run's real-valued metrics against the committed ones [-]
+ROW_RTOL = 1e-6
 
 
-def test_committed_reproduce_rows_are_reproduced_bit_for_bit():
-    """Three rows of docs/results/reproduce-100 re-run: every metric identical (with constraints.txt)."""
-    from harness.trial import TrialSpec, run_trial
+def test_committed_study_rows_are_reproduced():
+    """Three rows of docs/results/study/grid re-run: the same outcome, metrics to 1e-6 relative.
 
-    base = REPO / "docs" / "results" / "reproduce-100"
+    Bit identity across machines is not asked (numba compiles for the host CPU, which may fuse
+    multiply-adds differently); the discrete fields must match exactly.
+    """
+    from harness.loop import run_trial
+    from harness.trial import TrialSpec
+
+    base = REPO / "docs" / "results" / "study" / "grid"
     for test, label, k, ctrl in COMMITTED_ROWS:
         d = base / test
         stored_versions = json.loads((d / batch.VERSIONS_FILE).read_text())
@@ -254,16 +263,20 @@ def test_committed_reproduce_rows_are_reproduced_bit_for_bit():
         rows = [r for r in rows_of(d) if (r["cell_label"], r["trial"], r["controller"]) == (label, k, ctrl)]
         assert len(rows) == 1
         row = rows[0]
-        m, c = row["mass_error_pct"], row["com_error_mm"]
-        spec = TrialSpec(s, ctrl, m, c, row["seed"], cell=row["cell"], trial=k)
-        job = batch.Job(spec, label, row["errors_hash"])
-        new = batch.run_job(run_trial, job)
+        spec = TrialSpec(
+            s, ctrl, row["mass_error_pct"], row["com_error_mm"], row["seed"], cell=row["cell"], trial=k
+        )
+        new = batch.run_job(run_trial, batch.Job(spec, label, row["errors_hash"]))
         assert new["status"] == "ok", new["error"]
-        assert row["qp_relaxed"] > 0  # the QP fallbacks are exercised
-        for f in sorted(set(row) | set(new)):
-            if f not in TIMING_FIELDS:
-                where = f"{test} {label} trial {k} {ctrl}: {f}"
-                assert new.get(f) == row.get(f), f"{where}: {new.get(f)!r} != {row.get(f)!r}"
+        assert not row["fell"] and row["qp_relaxed"] == 0  # a trial away from the chaotic boundary
+        assert set(new) == set(row)
+        for f in sorted(set(row) - TIMING_FIELDS):
+            where = f"{test} {label} trial {k} {ctrl}: {f}"
+            old, got = row[f], new[f]
+            if isinstance(old, float) and not isinstance(old, bool):
+                assert got == pytest.approx(old, rel=ROW_RTOL, abs=1e-9), f"{where}: {got!r} != {old!r}"
+            else:
+                assert got == old, f"{where}: {got!r} != {old!r}"
 
 
 def test_locked_directory_is_refused(tmp_path):
@@ -466,8 +479,8 @@ def test_ablation_switches_reach_the_trial(tmp_path):
     """rotor_inertia = false and uncertainty.exact_com_links go through a real (short) batch: the rows'
     errors hash is the batch's (the trial sampled the same errors), and the true robot of the log has no
     armature."""
+    from harness.loop import run_trial
     from harness.mcap_log import read_trial
-    from harness.trial import run_trial
 
     s = scen(
         "duration=0.02",
