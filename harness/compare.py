@@ -2,7 +2,11 @@
 
 For every cell and controller both batches have: falls ``k/n`` with their 95 % Wilson interval, and the
 mean task error. The two batches need not share their true robots (e.g. before and after a change of the
-robot model), so nothing is paired: read the intervals, not the difference of two counts.
+robot model), so by default nothing is paired: read the intervals, not the difference of two counts.
+
+With ``--paired`` (an ablation against its baseline: the same scenario grid and seed, one change), only
+the trials both batches ran on the same true-robot seed are kept, and each row adds the discordant pairs
+(fell in A only, in B only) and McNemar's exact p.
 """
 
 from __future__ import annotations
@@ -10,12 +14,63 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from harness import report
 
 
+def pair_rows(
+    rows_a: Sequence[dict[str, Any]], rows_b: Sequence[dict[str, Any]]
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The rows of two batches restricted to the trials both ran: same cell, trial, controller and seed.
+
+    Args:
+        rows_a: the first batch's result rows.
+        rows_b: the second's.
+
+    Returns:
+        ``(a, b)``: the matching rows, in the same order.
+    """
+
+    def key(r: dict[str, Any]) -> tuple[float, float, int, str, int]:
+        return (r["mass_error_pct"], r["com_error_mm"], r["trial"], r["controller"], r["seed"])
+
+    by_key = {key(r): r for r in rows_b}
+    a = [r for r in rows_a if key(r) in by_key]
+    return a, [by_key[key(r)] for r in a]
+
+
+def discordant_pairs(
+    a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]]
+) -> dict[tuple, report.PairedStats]:
+    """Per (mass, CoM, controller): how often a trial fell in one batch only, and McNemar's exact p.
+
+    Args:
+        a: paired rows of the first batch (:func:`pair_rows`); trials that errored are skipped.
+        b: the second batch's, in the same order.
+    """
+    out: dict[tuple, report.PairedStats] = {}
+    for ra, rb in zip(a, b, strict=True):
+        if ra.get("status") != "ok" or rb.get("status") != "ok":
+            continue
+        k = (ra["mass_error_pct"], ra["com_error_mm"], ra["controller"])
+        ps = out.setdefault(k, report.PairedStats(a="A", b="B"))
+        ps.n_pairs += 1
+        fa, fb = bool(ra["fell"]), bool(rb["fell"])
+        ps.a_only += fa and not fb
+        ps.b_only += fb and not fa
+        ps.both += fa and fb
+    for ps in out.values():
+        ps.p_value = report.mcnemar_exact_p(ps.a_only, ps.b_only)
+    return out
+
+
 def side_by_side_markdown(
-    a: Sequence[report.CellSummary], b: Sequence[report.CellSummary], label_a: str, label_b: str
+    a: Sequence[report.CellSummary],
+    b: Sequence[report.CellSummary],
+    label_a: str,
+    label_b: str,
+    pairs: dict[tuple, report.PairedStats] | None = None,
 ) -> str:
     """The Markdown table of two batches' summaries (cells and controllers present in both).
 
@@ -24,6 +79,7 @@ def side_by_side_markdown(
         b: the second batch's.
         label_a: the first batch's column label.
         label_b: the second's.
+        pairs: the discordant pairs of paired batches (:func:`discordant_pairs`), added as columns.
 
     Returns:
         One row per (cell, controller).
@@ -38,6 +94,8 @@ def side_by_side_markdown(
         f"{label_a} task error [mm]",
         f"{label_b} task error [mm]",
     ]
+    if pairs is not None:
+        header += [f"fell with {label_a} only", f"fell with {label_b} only", "McNemar p"]
     body = []
     for sa in a:
         sb = by_cell.get((sa.mass_error_pct, sa.com_error_mm))
@@ -47,17 +105,19 @@ def side_by_side_markdown(
             cb = sb.stats.get(ctrl)
             if cb is None:
                 continue
-            body.append(
-                [
-                    f"{sa.mass_error_pct:g}",
-                    f"{sa.com_error_mm:g}",
-                    ctrl,
-                    _falls(ca),
-                    _falls(cb),
-                    _err(ca.task_error_mm),
-                    _err(cb.task_error_mm),
-                ]
-            )
+            row = [
+                f"{sa.mass_error_pct:g}",
+                f"{sa.com_error_mm:g}",
+                ctrl,
+                _falls(ca),
+                _falls(cb),
+                _err(ca.task_error_mm),
+                _err(cb.task_error_mm),
+            ]
+            if pairs is not None:
+                ps = pairs.get((sa.mass_error_pct, sa.com_error_mm, ctrl))
+                row += ["–"] * 3 if ps is None else [str(ps.a_only), str(ps.b_only), f"{ps.p_value:.3g}"]
+            body.append(row)
     lines = ["| " + " | ".join(header) + " |", "|" + "---:|" * len(header)]
     lines += ["| " + " | ".join(row) + " |" for row in body]
     return "\n".join(lines) + "\n"
@@ -76,7 +136,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     """Print (and optionally write) the side-by-side table of two batch directories."""
     from harness.errors import UsageError
 
-    sums = []
+    rows = []
     for d in (args.dir_a, args.dir_b):
         path = Path(d) / report.RESULTS_FILE
         if not path.exists():
@@ -87,9 +147,18 @@ def cmd_compare(args: argparse.Namespace) -> int:
             raise UsageError(str(exc)) from exc
         if not rf.rows:
             raise UsageError(f"'{path}' has no result rows")
-        sums.append(report.summarize(rf.rows))
+        rows.append(rf.rows)
+    pairs = None
+    if args.paired:
+        rows[0], rows[1] = pair_rows(rows[0], rows[1])
+        if not rows[0]:
+            raise UsageError(
+                f"--paired: '{args.dir_a}' and '{args.dir_b}' share no trial (same cell, trial, controller "
+                "and seed)"
+            )
+        pairs = discordant_pairs(rows[0], rows[1])
     label_a, label_b = args.labels or (Path(args.dir_a).name, Path(args.dir_b).name)
-    md = side_by_side_markdown(sums[0], sums[1], label_a, label_b)
+    md = side_by_side_markdown(report.summarize(rows[0]), report.summarize(rows[1]), label_a, label_b, pairs)
     print(md)
     if args.out:
         Path(args.out).write_text(md)
@@ -104,6 +173,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("dir_b", help="second batch directory")
     p.add_argument(
         "--labels", nargs=2, metavar=("A", "B"), help="column labels (default: the directory names)"
+    )
+    p.add_argument(
+        "--paired",
+        action="store_true",
+        help="keep only the trials both batches ran on the same true robot (cell, trial, controller, seed) "
+        "and add the discordant pairs with McNemar's p (an ablation against its baseline)",
     )
     p.add_argument("--out", help="also write the Markdown table to this file")
     p.set_defaults(func=cmd_compare)

@@ -52,3 +52,35 @@ def test_every_pair_of_controllers_is_counted():
     assert s.paired is s.pairs[0]
     md = report.pairs_markdown([s])
     assert "| 10 | 20 | robust | robust_plus | 10 | 1 | 0 | 0 | 1 |" in md
+
+
+def test_paired_keeps_the_shared_trials_and_counts_discordant_pairs(tmp_path, capsys):
+    from harness.compare import discordant_pairs, pair_rows
+
+    base = _rows({"classic": 2, "robust": 0}, 10)  # trials 0, 1 fall (classic)
+    abl = _rows({"classic": 5, "robust": 0}, 6)  # 6 of the 10 trials; 0–4 fall
+    abl[7]["seed"] = 999  # robust trial 1: another true robot, so not a pair
+    a, b = pair_rows(base, abl)
+    assert len(a) == len(b) == 11
+    assert all(
+        (x["trial"], x["controller"], x["seed"]) == (y["trial"], y["controller"], y["seed"])
+        for x, y in zip(a, b, strict=True)
+    )
+    pairs = discordant_pairs(a, b)
+    c = pairs[(10.0, 20.0, "classic")]
+    assert (c.n_pairs, c.a_only, c.b_only, c.both) == (6, 0, 3, 2)
+    assert c.p_value == report.mcnemar_exact_p(0, 3) == 0.25
+    assert pairs[(10.0, 20.0, "robust")].n_pairs == 5
+    for d, rows in (("base", base), ("abl", abl)):
+        (tmp_path / d).mkdir()
+        (tmp_path / d / "results.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    assert main(["compare", str(tmp_path / "base"), str(tmp_path / "abl"), "--paired"]) == 0
+    out = capsys.readouterr().out
+    assert "| classic | 2/6 (9.7–70.0) | 5/6 (43.6–97.0) | 12.5 | 12.5 | 0 | 3 | 0.25 |" in out
+    other = _rows({"classic": 0}, 3)
+    for r in other:
+        r["seed"] += 1000
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "results.jsonl").write_text("\n".join(json.dumps(r) for r in other) + "\n")
+    assert main(["compare", str(tmp_path / "base"), str(tmp_path / "other"), "--paired"]) == 2
+    assert "share no trial" in capsys.readouterr().err
