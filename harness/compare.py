@@ -65,6 +65,21 @@ def discordant_pairs(
     return out
 
 
+def errors_note(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]]) -> str:
+    """How many paired rows drew other errors from their shared seed (their ``errors_hash`` differs).
+
+    Expected for an ablation that changes the errors (``uncertainty.exact_com_links``) or the robot's
+    link set; then the pairs are the same seeds, not the same true robots.
+    """
+    differ = sum(ra.get("errors_hash") != rb.get("errors_hash") for ra, rb in zip(a, b, strict=True))
+    if not differ:
+        return f"All {len(a)} pairs have the same sampled errors (errors_hash): the same true robots."
+    return (
+        f"{differ} of {len(a)} pairs have different sampled errors (errors_hash) from the same seed: "
+        "the same draws of another error model or link set, not the same true robots."
+    )
+
+
 def side_by_side_markdown(
     a: Sequence[report.CellSummary],
     b: Sequence[report.CellSummary],
@@ -159,6 +174,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
         pairs = discordant_pairs(rows[0], rows[1])
     label_a, label_b = args.labels or (Path(args.dir_a).name, Path(args.dir_b).name)
     md = side_by_side_markdown(report.summarize(rows[0]), report.summarize(rows[1]), label_a, label_b, pairs)
+    if args.paired:
+        md += "\n" + errors_note(rows[0], rows[1]) + "\n"
     print(md)
     if args.out:
         Path(args.out).write_text(md)

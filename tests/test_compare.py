@@ -77,6 +77,11 @@ def test_paired_keeps_the_shared_trials_and_counts_discordant_pairs(tmp_path, ca
     assert main(["compare", str(tmp_path / "base"), str(tmp_path / "abl"), "--paired"]) == 0
     out = capsys.readouterr().out
     assert "| classic | 2/6 (9.7–70.0) | 5/6 (43.6–97.0) | 12.5 | 12.5 | 0 | 3 | 0.25 |" in out
+    assert "All 11 pairs have the same sampled errors" in out
+    from harness.compare import errors_note
+
+    b[0] = dict(b[0], errors_hash="other")
+    assert errors_note(a, b).startswith("1 of 11 pairs have different sampled errors")
     other = _rows({"classic": 0}, 3)
     for r in other:
         r["seed"] += 1000
