@@ -39,9 +39,13 @@ for t in reach_far reach_fast; do
     --set 'uncertainty.mass_error_pct=[30.0]' --set 'uncertainty.com_error_mm=[60.0]' --out $OUT/hard/$t
 done
 
-# 4. Reports.
+# 4. Reports. Each ablation against the grid's same trials (paired: same seeds); the old reproduce-100
+#    (no rotor inertia, grippers free: another link set, so other draws from the same seeds) unpaired.
 for d in $OUT/ablations/* $OUT/hard/*; do $B report "$d"; done
-$B compare docs/results/reproduce-100/reach_far $OUT/grid/reach_far --labels "no rotor inertia" "as built" \
-  --out $OUT/compare_reach_far.md
-$B compare docs/results/reproduce-100/reach_fast $OUT/grid/reach_fast --labels "no rotor inertia" "as built" \
-  --out $OUT/compare_reach_fast.md
+for d in $OUT/ablations/*; do
+  $B compare $OUT/grid/reach_far "$d" --paired --labels "as built" "$(basename "$d")" --out "$d/compare.md"
+done
+for t in reach_far reach_fast; do
+  $B compare docs/results/reproduce-100/$t $OUT/grid/$t --labels "no rotor inertia" "as built" \
+    --out $OUT/compare_$t.md
+done
