@@ -4,7 +4,7 @@
 #
 # The grid is the issue's full grid. The ablations and the hard cell were cut to the trials that fitted in
 # the session that ran them (summary.md says so): the issue asked for 50 paired trials at 10 %/20 mm and
-# 20 %/40 mm; raise TRIALS_ABL / CELLS_ABL / TRIALS_HARD to run the full version. Every ablation's paired
+# 20 %/40 mm; raise TRIALS_ABL / TRIALS_MARGIN / CELLS_ABL / TRIALS_HARD to run the full version. Every ablation's paired
 # baseline is the grid's cell (same seed, same trial index: the same true robots).
 set -euo pipefail
 B=.venv/bin/balance-harness
@@ -13,6 +13,7 @@ W=${W:-2}
 TRIALS_ABL=${TRIALS_ABL:-30}
 CELLS_ABL=${CELLS_ABL:-m20_c40}
 TRIALS_HARD=${TRIALS_HARD:-20}
+TRIALS_MARGIN=${TRIALS_MARGIN:-20}
 
 # 1. The full grid: Tests 1 and 2, 6 cells x 100 paired trials x classic, robust, robust_plus (3600 trials).
 $B reproduce --trials 100 --workers "$W" --no-log --out $OUT/grid
@@ -29,9 +30,9 @@ abl exact_distal_coms "$TRIALS_ABL" --set 'uncertainty.exact_com_links=["arm_*",
 abl paper_bound "$TRIALS_ABL" --set 'controllers=["robust", "robust_plus"]' \
   --set controllers.robust.bound=paper --set controllers.robust_plus.bound=paper
 # shellcheck disable=SC2046
-abl cp_margin_0mm 20 $(margin 0.0)
+abl cp_margin_0mm "$TRIALS_MARGIN" $(margin 0.0)
 # shellcheck disable=SC2046
-abl cp_margin_10mm 20 $(margin 0.01)
+abl cp_margin_10mm "$TRIALS_MARGIN" $(margin 0.01)
 
 # 3. Beyond the paper's grid: 30 % / 60 mm, both tests.
 for t in reach_far reach_fast; do
