@@ -49,20 +49,12 @@ def discordant_pairs(
         a: paired rows of the first batch (:func:`pair_rows`); trials that errored are skipped.
         b: the second batch's, in the same order.
     """
-    out: dict[tuple, report.PairedStats] = {}
+    groups: dict[tuple, list[tuple[dict[str, Any], dict[str, Any]]]] = {}
     for ra, rb in zip(a, b, strict=True):
-        if ra.get("status") != "ok" or rb.get("status") != "ok":
-            continue
-        k = (ra["mass_error_pct"], ra["com_error_mm"], ra["controller"])
-        ps = out.setdefault(k, report.PairedStats(a="A", b="B"))
-        ps.n_pairs += 1
-        fa, fb = bool(ra["fell"]), bool(rb["fell"])
-        ps.a_only += fa and not fb
-        ps.b_only += fb and not fa
-        ps.both += fa and fb
-    for ps in out.values():
-        ps.p_value = report.mcnemar_exact_p(ps.a_only, ps.b_only)
-    return out
+        if ra.get("status") == "ok" and rb.get("status") == "ok":
+            k = (ra["mass_error_pct"], ra["com_error_mm"], ra["controller"])
+            groups.setdefault(k, []).append((ra, rb))
+    return {k: report.paired_stats(g, "A", "B") for k, g in groups.items()}
 
 
 def errors_note(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]]) -> str:

@@ -31,6 +31,8 @@ Steps = Sequence[int] | np.ndarray | None
 #: directions sampled by the capture-point polytope (besides the support polygon's rows), as in the
 #: robust controller's own drawing
 POLYTOPE_DIRECTIONS = 16
+#: length of a force arrow (contact forces, pushes) per newton, in replay and in the Foxglove export [m/N]
+FORCE_ARROW_SCALE = 1e-3
 
 
 @dataclass

@@ -57,8 +57,6 @@ TOPIC_ROBOT = "/robot"
 WORLD_FRAME = "world"
 #: default rate of the derived channels [Hz]
 DEFAULT_RATE = 50.0
-#: length of a contact-force arrow per newton [m/N] (as in the replay)
-FORCE_ARROW_SCALE = 1e-3
 
 _RGBA = dict[str, float]
 _SUPPORT: _RGBA = {"r": 0.10, "g": 0.75, "b": 0.25, "a": 1.0}
@@ -279,7 +277,7 @@ def _scene(log: TrialLog, pics: derive.Pictures, i: int, k: int, lt: int, cls: A
         for p, q, nrm in zip(pts.tolist(), quats.tolist(), norms.tolist(), strict=True):
             if nrm <= 1e-9:
                 continue
-            length = nrm * FORCE_ARROW_SCALE
+            length = nrm * derive.FORCE_ARROW_SCALE
             arrows.arrows.add(
                 pose=_pose(p, q),
                 shaft_length=0.8 * length,
@@ -288,7 +286,7 @@ def _scene(log: TrialLog, pics: derive.Pictures, i: int, k: int, lt: int, cls: A
                 head_diameter=0.01,
                 color=_FORCE,
             )
-    pushes = derive.disturbance_arrows(log, pics, FORCE_ARROW_SCALE)
+    pushes = derive.disturbance_arrows(log, pics, derive.FORCE_ARROW_SCALE)
     if pushes is not None:
         origins, vectors, active = pushes
         arrows = entity("disturbance")

@@ -61,8 +61,6 @@ TOP_VIEW_CP_RADIUS = 0.004  # [m]
 #: step (50 Hz; ~0.1 ms each): the robust polygon is held in between, the polytope's shape is carried
 #: along with the estimated capture point it surrounds (drawn at every step)
 POLYTOPE_STRIDE = 10
-#: length of a contact-force arrow per newton [m/N]
-FORCE_ARROW_SCALE = 1e-3
 
 _GREEN = (25, 190, 65, 255)
 _ORANGE = (255, 140, 0, 255)
@@ -273,11 +271,11 @@ def log_to_rerun(
         send(
             "world/contact_forces",
             rr.Arrows3D.columns(
-                origins=cpts.reshape(-1, 3), vectors=(cf * FORCE_ARROW_SCALE).reshape(-1, 3)
+                origins=cpts.reshape(-1, 3), vectors=(cf * derive.FORCE_ARROW_SCALE).reshape(-1, 3)
             ).partition(np.full(n, nc)),
         )
         static("world/contact_forces", rr.Arrows3D.from_fields(colors=[_YELLOW], radii=[0.003]))
-    pushes = derive.disturbance_arrows(log, pics, FORCE_ARROW_SCALE)
+    pushes = derive.disturbance_arrows(log, pics, derive.FORCE_ARROW_SCALE)
     if pushes is not None:
         origins, vectors, active = pushes
         send(

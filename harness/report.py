@@ -269,21 +269,32 @@ class CellSummary:
     pairs: list[PairedStats] = field(default_factory=list)
 
 
-def _paired(crow: Sequence[dict[str, Any]], a: str, b: str) -> PairedStats:
-    """Falls of controllers ``a`` and ``b`` on the same true robots (same trial and seed) of one cell."""
+def paired_stats(pairs: Iterable[tuple[dict[str, Any], dict[str, Any]]], a: str, b: str) -> PairedStats:
+    """Count the falls of paired rows (the same true robot under ``a`` and ``b``) and McNemar's exact p.
+
+    Args:
+        pairs: ``(row_a, row_b)`` pairs, both rows with status "ok".
+        a: the first side's name (a controller, or a batch).
+        b: the second side's.
+    """
     paired = PairedStats(a, b)
-    ra = {int(r["trial"]): r for r in crow if r["controller"] == a and r["status"] == "ok"}
-    rb = {int(r["trial"]): r for r in crow if r["controller"] == b and r["status"] == "ok"}
-    for k in sorted(set(ra) & set(rb)):
-        if ra[k].get("seed") != rb[k].get("seed"):
-            continue  # not a pair (cannot happen for rows written by one batch)
-        fa, fb = ra[k].get("fell") is True, rb[k].get("fell") is True
+    for ra, rb in pairs:
+        fa, fb = ra.get("fell") is True, rb.get("fell") is True
         paired.n_pairs += 1
         paired.a_only += fa and not fb
         paired.b_only += fb and not fa
         paired.both += fa and fb
     paired.p_value = mcnemar_exact_p(paired.a_only, paired.b_only)
     return paired
+
+
+def _paired(crow: Sequence[dict[str, Any]], a: str, b: str) -> PairedStats:
+    """Falls of controllers ``a`` and ``b`` on the same true robots (same trial and seed) of one cell."""
+    ra = {int(r["trial"]): r for r in crow if r["controller"] == a and r["status"] == "ok"}
+    rb = {int(r["trial"]): r for r in crow if r["controller"] == b and r["status"] == "ok"}
+    # a differing seed is not a pair (cannot happen for rows written by one batch)
+    keys = [k for k in sorted(set(ra) & set(rb)) if ra[k].get("seed") == rb[k].get("seed")]
+    return paired_stats(((ra[k], rb[k]) for k in keys), a, b)
 
 
 def _num(v: Any) -> float | None:
