@@ -2,18 +2,18 @@
 # The study of docs/results/study/summary.md, command by command (2 workers; each batch resumes if cut).
 # Run from the repository root after `make demo` (or `make .venv/.installed`): bash docs/results/study/run.sh
 #
-# The grid is the issue's full grid. The ablations and the hard cell were cut to the trials that fitted in
-# the session that ran them (summary.md says so): the issue asked for 50 paired trials at 10 %/20 mm and
-# 20 %/40 mm; raise TRIALS_ABL / TRIALS_MARGIN / CELLS_ABL / TRIALS_HARD to run the full version. Every ablation's paired
-# baseline is the grid's cell (same seed, same trial index: the same true robots).
+# The grid is the issue's full grid; the ablations run 50 paired trials at 10 %/20 mm and 20 %/40 mm, the
+# hard cell 100 per test (the defaults below; lower them for a quick look: every batch resumes and
+# extends). Every ablation's paired baseline is the grid's cell (same seed, same trial index: the same
+# true robots).
 set -euo pipefail
 B=.venv/bin/balance-harness
 OUT=docs/results/study
 W=${W:-2}
-TRIALS_ABL=${TRIALS_ABL:-30}
-CELLS_ABL=${CELLS_ABL:-m20_c40}
-TRIALS_HARD=${TRIALS_HARD:-20}
-TRIALS_MARGIN=${TRIALS_MARGIN:-20}
+TRIALS_ABL=${TRIALS_ABL:-50}
+CELLS_ABL=${CELLS_ABL:-m10_c20,m20_c40}
+TRIALS_HARD=${TRIALS_HARD:-100}
+TRIALS_MARGIN=${TRIALS_MARGIN:-50}
 
 # 1. The full grid: Tests 1 and 2, 6 cells x 100 paired trials x classic, robust, robust_plus (3600 trials).
 $B reproduce --trials 100 --workers "$W" --no-log --out $OUT/grid
