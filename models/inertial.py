@@ -12,6 +12,7 @@ joints (sensors, sole plates, gripper parts) keep their nominal inertia.
 from __future__ import annotations
 
 import fnmatch
+import functools
 import hashlib
 import json
 import math
@@ -96,6 +97,7 @@ def parse_urdf_inertials(urdf_text: str) -> dict[str, LinkInertial]:
     return out
 
 
+@functools.cache  # one robot per process in a batch: computed once, not per trial
 def moving_links(urdf_text: str, root_link: str) -> tuple[str, ...]:
     """Names of the links that carry an uncertain inertia: the root and every non-fixed joint's child.
 

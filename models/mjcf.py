@@ -18,6 +18,7 @@ Construction (:func:`build_true_model`):
 
 from __future__ import annotations
 
+import functools
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
@@ -72,6 +73,7 @@ def sole_geom_name(robot: RobotDescription, k: int) -> str:
     return ("left_sole", "right_sole")[k] if len(robot.sole_links) == 2 else f"sole_{k}"
 
 
+@functools.cache  # the same text every trial of a process: parse and strip it once
 def _urdf_without_geometry(urdf_text: str) -> str:
     root = ET.fromstring(urdf_text)
     for link in root.findall("link"):

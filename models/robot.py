@@ -307,11 +307,16 @@ def joint_armature(robot: RobotDescription) -> dict[str, float]:
 
     Joints without rotor parameters get 0, and every joint when ``robot.rotor_inertia`` is False.
     """
+    return dict(_joint_armature(robot))
+
+
+@functools.cache  # built once per robot and process (every trial's true model needs it)
+def _joint_armature(robot: RobotDescription) -> tuple[tuple[str, float], ...]:
     import pinocchio as pin
 
     model = pin.buildModelFromXML(robot.urdf_text())
     rotors = rotor_parameters(robot) if robot.rotor_inertia else {}
-    return {str(n): (rotors[str(n)].armature if str(n) in rotors else 0.0) for n in model.names[1:]}
+    return tuple((str(n), rotors[str(n)].armature if str(n) in rotors else 0.0) for n in model.names[1:])
 
 
 @functools.cache

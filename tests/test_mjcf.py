@@ -152,3 +152,18 @@ def test_rotor_inertia_ablation_removes_it_from_both_models():
     for q, v in random_states(off, 3, seed=8):
         errs = parity_errors(t.model, off, q, v)
         assert max(errs.values()) < TOL, errs
+
+
+def test_per_process_caches_give_the_model_built_from_scratch(nom):
+    """The stripped URDF, the moving links and the armature are cached per process: same MJCF bytes."""
+    from models import inertial, mjcf, robot
+
+    errors = InertialErrors.sample(nom.links, 20, 40, seed=5)
+    cached = build_true_model(nom.robot, errors).xml  # caches warm (the fixtures built models before)
+    for f in (mjcf._urdf_without_geometry, inertial.moving_links, robot._joint_armature):
+        f.cache_clear()
+    fresh = build_true_model(nom.robot, errors).xml
+    assert cached.encode() == fresh.encode()
+    # the armature map handed out is a copy: changing it does not change the next model
+    robot.joint_armature(nom.robot).clear()
+    assert build_true_model(nom.robot, errors).xml.encode() == fresh.encode()
