@@ -71,12 +71,16 @@ class SolverSettings:
         eps_inf_failing: proxsuite's infeasibility thresholds while a failure persists (its defaults);
             otherwise 1e-12, low enough never to flag a feasible QP (at 1e-4 proxsuite flagged about half of
             the feasible warm-started QPs of a standing trial infeasible).
+        eq_reduction: DAQP eliminates the equality rows before its active-set iterations (its
+            ``eq_reduction`` setting): the same solution to rounding, less work (docs/performance.md).
+            Off by default: it moves the last bits of every solve, so switching it on is a numerics change.
     """
 
     eps_abs: float = 1e-6
     max_iter: int = 100
     max_iter_failing: int = 20
     eps_inf_failing: float = 1e-4
+    eq_reduction: bool = False
 
 
 class QPSolver(Protocol):
@@ -229,6 +233,7 @@ class DaqpSolver:
         s = self._model.settings
         s["iter_limit"] = iter_limit
         s["primal_tol"] = self.settings.eps_abs
+        s["eq_reduction"] = int(self.settings.eq_reduction)
         self._model.settings = s
 
     def solve(self, qp: QPData, budget: bool = False, warm: tuple[np.ndarray, ...] | None = None) -> bool:

@@ -86,6 +86,9 @@ class TSIDConfig:
         choices=("daqp", "proxsuite"),
     )
     eps_abs: float = param(1e-6, "QP solver absolute tolerance [-]", 1e-12, 1e-2, lo_open=True)
+    qp_eq_reduction: bool = param(
+        False, "DAQP eliminates the equality rows before solving (same solution to rounding; faster)"
+    )
     max_iter: int = param(100, "QP solver iteration limit per solve attempt [-]", 1, 100000)
     max_iter_failing: int = param(
         20, "iteration limit of the hard QP while its failure persists [-]", 1, 100000
@@ -162,7 +165,13 @@ class TSIDController:
                 bl.Regularization(config.regularization),
             ],
         )  # fmt: skip
-        st = SolverSettings(config.eps_abs, config.max_iter, config.max_iter_failing, config.eps_inf_failing)
+        st = SolverSettings(
+            config.eps_abs,
+            config.max_iter,
+            config.max_iter_failing,
+            config.eps_inf_failing,
+            eq_reduction=config.qp_eq_reduction,
+        )
         b = self.blocks
         self.solver = make_solver(config.qp_solver, b.n, b.n_eq, b.n_in, st)
         self.relaxed_solver = make_solver(config.qp_solver, b.n + b.n_slack, b.n_eq, b.n_in, st)

@@ -13,6 +13,8 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
   ``robust_link_placements_us``: :meth:`controllers.kinematics.LinkKinematics.update` (their input);
 * ``*_other_solver_us``: the classic and robust steps and the robust solve with the other QP solver than
   the scenario's (``qp_solver``: the scenario's, DAQP by default; the other: proxsuite);
+* ``*_eq_reduction_us``: the classic and robust steps and the robust solve with DAQP's elimination of the
+  equality rows (``qp_eq_reduction = true``; off by default, as it moves the last bits of every solve);
 * ``qp_solve_us``: the time around the QP solve (``ControlOutput.qp_solve_time``), robust
   controller, and ``robust_build_us``: the rest of its step, tick by tick (Pinocchio terms, QP build,
   torque decode);
@@ -409,15 +411,21 @@ def run_bench(
     report["robust_step_us"] = _stats(robust["step"])
     solver = sc.params_of("classic").get("qp_solver", "daqp")
     other = "proxsuite" if solver == "daqp" else "daqp"
-    sc_other = replace(
-        sc, controller_params={n: {**p, "qp_solver": other} for n, p in sc.controller_params.items()}
-    )
+    sc_other = _with_param(sc, "qp_solver", other)
     classic_o = _time_controller(nom, sc_other, "classic", rec_c, ticks)
     robust_o = _time_controller(nom, sc_other, "robust", rec_r, ticks)
     report["qp_solver"] = solver
     report["classic_step_other_solver_us"] = _stats(classic_o["step"])
     report["robust_step_other_solver_us"] = _stats(robust_o["step"])
     report["qp_solve_other_solver_us"] = _stats(robust_o["solve"])
+    if solver == "daqp":
+        sc_red = _with_param(sc, "qp_eq_reduction", True)
+        robust_red = _time_controller(nom, sc_red, "robust", rec_r, ticks)
+        report["classic_step_eq_reduction_us"] = _stats(
+            _time_controller(nom, sc_red, "classic", rec_c, ticks)["step"]
+        )
+        report["robust_step_eq_reduction_us"] = _stats(robust_red["step"])
+        report["qp_solve_eq_reduction_us"] = _stats(robust_red["solve"])
     rec_p = _record_trial(sc, "robust_plus", ticks, trial_duration)
     report["robust_plus_step_us"] = _stats(_time_controller(nom, sc, "robust_plus", rec_p, ticks)["step"])
     report["robust_exact_bound_us"] = _stats(robust["exact_bound"])
@@ -444,6 +452,14 @@ def run_bench(
     report["targets"] = check_targets(report)
     report["machine"] = machine_info()
     return report
+
+
+def _with_param(sc: Any, key: str, value: Any) -> Any:
+    """The scenario with ``controllers.<name>.<key> = value`` for each timed TSID controller."""
+    names = ("classic", "robust", "robust_plus")
+    return replace(
+        sc, controller_params={**sc.controller_params, **{n: {**sc.params_of(n), key: value} for n in names}}
+    )
 
 
 def check_targets(report: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -476,6 +492,9 @@ def format_table(r: dict[str, Any]) -> str:
         "classic_step_other_solver_us",
         "robust_step_other_solver_us",
         "qp_solve_other_solver_us",
+        "classic_step_eq_reduction_us",
+        "robust_step_eq_reduction_us",
+        "qp_solve_eq_reduction_us",
         "robust_plus_step_us",
         "robust_exact_bound_us",
         "robust_bound_us",
@@ -486,6 +505,8 @@ def format_table(r: dict[str, Any]) -> str:
         "mj_substep_us",
         "reference_us",
     ):
+        if k not in r:  # the eq-reduction variants exist for DAQP only
+            continue
         s = r[k]
         lines.append(f"{k:<32}{s['median']:>14.1f}{s['p90']:>12.1f}{s['median'] / ref:>13.2f}")
     lines.append(

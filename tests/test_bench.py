@@ -16,6 +16,9 @@ KEYS = (
     "robust_bound_us",
     "qp_solve_us",
     "robust_build_us",
+    "classic_step_eq_reduction_us",
+    "robust_step_eq_reduction_us",
+    "qp_solve_eq_reduction_us",
     "mj_substep_us",
     "reference_us",
 )

@@ -84,3 +84,29 @@ def test_an_infeasible_qp_is_refused_by_both(recorded_qps):
 def test_unknown_solver():
     with pytest.raises(ValueError, match="qp_solver = 'osqp': allowed 'proxsuite', 'daqp'"):
         make_solver("osqp", 3, 0, 0, SolverSettings())
+
+
+def test_daqp_equality_reduction_gives_the_same_solutions_and_verdicts(recorded_qps):
+    """``qp_eq_reduction`` (DAQP eliminates the 18 equality rows first) changes the work, not the answer:
+    the same solutions to rounding on the recorded QPs, warm started tick after tick, and the same refusal
+    of an infeasible one."""
+    qp0 = recorded_qps[0]
+    n, n_eq, n_in = qp0.n, qp0.A.shape[0], qp0.C.shape[0]
+    plain = DaqpSolver(n, n_eq, n_in, SolverSettings())
+    reduced = DaqpSolver(n, n_eq, n_in, SolverSettings(eq_reduction=True))
+    worst = 0.0
+    for qp in recorded_qps:
+        assert plain.solve(qp) and reduced.solve(qp)
+        worst = max(worst, float(np.abs(plain.x - reduced.x).max() / np.abs(plain.x).max()))
+        assert np.abs(qp.A @ reduced.x - qp.b).max() < 1e-9
+    assert worst < 1e-10, worst
+    bad = copy.deepcopy(qp0)
+    nv = n - 12
+    row = np.zeros(n)
+    row[nv + 2] = row[nv + 8] = 1.0  # both feet's vertical forces at most −1 N
+    bad.C = np.vstack([bad.C, row])
+    bad.lo = np.append(bad.lo, -1e20)
+    bad.up = np.append(bad.up, -0.01)
+    s = DaqpSolver(n, n_eq, n_in + 1, SolverSettings(eq_reduction=True))
+    assert not s.solve(bad)
+    assert not s.solve(bad, budget=True)
