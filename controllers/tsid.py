@@ -125,6 +125,11 @@ class TSIDController:
             raise ControllerError(
                 f"qp_solver={config.qp_solver!r}: allowed {', '.join(map(repr, QP_SOLVERS))}"
             )
+        if config.qp_eq_reduction and config.qp_solver != "daqp":
+            raise ControllerError(
+                f"qp_eq_reduction=true: allowed only with qp_solver='daqp' (it is DAQP's equality "
+                f"elimination), not qp_solver={config.qp_solver!r}"
+            )
         self.nom = nominal
         self.cfg = config
         self.model = nominal.model

@@ -4,7 +4,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from controllers.base import QPStatus, RobotState
+from controllers.base import ControllerError, QPStatus, RobotState
 from controllers.kernels import joint_acceleration_bounds as _bounds
 from controllers.tsid import TSIDConfig, TSIDController
 from harness.loop import reach_task, run_trial
@@ -253,3 +253,9 @@ def test_held_steps_hold_the_previous_torques(monkeypatch):
     c = made[0]
     gravity = pin.rnea(c.model, c.model.createData(), c.nom.q_ref, np.zeros(c.nv), np.zeros(c.nv))[c.ia]
     np.testing.assert_allclose(c.tau_prev, gravity, atol=1e-9)
+
+
+def test_equality_elimination_needs_daqp(nom):
+    with pytest.raises(ControllerError, match="qp_eq_reduction=true: allowed only with qp_solver='daqp'"):
+        TSIDController(nom, TSIDConfig(qp_solver="proxsuite", qp_eq_reduction=True))
+    TSIDController(nom, TSIDConfig(qp_solver="daqp", qp_eq_reduction=True))  # builds
