@@ -15,6 +15,8 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
   the scenario's (``qp_solver``: the scenario's, DAQP by default; the other: proxsuite);
 * ``*_eq_reduction_us``: the classic and robust steps and the robust solve with DAQP's elimination of the
   equality rows (``qp_eq_reduction = true``; off by default, as it moves the last bits of every solve);
+  the steps are timed interleaved with the default's, tick by tick, and ``eq_reduction_step_ratio``
+  gives the median of their per-tick ratio (with / without) for each controller;
 * ``qp_solve_us``: the time around the QP solve (``ControlOutput.qp_solve_time``), robust
   controller, and ``robust_build_us``: the rest of its step, tick by tick (Pinocchio terms, QP build,
   torque decode);
@@ -190,6 +192,44 @@ def _time_controller(nom: Any, scenario: Any, controller: str, rec: _Recorded, t
         res["bound"] = bound_t["paper"]
         res["placements"] = place_t
     return res
+
+
+def _time_interleaved(
+    nom: Any, variants: list[tuple[Any, str]], rec: _Recorded, ticks: int
+) -> list[np.ndarray]:
+    """Replay the recorded states into several controllers tick by tick, in turn; each one's step [s].
+
+    Interleaving puts every variant on the same machine state, tick by tick: on a machine whose speed
+    drifts, a ratio of two variants is then meaningful where two sequential runs are not.
+
+    Args:
+        nom: the nominal model.
+        variants: ``(scenario, controller name)`` per controller.
+        rec: the recorded trial.
+        ticks: ticks replayed.
+    """
+    from controllers.base import RobotState
+    from harness.loop import make_controller, reach_task
+
+    ctrls = []
+    for scenario, name in variants:
+        task = reach_task(scenario, nom, rec.q[0])
+        c = make_controller(name, nom, scenario, 0.0, 0.0, task)
+        c.reset(RobotState(rec.q[0].copy(), rec.v[0].copy()), task)
+        ctrls.append(c)
+    steps = [np.empty(ticks) for _ in ctrls]
+    q, v = np.empty(nom.nq), np.empty(nom.nv)
+    state = RobotState(q, v)
+    pc = time.perf_counter
+    for k in range(ticks):
+        t = float(rec.times[k])
+        for c, out in zip(ctrls, steps, strict=True):
+            q[:] = rec.q[k]
+            v[:] = rec.v[k]
+            t0 = pc()
+            c.compute(t, state)
+            out[k] = pc() - t0
+    return steps
 
 
 def _time_mujoco(nom: Any, scenario: Any, rec: _Recorded, ticks: int) -> np.ndarray:
@@ -418,14 +458,16 @@ def run_bench(
     report["classic_step_other_solver_us"] = _stats(classic_o["step"])
     report["robust_step_other_solver_us"] = _stats(robust_o["step"])
     report["qp_solve_other_solver_us"] = _stats(robust_o["solve"])
-    if solver == "daqp":
+    if solver == "daqp":  # timed interleaved with the default, tick by tick: their ratio is the number
         sc_red = _with_param(sc, "qp_eq_reduction", True)
         robust_red = _time_controller(nom, sc_red, "robust", rec_r, ticks)
-        report["classic_step_eq_reduction_us"] = _stats(
-            _time_controller(nom, sc_red, "classic", rec_c, ticks)["step"]
-        )
-        report["robust_step_eq_reduction_us"] = _stats(robust_red["step"])
         report["qp_solve_eq_reduction_us"] = _stats(robust_red["solve"])
+        ratios = {}
+        for name, rec in (("classic", rec_c), ("robust", rec_r)):
+            base, red = _time_interleaved(nom, [(sc, name), (sc_red, name)], rec, ticks)
+            report[f"{name}_step_eq_reduction_us"] = _stats(red)
+            ratios[name] = float(np.median(red / base))
+        report["eq_reduction_step_ratio"] = ratios
     rec_p = _record_trial(sc, "robust_plus", ticks, trial_duration)
     report["robust_plus_step_us"] = _stats(_time_controller(nom, sc, "robust_plus", rec_p, ticks)["step"])
     report["robust_exact_bound_us"] = _stats(robust["exact_bound"])
@@ -509,6 +551,12 @@ def format_table(r: dict[str, Any]) -> str:
             continue
         s = r[k]
         lines.append(f"{k:<32}{s['median']:>14.1f}{s['p90']:>12.1f}{s['median'] / ref:>13.2f}")
+    if "eq_reduction_step_ratio" in r:
+        er = r["eq_reduction_step_ratio"]
+        lines.append(
+            "step with / without the equality elimination, interleaved (median per-tick ratio): "
+            + ", ".join(f"{k} {x:.3f}" for k, x in er.items())
+        )
     lines.append(
         f"trial real-time factor ({r['trial_duration_s']:g} s, robust): "
         f"{r['trial_realtime_factor']:.2f} without log, {r['trial_realtime_factor_logged']:.2f} with MCAP log"
