@@ -140,32 +140,54 @@ def _record_trial(scenario: Any, controller: str, ticks: int, duration: float) -
     return r
 
 
-def _time_controller(nom: Any, scenario: Any, controller: str, rec: _Recorded, ticks: int) -> dict[str, Any]:
-    """Replay the recorded states into a fresh controller; time ``compute`` (and its parts)."""
+def _replay(nom: Any, variants: list[tuple[Any, str]], rec: _Recorded, ticks: int) -> list[dict[str, Any]]:
+    """Replay the recorded states into fresh controllers, tick by tick, each in turn; time ``compute``.
+
+    With several variants the timings are interleaved: every variant meets the same machine state tick by
+    tick, so on a machine whose speed drifts their ratio is meaningful where two sequential runs are not.
+
+    Args:
+        nom: the nominal model.
+        variants: ``(scenario, controller name)`` per controller.
+        rec: the recorded trial.
+        ticks: ticks replayed.
+
+    Returns:
+        Per variant: ``ctrl`` (the controller), ``step`` and ``solve`` (its QP solve) per tick [s].
+    """
     from controllers.base import RobotState
-    from controllers.kinematics import LinkKinematics
-    from controllers.robust import RobustTSIDController
-    from controllers.robust_bound import RobustBound, box_polytopes, com_affine
     from harness.loop import make_controller, reach_task
 
-    task = reach_task(scenario, nom, rec.q[0])
-    ctrl = make_controller(controller, nom, scenario, 0.0, 0.0, task)
-    ctrl.reset(RobotState(rec.q[0].copy(), rec.v[0].copy()), task)
-    step = np.empty(ticks)
-    solve = np.empty(ticks)
-    q = np.empty(nom.nq)
-    v = np.empty(nom.nv)
+    runs: list[dict[str, Any]] = []
+    for scenario, name in variants:
+        task = reach_task(scenario, nom, rec.q[0])
+        ctrl = make_controller(name, nom, scenario, 0.0, 0.0, task)
+        ctrl.reset(RobotState(rec.q[0].copy(), rec.v[0].copy()), task)
+        runs.append({"ctrl": ctrl, "step": np.empty(ticks), "solve": np.empty(ticks)})
+    q, v = np.empty(nom.nq), np.empty(nom.nv)
     state = RobotState(q, v)
     pc = time.perf_counter
     for k in range(ticks):
-        q[:] = rec.q[k]
-        v[:] = rec.v[k]
-        t0 = pc()
-        out = ctrl.compute(float(rec.times[k]), state)
-        step[k] = pc() - t0
-        solve[k] = out.diagnostics.qp_solve_time  # type: ignore[union-attr]
-    res: dict[str, Any] = {"step": step, "solve": solve}
-    if isinstance(ctrl, RobustTSIDController):
+        t = float(rec.times[k])
+        for run in runs:
+            q[:] = rec.q[k]
+            v[:] = rec.v[k]
+            t0 = pc()
+            out = run["ctrl"].compute(t, state)
+            run["step"][k] = pc() - t0
+            run["solve"][k] = out.diagnostics.qp_solve_time
+    return runs
+
+
+def _time_controller(nom: Any, scenario: Any, controller: str, rec: _Recorded, ticks: int) -> dict[str, Any]:
+    """Replay the recorded states into a fresh controller; time ``compute`` (and its parts)."""
+    from controllers.kinematics import LinkKinematics
+    from controllers.robust import RobustTSIDController
+    from controllers.robust_bound import RobustBound, box_polytopes, com_affine
+
+    (res,) = _replay(nom, [(scenario, controller)], rec, ticks)
+    pc = time.perf_counter
+    if isinstance(res.pop("ctrl"), RobustTSIDController):
         import pinocchio as pin
 
         data = nom.model.createData()
@@ -192,44 +214,6 @@ def _time_controller(nom: Any, scenario: Any, controller: str, rec: _Recorded, t
         res["bound"] = bound_t["paper"]
         res["placements"] = place_t
     return res
-
-
-def _time_interleaved(
-    nom: Any, variants: list[tuple[Any, str]], rec: _Recorded, ticks: int
-) -> list[np.ndarray]:
-    """Replay the recorded states into several controllers tick by tick, in turn; each one's step [s].
-
-    Interleaving puts every variant on the same machine state, tick by tick: on a machine whose speed
-    drifts, a ratio of two variants is then meaningful where two sequential runs are not.
-
-    Args:
-        nom: the nominal model.
-        variants: ``(scenario, controller name)`` per controller.
-        rec: the recorded trial.
-        ticks: ticks replayed.
-    """
-    from controllers.base import RobotState
-    from harness.loop import make_controller, reach_task
-
-    ctrls = []
-    for scenario, name in variants:
-        task = reach_task(scenario, nom, rec.q[0])
-        c = make_controller(name, nom, scenario, 0.0, 0.0, task)
-        c.reset(RobotState(rec.q[0].copy(), rec.v[0].copy()), task)
-        ctrls.append(c)
-    steps = [np.empty(ticks) for _ in ctrls]
-    q, v = np.empty(nom.nq), np.empty(nom.nv)
-    state = RobotState(q, v)
-    pc = time.perf_counter
-    for k in range(ticks):
-        t = float(rec.times[k])
-        for c, out in zip(ctrls, steps, strict=True):
-            q[:] = rec.q[k]
-            v[:] = rec.v[k]
-            t0 = pc()
-            c.compute(t, state)
-            out[k] = pc() - t0
-    return steps
 
 
 def _time_mujoco(nom: Any, scenario: Any, rec: _Recorded, ticks: int) -> np.ndarray:
@@ -460,13 +444,13 @@ def run_bench(
     report["qp_solve_other_solver_us"] = _stats(robust_o["solve"])
     if solver == "daqp":  # timed interleaved with the default, tick by tick: their ratio is the number
         sc_red = _with_param(sc, "qp_eq_reduction", True)
-        robust_red = _time_controller(nom, sc_red, "robust", rec_r, ticks)
-        report["qp_solve_eq_reduction_us"] = _stats(robust_red["solve"])
         ratios = {}
         for name, rec in (("classic", rec_c), ("robust", rec_r)):
-            base, red = _time_interleaved(nom, [(sc, name), (sc_red, name)], rec, ticks)
-            report[f"{name}_step_eq_reduction_us"] = _stats(red)
-            ratios[name] = float(np.median(red / base))
+            base, red = _replay(nom, [(sc, name), (sc_red, name)], rec, ticks)
+            report[f"{name}_step_eq_reduction_us"] = _stats(red["step"])
+            ratios[name] = float(np.median(red["step"] / base["step"]))
+            if name == "robust":
+                report["qp_solve_eq_reduction_us"] = _stats(red["solve"])
         report["eq_reduction_step_ratio"] = ratios
     rec_p = _record_trial(sc, "robust_plus", ticks, trial_duration)
     report["robust_plus_step_us"] = _stats(_time_controller(nom, sc, "robust_plus", rec_p, ticks)["step"])
