@@ -16,6 +16,10 @@ import math
 import numpy as np
 from numba import njit
 
+from controllers.polygon import support_polygon_rows
+
+GRAVITY = 9.81  # [m/s²]
+
 # The kernels are untyped for mypy (numba infers their types); their callers are typed.
 
 
@@ -84,6 +88,115 @@ def contact_terms(jf, rot, pos, centre, corners, jc, points):  # type: ignore[no
     for i in range(2 * nk):
         z += points[i, 2]
     return z / (2 * nk)
+
+
+@njit(cache=True)
+def capture_point_terms(com, com_vel, com_drift, z_floor, dt, exact, rhs_point, xi):  # type: ignore[no-untyped-def]
+    """The scalars and the point of eq. (2), and the estimated capture point.
+
+    ``ω = sqrt(g / (c_z − z_floor))``, ``α = Δt + 1/ω``, ``γ = Δt/ω`` (paper) or ``Δt²/2 + Δt/ω`` (exact
+    discretization); ``rhs_point = c + α ċ + γ J̇_com v`` and ``ξ = c + ċ/ω`` (xy).
+
+    Args:
+        com: CoM [m].  # (3,)
+        com_vel: CoM velocity [m/s].  # (3,)
+        com_drift: CoM acceleration at ``v̇ = 0`` [m/s²].  # (3,)
+        z_floor: the floor's height [m].
+        dt: ``Δt`` of eq. (2) [s].
+        exact: the exact discretization instead of the paper's.
+        rhs_point: filled with ``c + α ċ + γ J̇_com v`` [m].  # (2,)
+        xi: filled with the estimated capture point [m].  # (2,)
+
+    Returns:
+        ``(α [s], γ [s²])``.
+    """
+    omega = math.sqrt(GRAVITY / max(com[2] - z_floor, 1e-3))
+    alpha = dt + 1.0 / omega
+    gamma = 0.5 * dt * dt + dt / omega if exact else dt / omega
+    for a in range(2):
+        rhs_point[a] = com[a] + alpha * com_vel[a] + gamma * com_drift[a]
+        xi[a] = com[a] + com_vel[a] / omega
+    return alpha, gamma
+
+
+@njit(cache=True)
+def tick_terms(  # type: ignore[no-untyped-def]
+    m_upper, nle, jcom, com, vcom, acom, feet_jac, feet_acc, feet_placement, hand_jac, hand_acc, hand_pos,
+    centre, corners, cp_dt, exact_cp,
+    M, h, jcom_xy, com_out, com_vel, com_drift, jf, foot_drift, sole_pos, sole_rot, jc, points,
+    jh, hand_drift, hand_pos_out, B, b, rhs_point, xi,
+):  # fmt: skip
+    """A tick's model terms from Pinocchio's outputs, in one call: the controller's ``TickTerms``.
+
+    Inputs are what Pinocchio returns (``computeAllTerms``, ``centerOfMass`` at the acceleration level, and
+    the frames' Jacobians, accelerations and placements, LOCAL_WORLD_ALIGNED); outputs are the
+    :class:`controllers.blocks.TickTerms` arrays of the same names. Computes the symmetric ``M``, the
+    wrench Jacobians and sole corners (:func:`contact_terms`), the support polygon
+    (:func:`controllers.polygon.support_polygon_rows`) and eq. (2)'s terms (:func:`capture_point_terms`).
+
+    Args:
+        m_upper: Pinocchio's mass matrix (upper triangle filled).  # (nv, nv)
+        nle: bias forces [N, N·m].  # (nv,)
+        jcom: CoM Jacobian.  # (3, nv)
+        com: CoM [m].  # (3,)
+        vcom: CoM velocity [m/s].  # (3,)
+        acom: CoM acceleration at ``v̇ = 0`` [m/s²].  # (3,)
+        feet_jac: the soles' Jacobians.  # 2 × (6, nv)
+        feet_acc: the soles' spatial accelerations at ``v̇ = 0`` (linear first).  # 2 × (6,)
+        feet_placement: the soles' placements, homogeneous.  # 2 × (4, 4)
+        hand_jac: the hand's Jacobian (linear rows first).  # (6, nv)
+        hand_acc: the hand's classical acceleration at ``v̇ = 0`` [m/s²].  # (3,)
+        hand_pos: the hand's position [m].  # (3,)
+        centre: the sole rectangle's centre, sole frame [m].  # (3,)
+        corners: its corners, sole frame [m].  # (4, 3)
+        cp_dt: ``Δt`` of eq. (2) [s].
+        exact_cp: the exact discretization of eq. (2) instead of the paper's.
+        M: filled with the symmetric mass matrix.  # (nv, nv)
+        h: filled with ``nle``.  # (nv,)
+        jcom_xy: filled with the CoM Jacobian's xy rows.  # (2, nv)
+        com_out: filled with ``com``.  # (3,)
+        com_vel: filled with ``vcom``.  # (3,)
+        com_drift: filled with ``acom``.  # (3,)
+        jf: filled with ``feet_jac``.  # (2, 6, nv)
+        foot_drift: filled with ``feet_acc``.  # (2, 6)
+        sole_pos: filled with the soles' origins [m].  # (2, 3)
+        sole_rot: filled with their rotations.  # (2, 3, 3)
+        jc: filled with the wrench Jacobians (:func:`contact_terms`).  # (2, 6, nv)
+        points: filled with the sole corners, world [m].  # (8, 3)
+        jh: filled with the hand Jacobian's linear rows.  # (3, nv)
+        hand_drift: filled with ``hand_acc``.  # (3,)
+        hand_pos_out: filled with ``hand_pos``.  # (3,)
+        B: filled with the support polygon's rows (first ``ns``).  # (8, 2)
+        b: filled with their offsets [m].  # (8,)
+        rhs_point: filled with eq. (2)'s point (:func:`capture_point_terms`) [m].  # (2,)
+        xi: filled with the estimated capture point [m].  # (2,)
+
+    Returns:
+        ``(ns, α [s], γ [s²])``: the polygon's rows in use and eq. (2)'s scalars.
+    """
+    symmetrize_upper(m_upper, M)
+    nv = M.shape[0]
+    for col in range(nv):
+        h[col] = nle[col]
+        jcom_xy[0, col] = jcom[0, col]
+        jcom_xy[1, col] = jcom[1, col]
+        for a in range(3):
+            jh[a, col] = hand_jac[a, col]
+    for a in range(3):
+        com_out[a] = com[a]
+        com_vel[a] = vcom[a]
+        com_drift[a] = acom[a]
+        hand_drift[a] = hand_acc[a]
+        hand_pos_out[a] = hand_pos[a]
+    for k in range(2):
+        jf[k] = feet_jac[k]
+        foot_drift[k] = feet_acc[k]
+        sole_rot[k] = feet_placement[k][:3, :3]
+        sole_pos[k] = feet_placement[k][:3, 3]
+    z_floor = contact_terms(jf, sole_rot, sole_pos, centre, corners, jc, points)
+    ns = support_polygon_rows(points, B, b)
+    alpha, gamma = capture_point_terms(com_out, com_vel, com_drift, z_floor, cp_dt, exact_cp, rhs_point, xi)
+    return ns, alpha, gamma
 
 
 @njit(cache=True)

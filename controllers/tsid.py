@@ -32,12 +32,11 @@ from controllers import blocks as bl
 from controllers import kernels as K
 from controllers.base import ControllerError, ControlOutput, QPStatus, ReachTask, RobotState, TSIDDiagnostics
 from controllers.params import param
-from controllers.polygon import support_polygon_rows
 from controllers.qp import BlockQP
 from controllers.qp_backend import QP_SOLVERS, SolverSettings, make_solver
 from models.nominal import NominalModel
 
-GRAVITY = 9.81  # [m/s²]
+GRAVITY = K.GRAVITY  # [m/s²]
 MAX_POLY_ROWS = bl.MAX_POLY_ROWS
 
 
@@ -281,39 +280,27 @@ class TSIDController:
         return terms.offsets
 
     def _terms(self, q: np.ndarray, v: np.ndarray) -> bl.TickTerms:
-        """This tick's model quantities (nominal model) and capture-point scalars."""
+        """This tick's model quantities (nominal model) and capture-point scalars (eq. 2)."""
         model, data, t = self.model, self.data, self.terms
         np.copyto(t.q, q)
         np.copyto(t.v, v)
         # M, h, the joint Jacobians, the CoM, its Jacobian and velocity, and the kinematics at v̇ = 0
         pin.computeAllTerms(model, data, q, v)
-        K.symmetrize_upper(data.M, t.M)
-        np.copyto(t.h, data.nle)
-        np.copyto(t.jcom_xy, data.Jcom[:2])
-        pin.centerOfMass(model, data, pin.KinematicLevel.ACCELERATION, False)
-        np.copyto(t.com, data.com[0])
-        np.copyto(t.com_vel, data.vcom[0])
-        np.copyto(t.com_drift, data.acom[0])
+        com = pin.centerOfMass(model, data, pin.KinematicLevel.ACCELERATION, False)  # and J̇_com v
         lwa = pin.LOCAL_WORLD_ALIGNED
-        for k, f in enumerate(self.sole_frames):
-            t.jf[k] = pin.getFrameJacobian(model, data, f, lwa)
-            t.foot_drift[k] = pin.getFrameAcceleration(model, data, f, lwa).vector
-            h = pin.updateFramePlacement(model, data, f).homogeneous
-            t.sole_pos[k] = h[:3, 3]
-            t.sole_rot[k] = h[:3, :3]
-        hf = self.hand_frame
-        t.jh[:] = pin.getFrameJacobian(model, data, hf, lwa)[:3]
-        t.hand_drift[:] = pin.getFrameClassicalAcceleration(model, data, hf, lwa).linear
-        t.hand_pos[:] = pin.updateFramePlacement(model, data, hf).translation
-        z_floor = K.contact_terms(t.jf, t.sole_rot, t.sole_pos, self.centre, self.corners, t.jc, t.points)
-        # eq. (2): the support polygon, ω, α, γ and the right-hand side's point
-        t.ns = support_polygon_rows(t.points, t.B, t.b)
-        omega = math.sqrt(GRAVITY / max(t.com[2] - z_floor, 1e-3))
-        dt = self.cp_dt
-        alpha = dt + 1.0 / omega
-        t.gamma = dt / omega if self.cfg.cp_discretization == "paper" else 0.5 * dt * dt + dt / omega
-        t.rhs_point[:] = t.com[:2] + alpha * t.com_vel[:2] + t.gamma * t.com_drift[:2]
-        self._xi = t.com[:2] + t.com_vel[:2] / omega  # the estimated capture point
+        feet, hand = self.sole_frames, self.hand_frame
+        t.ns, alpha, t.gamma = K.tick_terms(
+            data.M, data.nle, data.Jcom, com, data.vcom[0], data.acom[0],
+            tuple(pin.getFrameJacobian(model, data, f, lwa) for f in feet),
+            tuple(pin.getFrameAcceleration(model, data, f, lwa).vector for f in feet),
+            tuple(pin.updateFramePlacement(model, data, f).homogeneous for f in feet),
+            pin.getFrameJacobian(model, data, hand, lwa),
+            pin.getFrameClassicalAcceleration(model, data, hand, lwa).linear,
+            pin.updateFramePlacement(model, data, hand).translation,
+            self.centre, self.corners, self.cp_dt, self.cfg.cp_discretization == "exact",
+            t.M, t.h, t.jcom_xy, t.com, t.com_vel, t.com_drift, t.jf, t.foot_drift, t.sole_pos, t.sole_rot,
+            t.jc, t.points, t.jh, t.hand_drift, t.hand_pos, t.B, t.b, t.rhs_point, self._xi,
+        )  # fmt: skip
         self._robust_offsets(t, alpha)
         return t
 

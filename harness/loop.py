@@ -40,6 +40,7 @@ from typing import Any
 import mujoco
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from controllers.base import (
     Controller,
@@ -140,6 +141,43 @@ class Pushes:
                 self.forces[i] = 0.0
 
 
+@njit(cache=True)
+def _true_quantities(  # type: ignore[no-untyped-def]
+    subtree_com, subtree_linvel, xpos, xmat, root, hand, soles, corners,
+    com, com_vel, cp, hand_pos, points, B, b,
+):  # fmt: skip
+    """:meth:`TrueRobot.update_true_quantities` from MuJoCo's kinematics (compiled).
+
+    Fills ``com``, ``com_vel``, the capture point ``cp = c + ċ/ω`` with ``ω = sqrt(g / c_z)``, ``hand_pos``,
+    the sole corners ``points`` (``p + R c`` per sole body) and their support polygon ``B x ≤ b``.
+
+    Returns:
+        ``(ns, base tilt [rad], largest sole tilt [rad], largest corner height [m])``.
+    """
+    for a in range(3):
+        com[a] = subtree_com[0, a]
+        com_vel[a] = subtree_linvel[0, a]
+        hand_pos[a] = xpos[hand, a]
+    omega = math.sqrt(GRAVITY / max(com[2], 1e-3))
+    for a in range(2):
+        cp[a] = com[a] + com_vel[a] / omega
+    base_tilt = math.acos(max(-1.0, min(1.0, xmat[root, 8])))
+    tilt = lift = 0.0
+    nk = corners.shape[0]
+    for i in range(soles.shape[0]):
+        body = soles[i]
+        rot = xmat[body].reshape(3, 3)
+        tilt = max(tilt, math.acos(max(-1.0, min(1.0, rot[2, 2]))))
+        for j in range(nk):
+            for x in range(3):
+                points[i * nk + j, x] = xpos[body, x] + (
+                    corners[j, 0] * rot[x, 0] + corners[j, 1] * rot[x, 1] + corners[j, 2] * rot[x, 2]
+                )
+            lift = max(lift, points[i * nk + j, 2])
+    ns = support_polygon_rows(points, B, b)
+    return ns, base_tilt, tilt, lift
+
+
 class TrueRobot:
     """The MuJoCo side of a trial: model, data, bridge and the true quantities.
 
@@ -158,6 +196,7 @@ class TrueRobot:
         self.root_body = self.model.body(nom.robot.root_link).id
         self.hand_body = self.model.body(hand_link or nom.robot.hand_link).id
         self.sole_bodies = [self.model.body(n).id for n in nom.robot.sole_links]
+        self._sole_bodies = np.array(self.sole_bodies, dtype=np.int64)
         self.corners = nom.robot.sole_corners()
         self.q = np.zeros(nom.nq)
         self.v = np.zeros(nom.nv)
@@ -190,23 +229,10 @@ class TrueRobot:
         mujoco.mj_comVel(m, d)
         mujoco.mj_subtreeVel(m, d)
         tq = self.tq
-        tq.com[:] = d.subtree_com[0]
-        tq.com_vel[:] = d.subtree_linvel[0]
-        omega = math.sqrt(GRAVITY / max(tq.com[2], 1e-3))
-        tq.cp[:] = tq.com[:2] + tq.com_vel[:2] / omega
-        tq.hand[:] = d.xpos[self.hand_body]
-        tq.base_tilt = math.acos(max(-1.0, min(1.0, d.xmat[self.root_body][8])))
-        tilt = lift = 0.0
-        nk = len(self.corners)
-        for i, b in enumerate(self.sole_bodies):
-            rot = d.xmat[b].reshape(3, 3)
-            tilt = max(tilt, math.acos(max(-1.0, min(1.0, rot[2, 2]))))
-            # z + max_k(c_k · r) = max_k(z + c_k · r), bit for bit: rounding is monotone
-            lift = max(lift, float(d.xpos[b][2] + (self.corners @ rot[2]).max()))
-            np.matmul(self.corners, rot.T, out=tq.points[i * nk : (i + 1) * nk])
-            tq.points[i * nk : (i + 1) * nk] += d.xpos[b]
-        tq.sole_tilt, tq.sole_lift = tilt, lift
-        tq.ns = int(support_polygon_rows(tq.points, tq.B, tq.b))
+        tq.ns, tq.base_tilt, tq.sole_tilt, tq.sole_lift = _true_quantities(
+            d.subtree_com, d.subtree_linvel, d.xpos, d.xmat, self.root_body, self.hand_body,
+            self._sole_bodies, self.corners, tq.com, tq.com_vel, tq.cp, tq.hand, tq.points, tq.B, tq.b,
+        )  # fmt: skip
         return tq
 
     def step(self, tau: np.ndarray, substeps: int) -> None:
@@ -291,9 +317,16 @@ def check_controllers(scenario: Scenario) -> None:
 
 def cp_violation(B: np.ndarray, b: np.ndarray, xi: np.ndarray) -> float:
     """How far ``xi`` lies outside ``B x ≤ b`` [m] (0 inside, or without rows)."""
-    if len(b) == 0:
-        return 0.0
-    return max(0.0, float((B @ xi - b).max()))
+    return float(_cp_violation(B, b, xi))
+
+
+@njit(cache=True)
+def _cp_violation(B, b, xi):  # type: ignore[no-untyped-def]
+    """:func:`cp_violation`, compiled: ``max(0, max_i (B_i · xi − b_i))``."""
+    worst = 0.0
+    for i in range(b.shape[0]):
+        worst = max(worst, B[i, 0] * xi[0] + B[i, 1] * xi[1] - b[i])
+    return worst
 
 
 def resolve_errors(spec: TrialSpec, nom: NominalModel) -> InertialErrors:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from models.nominal import NominalModel
 
@@ -29,13 +30,44 @@ class BridgeError(ValueError):
 
 def quat_wxyz_to_matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
     """Rotation matrix of a unit quaternion given as w, x, y, z."""
-    return np.array(
-        [
-            [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
-            [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
-            [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)],
-        ]
-    )
+    out = np.empty((3, 3))
+    _quat_matrix(qw, qx, qy, qz, out)
+    return out
+
+
+@njit(cache=True)
+def _quat_matrix(qw, qx, qy, qz, out):  # type: ignore[no-untyped-def]
+    """``out`` := the rotation matrix of the unit quaternion ``(qw, qx, qy, qz)``."""
+    out[0, 0] = 1 - 2 * (qy * qy + qz * qz)
+    out[0, 1] = 2 * (qx * qy - qw * qz)
+    out[0, 2] = 2 * (qx * qz + qw * qy)
+    out[1, 0] = 2 * (qx * qy + qw * qz)
+    out[1, 1] = 1 - 2 * (qx * qx + qz * qz)
+    out[1, 2] = 2 * (qy * qz - qw * qx)
+    out[2, 0] = 2 * (qx * qz - qw * qy)
+    out[2, 1] = 2 * (qy * qz + qw * qx)
+    out[2, 2] = 1 - 2 * (qx * qx + qy * qy)
+
+
+@njit(cache=True)
+def _to_pinocchio(qpos, qvel, a, d, mj_qadr, pin_q, mj_dadr, pin_v, rot, q_out, v_out):  # type: ignore[no-untyped-def]
+    """:meth:`StateBridge.to_pinocchio`, compiled (``rot``: a (3, 3) work array).
+
+    Base position, quaternion wxyz → xyzw, the joints through the name maps; the base linear velocity
+    rotated into the base frame, ``Rᵀ v_w``.
+    """
+    for i in range(3):
+        q_out[i] = qpos[a + i]
+        q_out[3 + i] = qpos[a + 4 + i]
+    q_out[6] = qpos[a + 3]
+    for i in range(pin_q.shape[0]):
+        q_out[pin_q[i]] = qpos[mj_qadr[i]]
+    _quat_matrix(qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6], rot)
+    for i in range(3):
+        v_out[i] = rot[0, i] * qvel[d] + rot[1, i] * qvel[d + 1] + rot[2, i] * qvel[d + 2]
+        v_out[3 + i] = qvel[d + 3 + i]
+    for i in range(pin_v.shape[0]):
+        v_out[pin_v[i]] = qvel[mj_dadr[i]]
 
 
 class StateBridge:
@@ -83,7 +115,6 @@ class StateBridge:
     def base_rotation(self, qpos: np.ndarray) -> np.ndarray:
         """World-from-base rotation (3, 3) of a MuJoCo ``qpos``."""
         a = self._free_qadr
-        # Python floats: the same IEEE operations as on numpy scalars, without their per-operation overhead
         qw, qx, qy, qz = qpos[a + 3 : a + 7].tolist()
         return quat_wxyz_to_matrix(qw, qx, qy, qz)
 
@@ -91,15 +122,10 @@ class StateBridge:
         self, qpos: np.ndarray, qvel: np.ndarray, q_out: np.ndarray, v_out: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """MuJoCo ``qpos, qvel`` → Pinocchio ``q, v``, written into ``q_out`` (nq,) and ``v_out`` (nv,)."""
-        a, d = self._free_qadr, self._free_dadr
-        q_out[0:3] = qpos[a : a + 3]
-        q_out[3:6] = qpos[a + 4 : a + 7]
-        q_out[6] = qpos[a + 3]
-        q_out[self.pin_q] = qpos[self.mj_qadr]
-        rot = self.base_rotation(qpos)
-        v_out[0:3] = rot.T @ qvel[d : d + 3]
-        v_out[3:6] = qvel[d + 3 : d + 6]
-        v_out[self.pin_v] = qvel[self.mj_dadr]
+        _to_pinocchio(
+            qpos, qvel, self._free_qadr, self._free_dadr, self.mj_qadr, self.pin_q, self.mj_dadr, self.pin_v,
+            self._rot, q_out, v_out,
+        )  # fmt: skip
         return q_out, v_out
 
     def to_mujoco(
