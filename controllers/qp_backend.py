@@ -211,6 +211,7 @@ class DaqpSolver:
         self.settings = settings
         self._daqp = daqp
         self._model: Any = None
+        self._iter_limit = -1  # the model's iteration limit (-1: not set on this model)
         self.n_eq = n_eq
         self._ac = np.zeros((n_eq + n_in, n))
         self._up = np.zeros(n_eq + n_in)
@@ -224,17 +225,22 @@ class DaqpSolver:
     def reset(self) -> None:
         """The next solve sets the workspace up anew."""
         self._model = None
+        self._iter_limit = -1
 
     def duals(self) -> tuple[np.ndarray, np.ndarray]:
         """The last multipliers ``(y, z)`` (equalities, inequalities)."""
         return self._lam[: self.n_eq], self._lam[self.n_eq :]
 
     def _limits(self, iter_limit: int) -> None:
+        """DAQP's settings for this solve, written only when they change (a new model, or the budget)."""
+        if iter_limit == self._iter_limit:
+            return
         s = self._model.settings
         s["iter_limit"] = iter_limit
         s["primal_tol"] = self.settings.eps_abs
         s["eq_reduction"] = int(self.settings.eq_reduction)
         self._model.settings = s
+        self._iter_limit = iter_limit
 
     def solve(self, qp: QPData, budget: bool = False, warm: tuple[np.ndarray, ...] | None = None) -> bool:
         """Update (or set up) and solve."""
@@ -247,11 +253,12 @@ class DaqpSolver:
         self._lo[ne:] = qp.lo
         if self._model is None:
             self._model = self._daqp.Model()
+            self._iter_limit = -1
             flag = self._model.setup(qp.H, qp.g, self._ac, self._up, self._lo, self._sense)[0]
         else:
             flag = self._model.update(H=qp.H, f=qp.g, A=self._ac, bupper=self._up, blower=self._lo)
         if flag < 0:  # e.g. lower bounds above upper ones, or H not positive definite
-            self._model = None
+            self.reset()
             self.iterations = 0
             return False
         st = self.settings
@@ -263,7 +270,7 @@ class DaqpSolver:
             self.x = np.asarray(x)
             self._lam = np.asarray(info["lam"])
         else:  # the active set of a failed solve is no warm start
-            self._model = None
+            self.reset()
         return bool(ok)
 
 

@@ -103,3 +103,39 @@ def test_a_large_push_fells_the_classic_controller_and_a_small_one_does_not(forc
         assert 1.1 < r["fall_time_s"] < 2.5 and r["max_cp_violation_real_mm"] > 100.0
     else:
         assert r["max_cp_violation_real_mm"] == 0.0 and r["task_error_mm"] < 5.0
+
+
+def test_true_quantities_are_mujocos(nom, true_zero):
+    """The compiled true quantities against MuJoCo's arrays with numpy, at tilted, moving states."""
+    import math
+
+    from controllers.polygon import support_polygon
+
+    sim = TrueRobot(true_zero, nom)
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        q = nom.q_ref.copy()
+        q[3:7] += rng.uniform(-0.1, 0.1, 4)
+        q[3:7] /= np.linalg.norm(q[3:7])
+        q[nom.idx_q] += rng.uniform(-0.2, 0.2, nom.na)
+        sim.set_state(q, rng.normal(0.0, 0.5, nom.nv))
+        tq = sim.update_true_quantities()
+        d = sim.data
+        mujoco.mj_subtreeVel(sim.model, d)
+        np.testing.assert_array_equal(tq.com, d.subtree_com[0])
+        np.testing.assert_array_equal(tq.com_vel, d.subtree_linvel[0])
+        np.testing.assert_allclose(
+            tq.cp, tq.com[:2] + tq.com_vel[:2] / math.sqrt(9.81 / tq.com[2]), rtol=1e-14
+        )
+        np.testing.assert_array_equal(tq.hand, d.xpos[sim.hand_body])
+        pts = np.concatenate([d.xpos[b] + sim.corners @ d.xmat[b].reshape(3, 3).T for b in sim.sole_bodies])
+        np.testing.assert_allclose(tq.points, pts, atol=1e-14)
+        tilts = [math.acos(min(1.0, d.xmat[b].reshape(3, 3)[2, 2])) for b in sim.sole_bodies]
+        assert tq.sole_tilt == pytest.approx(max(tilts), abs=1e-12)
+        assert tq.sole_lift == pytest.approx(max(0.0, pts[:, 2].max()), abs=1e-14)
+        assert tq.base_tilt == pytest.approx(math.acos(d.xmat[sim.root_body][8]), abs=1e-12)
+        _, B, b = support_polygon(pts[:, :2])
+        assert tq.ns == len(b)
+        np.testing.assert_allclose(tq.B[: tq.ns], B, atol=1e-12)
+        np.testing.assert_allclose(tq.b[: tq.ns], b, atol=1e-12)
+        assert cp_violation(B, b, tq.cp) == pytest.approx(max(0.0, float((B @ tq.cp - b).max())), abs=1e-15)
