@@ -36,7 +36,6 @@ from controllers.qp import BlockQP
 from controllers.qp_backend import QP_SOLVERS, SolverSettings, make_solver
 from models.nominal import NominalModel
 
-GRAVITY = K.GRAVITY  # [m/s²]
 MAX_POLY_ROWS = bl.MAX_POLY_ROWS
 
 
