@@ -22,7 +22,6 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from models.bridge import quat_matrix
 from models.nominal import NominalModel
 
 _FREEFLYER, _REVOLUTE, _PRISMATIC = 0, 1, 2
@@ -148,7 +147,22 @@ def _forward(q, v, velocities, parents, kind, axis, lp, lr, iq, iv, p, r, w, lin
         k = kind[j]
         a, b = iq[j], iv[j]
         if k == 0:  # free flyer: q = [p, quat_xyzw], v = [v, ω] in the joint frame
-            quat_matrix(q[a + 6], q[a + 3], q[a + 4], q[a + 5], rj)  # Pinocchio's quaternion is xyzw
+            qx, qy, qz, qw = q[a + 3], q[a + 4], q[a + 5], q[a + 6]
+            rj[0, 0], rj[0, 1], rj[0, 2] = (
+                1 - 2 * (qy * qy + qz * qz),
+                2 * (qx * qy - qw * qz),
+                2 * (qx * qz + qw * qy),
+            )
+            rj[1, 0], rj[1, 1], rj[1, 2] = (
+                2 * (qx * qy + qw * qz),
+                1 - 2 * (qx * qx + qz * qz),
+                2 * (qy * qz - qw * qx),
+            )
+            rj[2, 0], rj[2, 1], rj[2, 2] = (
+                2 * (qx * qz - qw * qy),
+                2 * (qy * qz + qw * qx),
+                1 - 2 * (qx * qx + qy * qy),
+            )
             for x in range(3):
                 p[j, x] = p0[x] + r0[x, 0] * q[a] + r0[x, 1] * q[a + 1] + r0[x, 2] * q[a + 2]
         elif k == 1:  # revolute about axis: the origin does not move

@@ -31,13 +31,13 @@ class BridgeError(ValueError):
 def quat_wxyz_to_matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
     """Rotation matrix of a unit quaternion given as w, x, y, z."""
     out = np.empty((3, 3))
-    quat_matrix(qw, qx, qy, qz, out)
+    _quat_matrix(qw, qx, qy, qz, out)
     return out
 
 
 @njit(cache=True)
-def quat_matrix(qw, qx, qy, qz, out):  # type: ignore[no-untyped-def]
-    """``out`` := the rotation matrix of the unit quaternion ``(qw, qx, qy, qz)`` (compiled; (3, 3))."""
+def _quat_matrix(qw, qx, qy, qz, out):  # type: ignore[no-untyped-def]
+    """``out`` := the rotation matrix of the unit quaternion ``(qw, qx, qy, qz)``."""
     out[0, 0] = 1 - 2 * (qy * qy + qz * qz)
     out[0, 1] = 2 * (qx * qy - qw * qz)
     out[0, 2] = 2 * (qx * qz + qw * qy)
@@ -62,7 +62,7 @@ def _to_pinocchio(qpos, qvel, a, d, mj_qadr, pin_q, mj_dadr, pin_v, rot, q_out, 
     q_out[6] = qpos[a + 3]
     for i in range(pin_q.shape[0]):
         q_out[pin_q[i]] = qpos[mj_qadr[i]]
-    quat_matrix(qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6], rot)
+    _quat_matrix(qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6], rot)
     for i in range(3):
         v_out[i] = rot[0, i] * qvel[d] + rot[1, i] * qvel[d + 1] + rot[2, i] * qvel[d + 2]
         v_out[3 + i] = qvel[d + 3 + i]
