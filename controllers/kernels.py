@@ -16,8 +16,6 @@ import math
 import numpy as np
 from numba import njit
 
-from controllers.polygon import support_polygon_rows
-
 GRAVITY = 9.81  # [m/s²]
 
 # The kernels are untyped for mypy (numba infers their types); their callers are typed.
@@ -124,15 +122,17 @@ def tick_terms(  # type: ignore[no-untyped-def]
     m_upper, nle, jcom, com, vcom, acom, feet_jac, feet_acc, feet_placement, hand_jac, hand_acc, hand_pos,
     centre, corners, cp_dt, exact_cp,
     M, h, jcom_xy, com_out, com_vel, com_drift, jf, foot_drift, sole_pos, sole_rot, jc, points,
-    jh, hand_drift, hand_pos_out, B, b, rhs_point, xi,
+    jh, hand_drift, hand_pos_out, rhs_point, xi,
 ):  # fmt: skip
     """A tick's model terms from Pinocchio's outputs, in one call: the controller's ``TickTerms``.
 
     Inputs are what Pinocchio returns (``computeAllTerms``, ``centerOfMass`` at the acceleration level, and
     the frames' Jacobians, accelerations and placements, LOCAL_WORLD_ALIGNED); outputs are the
     :class:`controllers.blocks.TickTerms` arrays of the same names. Computes the symmetric ``M``, the
-    wrench Jacobians and sole corners (:func:`contact_terms`), the support polygon
-    (:func:`controllers.polygon.support_polygon_rows`) and eq. (2)'s terms (:func:`capture_point_terms`).
+    wrench Jacobians and sole corners (:func:`contact_terms`) and eq. (2)'s terms
+    (:func:`capture_point_terms`). The caller computes the support polygon of ``points``
+    (:func:`controllers.polygon.support_polygon_rows`): a compiled function calls only the compiled
+    functions of its own file, because numba's cache does not notice a change in another file's.
 
     Args:
         m_upper: Pinocchio's mass matrix (upper triangle filled).  # (nv, nv)
@@ -166,13 +166,11 @@ def tick_terms(  # type: ignore[no-untyped-def]
         jh: filled with the hand Jacobian's linear rows.  # (3, nv)
         hand_drift: filled with ``hand_acc``.  # (3,)
         hand_pos_out: filled with ``hand_pos``.  # (3,)
-        B: filled with the support polygon's rows (first ``ns``).  # (8, 2)
-        b: filled with their offsets [m].  # (8,)
         rhs_point: filled with eq. (2)'s point (:func:`capture_point_terms`) [m].  # (2,)
         xi: filled with the estimated capture point [m].  # (2,)
 
     Returns:
-        ``(ns, α [s], γ [s²])``: the polygon's rows in use and eq. (2)'s scalars.
+        ``(α [s], γ [s²])``, eq. (2)'s scalars.
     """
     symmetrize_upper(m_upper, M)
     nv = M.shape[0]
@@ -194,9 +192,7 @@ def tick_terms(  # type: ignore[no-untyped-def]
         sole_rot[k] = feet_placement[k][:3, :3]
         sole_pos[k] = feet_placement[k][:3, 3]
     z_floor = contact_terms(jf, sole_rot, sole_pos, centre, corners, jc, points)
-    ns = support_polygon_rows(points, B, b)
-    alpha, gamma = capture_point_terms(com_out, com_vel, com_drift, z_floor, cp_dt, exact_cp, rhs_point, xi)
-    return ns, alpha, gamma
+    return capture_point_terms(com_out, com_vel, com_drift, z_floor, cp_dt, exact_cp, rhs_point, xi)
 
 
 @njit(cache=True)

@@ -32,6 +32,7 @@ from controllers import blocks as bl
 from controllers import kernels as K
 from controllers.base import ControllerError, ControlOutput, QPStatus, ReachTask, RobotState, TSIDDiagnostics
 from controllers.params import param
+from controllers.polygon import support_polygon_rows
 from controllers.qp import BlockQP
 from controllers.qp_backend import QP_SOLVERS, SolverSettings, make_solver
 from models.nominal import NominalModel
@@ -288,7 +289,7 @@ class TSIDController:
         com = pin.centerOfMass(model, data, pin.KinematicLevel.ACCELERATION, False)  # and J̇_com v
         lwa = pin.LOCAL_WORLD_ALIGNED
         feet, hand = self.sole_frames, self.hand_frame
-        t.ns, alpha, t.gamma = K.tick_terms(
+        alpha, t.gamma = K.tick_terms(
             data.M, data.nle, data.Jcom, com, data.vcom[0], data.acom[0],
             tuple(pin.getFrameJacobian(model, data, f, lwa) for f in feet),
             tuple(pin.getFrameAcceleration(model, data, f, lwa).vector for f in feet),
@@ -298,8 +299,9 @@ class TSIDController:
             pin.updateFramePlacement(model, data, hand).translation,
             self.centre, self.corners, self.cp_dt, self.cfg.cp_discretization == "exact",
             t.M, t.h, t.jcom_xy, t.com, t.com_vel, t.com_drift, t.jf, t.foot_drift, t.sole_pos, t.sole_rot,
-            t.jc, t.points, t.jh, t.hand_drift, t.hand_pos, t.B, t.b, t.rhs_point, self._xi,
+            t.jc, t.points, t.jh, t.hand_drift, t.hand_pos, t.rhs_point, self._xi,
         )  # fmt: skip
+        t.ns = support_polygon_rows(t.points, t.B, t.b)
         self._robust_offsets(t, alpha)
         return t
 

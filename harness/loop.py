@@ -143,16 +143,16 @@ class Pushes:
 
 @njit(cache=True)
 def _true_quantities(  # type: ignore[no-untyped-def]
-    subtree_com, subtree_linvel, xpos, xmat, root, hand, soles, corners,
-    com, com_vel, cp, hand_pos, points, B, b,
+    subtree_com, subtree_linvel, xpos, xmat, root, hand, soles, corners, com, com_vel, cp, hand_pos, points
 ):  # fmt: skip
-    """:meth:`TrueRobot.update_true_quantities` from MuJoCo's kinematics (compiled).
+    """:meth:`TrueRobot.update_true_quantities` from MuJoCo's kinematics (compiled), but the polygon.
 
-    Fills ``com``, ``com_vel``, the capture point ``cp = c + ċ/ω`` with ``ω = sqrt(g / c_z)``, ``hand_pos``,
-    the sole corners ``points`` (``p + R c`` per sole body) and their support polygon ``B x ≤ b``.
+    Fills ``com``, ``com_vel``, the capture point ``cp = c + ċ/ω`` with ``ω = sqrt(g / c_z)``, ``hand_pos``
+    and the sole corners ``points`` (``p + R c`` per sole body). The caller computes their support polygon
+    (numba's cache would not notice a change in :mod:`controllers.polygon` compiled in here).
 
     Returns:
-        ``(ns, base tilt [rad], largest sole tilt [rad], largest corner height [m])``.
+        ``(base tilt [rad], largest sole tilt [rad], largest corner height [m])``.
     """
     for a in range(3):
         com[a] = subtree_com[0, a]
@@ -174,8 +174,7 @@ def _true_quantities(  # type: ignore[no-untyped-def]
                     corners[j, 0] * rot[x, 0] + corners[j, 1] * rot[x, 1] + corners[j, 2] * rot[x, 2]
                 )
             lift = max(lift, points[i * nk + j, 2])
-    ns = support_polygon_rows(points, B, b)
-    return ns, base_tilt, tilt, lift
+    return base_tilt, tilt, lift
 
 
 class TrueRobot:
@@ -229,10 +228,11 @@ class TrueRobot:
         mujoco.mj_comVel(m, d)
         mujoco.mj_subtreeVel(m, d)
         tq = self.tq
-        tq.ns, tq.base_tilt, tq.sole_tilt, tq.sole_lift = _true_quantities(
+        tq.base_tilt, tq.sole_tilt, tq.sole_lift = _true_quantities(
             d.subtree_com, d.subtree_linvel, d.xpos, d.xmat, self.root_body, self.hand_body,
-            self._sole_bodies, self.corners, tq.com, tq.com_vel, tq.cp, tq.hand, tq.points, tq.B, tq.b,
+            self._sole_bodies, self.corners, tq.com, tq.com_vel, tq.cp, tq.hand, tq.points,
         )  # fmt: skip
+        tq.ns = int(support_polygon_rows(tq.points, tq.B, tq.b))
         return tq
 
     def step(self, tau: np.ndarray, substeps: int) -> None:

@@ -83,3 +83,34 @@ def test_no_import_cycles():
 
 def test_cycle_finder_finds_a_cycle():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def test_compiled_functions_call_only_compiled_functions_of_their_own_file():
+    """numba's on-disk cache (``cache=True``) is invalidated by a change of the function's own file only.
+
+    A compiled function calling one compiled in another file would keep running the other file's old
+    code after that file changes. So every numba function may call only numba functions of its module.
+    """
+    import importlib
+    import pkgutil
+
+    from numba.core.registry import CPUDispatcher
+
+    checked = 0
+    for pkg in PACKAGES:
+        for info in pkgutil.walk_packages([str(REPO / pkg)], prefix=f"{pkg}."):
+            if info.name.endswith(("_pb2", "__main__")):
+                continue
+            mod = importlib.import_module(info.name)
+            for name, obj in vars(mod).items():
+                if not isinstance(obj, CPUDispatcher) or obj.py_func.__module__ != mod.__name__:
+                    continue
+                checked += 1
+                for ref in obj.py_func.__code__.co_names:
+                    callee = mod.__dict__.get(ref)
+                    if isinstance(callee, CPUDispatcher):
+                        assert callee.py_func.__module__ == mod.__name__, (
+                            f"{mod.__name__}.{name} calls {callee.py_func.__module__}.{ref} (compiled in "
+                            "another file: numba's cache would not see that file change)"
+                        )
+    assert checked >= 20  # the kernels, the bounds, the kinematics, the polygon, the loop's and bridge's
