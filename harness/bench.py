@@ -22,7 +22,10 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
   torque decode);
 * ``mj_substep_us``: one ``mujoco.mj_step`` of the true model from the recorded states;
 * ``reference_us``: a fixed workload, ``pin.computeAllTerms`` on the nominal model at the reference
-  posture, so that two machines compare as ratios (``robust_step_us / reference_us``).
+  posture, so that two machines compare as ratios (``robust_step_us / reference_us``);
+  ``step_to_reference_interleaved``: per controller, the median over the ticks of the step over the
+  reference timed in the same tick (the ratio that survives the machine's speed drifting during the
+  bench, which the ratio of two medians timed minutes apart does not).
 
 Whole trials (robust controller, ``--trial-duration``): ``trial_realtime_factor`` (simulated time / wall
 time, no log) and ``trial_realtime_factor_logged`` (with the MCAP log of ``TrialSpec.log_path``).
@@ -145,6 +148,8 @@ def _replay(nom: Any, variants: list[tuple[Any, str]], rec: _Recorded, ticks: in
 
     With several variants the timings are interleaved: every variant meets the same machine state tick by
     tick, so on a machine whose speed drifts their ratio is meaningful where two sequential runs are not.
+    The reference workload (:func:`_time_reference`'s ``computeAllTerms``) is timed at every tick too,
+    before the variants, so that each step's ratio to it is measured under the same conditions.
 
     Args:
         nom: the nominal model.
@@ -153,22 +158,30 @@ def _replay(nom: Any, variants: list[tuple[Any, str]], rec: _Recorded, ticks: in
         ticks: ticks replayed.
 
     Returns:
-        Per variant: ``ctrl`` (the controller), ``step`` and ``solve`` (its QP solve) per tick [s].
+        Per variant: ``ctrl`` (the controller), ``step`` and ``solve`` (its QP solve) per tick and
+        ``reference`` (the reference workload of the same tick, shared by the variants) [s].
     """
+    import pinocchio as pin
+
     from controllers.base import RobotState
     from harness.loop import make_controller, reach_task
 
+    ref = np.empty(ticks)
     runs: list[dict[str, Any]] = []
     for scenario, name in variants:
         task = reach_task(scenario, nom, rec.q[0])
         ctrl = make_controller(name, nom, scenario, 0.0, 0.0, task)
         ctrl.reset(RobotState(rec.q[0].copy(), rec.v[0].copy()), task)
-        runs.append({"ctrl": ctrl, "step": np.empty(ticks), "solve": np.empty(ticks)})
+        runs.append({"ctrl": ctrl, "step": np.empty(ticks), "solve": np.empty(ticks), "reference": ref})
     q, v = np.empty(nom.nq), np.empty(nom.nv)
     state = RobotState(q, v)
+    ref_data, ref_q, ref_v = nom.model.createData(), nom.q_ref.copy(), np.zeros(nom.nv)
     pc = time.perf_counter
     for k in range(ticks):
         t = float(rec.times[k])
+        t0 = pc()
+        pin.computeAllTerms(nom.model, ref_data, ref_q, ref_v)
+        ref[k] = pc() - t0
         for run in runs:
             q[:] = rec.q[k]
             v[:] = rec.v[k]
@@ -453,7 +466,8 @@ def run_bench(
                 report["qp_solve_eq_reduction_us"] = _stats(red["solve"])
         report["eq_reduction_step_ratio"] = ratios
     rec_p = _record_trial(sc, "robust_plus", ticks, trial_duration)
-    report["robust_plus_step_us"] = _stats(_time_controller(nom, sc, "robust_plus", rec_p, ticks)["step"])
+    plus = _time_controller(nom, sc, "robust_plus", rec_p, ticks)
+    report["robust_plus_step_us"] = _stats(plus["step"])
     report["robust_exact_bound_us"] = _stats(robust["exact_bound"])
     report["robust_bound_us"] = _stats(robust["bound"])
     report["robust_link_placements_us"] = _stats(robust["placements"])
@@ -469,6 +483,12 @@ def run_bench(
     report["ratios_to_reference"] = {
         k: report[k]["median"] / ref
         for k in ("classic_step_us", "robust_step_us", "robust_plus_step_us", "robust_exact_bound_us")
+    }
+    # the same ratios tick by tick, each step over the reference timed in the same tick: robust to the
+    # machine's speed drifting between the bench's sections
+    report["step_to_reference_interleaved"] = {
+        name: float(np.median(run["step"] / run["reference"]))
+        for name, run in (("classic", classic), ("robust", robust), ("robust_plus", plus))
     }
     if with_tsid:
         from harness.tsid_compare import compare
@@ -535,6 +555,11 @@ def format_table(r: dict[str, Any]) -> str:
             continue
         s = r[k]
         lines.append(f"{k:<32}{s['median']:>14.1f}{s['p90']:>12.1f}{s['median'] / ref:>13.2f}")
+    if "step_to_reference_interleaved" in r:
+        lines.append(
+            "step / reference, timed in the same tick (median per-tick ratio): "
+            + ", ".join(f"{k} {x:.2f}" for k, x in r["step_to_reference_interleaved"].items())
+        )
     if "eq_reduction_step_ratio" in r:
         er = r["eq_reduction_step_ratio"]
         lines.append(

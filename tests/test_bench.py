@@ -45,6 +45,9 @@ def test_bench_writes_every_key(tmp_path, capsys):
         "replay_s",
     ):
         assert isinstance(r[k], float) and math.isfinite(r[k]) and r[k] > 0.0, (k, r[k])
+    assert set(r["step_to_reference_interleaved"]) == {"classic", "robust", "robust_plus"}
+    # a step runs computeAllTerms and more (a QP solve): it costs more than the reference alone
+    assert all(math.isfinite(x) and x > 1.0 for x in r["step_to_reference_interleaved"].values())
     assert set(r["eq_reduction_step_ratio"]) == {"classic", "robust"}
     assert all(math.isfinite(x) and x > 0.0 for x in r["eq_reduction_step_ratio"].values())
     assert "tsid_ratio" not in r and "tsid_ratio" not in r["targets"]  # measured with --tsid only
