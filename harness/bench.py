@@ -25,7 +25,9 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
   posture, so that two machines compare as ratios (``robust_step_us / reference_us``);
   ``step_to_reference_interleaved``: per controller, the median over the ticks of the step over the
   reference timed in the same tick (the ratio that survives the machine's speed drifting during the
-  bench, which the ratio of two medians timed minutes apart does not).
+  bench, which the ratio of two medians timed minutes apart does not). That reference is one call
+  between steps, with colder caches than ``reference_us``'s loop, so this ratio is below
+  ``step_us / reference_us``: compare it with itself, run to run or version to version.
 
 Whole trials (robust controller, ``--trial-duration``): ``trial_realtime_factor`` (simulated time / wall
 time, no log) and ``trial_realtime_factor_logged`` (with the MCAP log of ``TrialSpec.log_path``).
