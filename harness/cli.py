@@ -88,6 +88,7 @@ COMMAND_MODULES = (
     "harness.foxglove",
     "harness.bench",
     "harness.compare",
+    "harness.gate",
 )
 
 

@@ -1,0 +1,279 @@
+"""``balance-harness gate``: is a code change a refactor? The same states through two versions of the code.
+
+Bit identity is not the gate for changing code (trials are chaotic: a refactor may move the last bits
+and flip a fall); physics tolerances are. This command compares what two checkouts compute on the same
+states, each in its own process:
+
+1. ``gate record STATES.npz``: run closed-loop trials of a scenario (its cells and seeds, as a batch
+   does) and keep the simulator's state (MuJoCo ``qpos``, ``qvel``) at every control tick;
+2. ``gate dump STATES.npz OUT.npz`` (once per checkout): rebuild each trial's true robot, set the
+   recorded states one after the other and run every controller on them, tick by tick (so warm starts
+   and fallbacks see the trial's history), keeping the QP's data (for controllers built on
+   :class:`controllers.qp.BlockQP`), the torques, the QP status, the diagnostics' arrays and the harness's
+   true quantities;
+3. ``gate compare A.npz B.npz``: the largest relative difference of each quantity, the torques split by
+   QP status; exit status 1 when the QP data or the true quantities differ by more than ``--rtol``
+   (default 1e-12) or a step's QP status differs.
+
+The torques of relaxed steps are reported, not gated: the relaxed QP is warm started from the previous
+relaxed solution, so its solution carries its history to the solver's tolerance.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harness.errors import UsageError
+
+QP_FIELDS = ("H", "g", "A", "b", "C", "lo", "up")
+TRUE_FIELDS = ("com", "com_vel", "cp", "hand", "points")
+#: diagnostics whose first axis is the polygon's rows (padded to this many rows in the dump)
+POLYGON_ROWS = 8
+_PADDED = ("polygon_B", "polygon_b", "cp_rows_A", "cp_rows_u", "robust_offset")
+
+
+def _trial_sim(meta: dict[str, Any]) -> tuple[Any, Any, Any]:
+    """The scenario, nominal model and true robot (``TrueRobot``) of a recorded trial."""
+    from harness.loop import TrueRobot, resolve_errors
+    from harness.scenario import loads
+    from harness.trial import TrialSpec
+    from models.mjcf import SimOptions, build_true_model
+    from models.nominal import nominal
+
+    sc = loads(meta["scenario"])
+    nom = nominal(sc.robot, sc.rotor_inertia)
+    spec = TrialSpec(sc, meta["controller"], meta["mass_error_pct"], meta["com_error_mm"], seed=meta["seed"])
+    errors = resolve_errors(spec, nom)
+    true = build_true_model(nom.robot, errors, SimOptions(timestep=sc.sim.timestep, friction=sc.sim.friction))
+    return sc, nom, TrueRobot(true, nom, nom.robot.hand(sc.task.hand))
+
+
+def record(scenario_path: str, cells: list[int], trials: int, ticks: int, controller: str, out: Path) -> int:
+    """Run the trials and write their states; returns the number of trials recorded.
+
+    Raises:
+        UsageError: a bad scenario, cell or controller.
+    """
+    from controllers.base import ControllerError
+    from harness.loop import make_controller, reach_task
+    from harness.scenario import load
+    from harness.trial import trial_seed
+
+    sc = load(scenario_path, [])
+    if controller not in sc.controllers:
+        raise UsageError(f"--controller {controller!r}: not a controller of {scenario_path} {sc.controllers}")
+    arrays: dict[str, Any] = {}  # (savez's keyword arguments)
+    metas: list[dict[str, Any]] = []
+    for c in cells:
+        if not 0 <= c < len(sc.cells):
+            raise UsageError(f"--cells {c}: the scenario has cells 0..{len(sc.cells) - 1}")
+        mass, com = sc.cells[c]
+        for k in range(trials):
+            meta = {
+                "scenario": sc.to_toml(),
+                "controller": controller,
+                "mass_error_pct": mass,
+                "com_error_mm": com,
+                "seed": trial_seed(sc.uncertainty.seed, c, k),
+            }
+            _, nom, sim = _trial_sim(meta)
+            sim.set_state(nom.q_ref, np.zeros(nom.nv))
+            state = sim.read_state()
+            task = reach_task(sc, nom, state.q)
+            try:
+                ctrl = make_controller(controller, nom, sc, mass, com, task)
+            except ControllerError as exc:
+                raise UsageError(str(exc)) from exc
+            ctrl.reset(state, task)
+            qpos, qvel = np.empty((ticks, sim.model.nq)), np.empty((ticks, sim.model.nv))
+            for tick in range(ticks):
+                qpos[tick], qvel[tick] = sim.data.qpos, sim.data.qvel
+                out_ = ctrl.compute(tick * sc.control_period, sim.read_state())
+                sim.step(getattr(out_, "tau", out_), sc.substeps)
+            i = len(metas)
+            arrays[f"{i}/qpos"], arrays[f"{i}/qvel"] = qpos, qvel
+            metas.append(meta)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    arrays["meta"] = np.array(json.dumps(metas))
+    np.savez_compressed(out, **arrays)
+    return len(metas)
+
+
+def dump(states: Path, controllers: list[str], out: Path) -> int:
+    """Replay the recorded states through ``controllers`` and write what they and the harness computed.
+
+    Returns:
+        The number of steps replayed (trials × controllers × ticks).
+    """
+    import mujoco
+
+    from controllers.base import ControlOutput, RobotState
+    from harness.loop import make_controller, reach_task
+
+    rec = np.load(states)
+    metas = json.loads(str(rec["meta"]))
+    res: dict[str, Any] = {}  # (savez's keyword arguments)
+    steps = 0
+    for i, meta in enumerate(metas):
+        sc, nom, sim = _trial_sim(meta)
+        qpos, qvel = rec[f"{i}/qpos"], rec[f"{i}/qvel"]
+        for name in controllers:
+            sim.data.qpos[:], sim.data.qvel[:] = qpos[0], qvel[0]
+            mujoco.mj_forward(sim.model, sim.data)
+            s0 = sim.read_state()
+            task = reach_task(sc, nom, s0.q.copy())
+            ctrl = make_controller(name, nom, sc, meta["mass_error_pct"], meta["com_error_mm"], task)
+            ctrl.reset(RobotState(s0.q.copy(), s0.v.copy()), task)
+            acc: dict[str, list[np.ndarray]] = {}
+            for tick in range(len(qpos)):
+                sim.data.qpos[:], sim.data.qvel[:] = qpos[tick], qvel[tick]
+                mujoco.mj_forward(sim.model, sim.data)
+                state = sim.read_state()
+                tq = sim.update_true_quantities()
+                out_ = ctrl.compute(tick * sc.control_period, state)
+                out_ = out_ if isinstance(out_, ControlOutput) else ControlOutput(np.asarray(out_))
+                row: dict[str, Any] = {"tau": out_.tau}
+                for f in TRUE_FIELDS:
+                    row[f"true_{f}"] = getattr(tq, f)
+                B, b = tq.B.copy(), tq.b.copy()  # the polygon's rows in use only
+                B[tq.ns :], b[tq.ns :] = 0.0, 0.0
+                row["true_B"], row["true_b"] = B, b
+                row["true_scalars"] = [tq.ns, tq.base_tilt, tq.sole_tilt, tq.sole_lift]
+                blocks = getattr(ctrl, "blocks", None)
+                if blocks is not None:
+                    for f in QP_FIELDS:
+                        row[f"qp_{f}"] = getattr(blocks.qp, f)
+                d = out_.diagnostics
+                if d is not None:
+                    row["status"] = -1 if d.qp_status is None else int(d.qp_status)
+                    for fld in dataclasses.fields(d):
+                        x = getattr(d, fld.name)
+                        if isinstance(x, np.ndarray):
+                            if fld.name in _PADDED:
+                                x = np.concatenate([x, np.zeros((POLYGON_ROWS - len(x), *x.shape[1:]))])
+                            row[f"diag_{fld.name}"] = x
+                for key, x in row.items():
+                    acc.setdefault(key, []).append(np.array(x, dtype=float, copy=True))
+            for key, xs in acc.items():
+                res[f"{i}/{name}/{key}"] = np.array(xs)
+            steps += len(qpos)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out, **res)
+    return steps
+
+
+def _relative(a: np.ndarray, b: np.ndarray) -> float:
+    """``max |a − b| / max |a|`` over the finite entries below 1e19 (unbounded rows are ±1e20 or inf)."""
+    fin = np.isfinite(a) & (np.abs(a) < 1e19)
+    if ((~fin) != ~(np.isfinite(b) & (np.abs(b) < 1e19))).any():
+        return float("inf")  # a bound became (un)bounded
+    if not fin.any():
+        return 0.0
+    scale = float(np.abs(a[fin]).max())
+    return float(np.abs(a[fin] - b[fin]).max() / scale) if scale > 0 else float(np.abs(b[fin]).max())
+
+
+def compare(a_path: Path, b_path: Path, rtol: float) -> tuple[bool, str]:
+    """Compare two dumps (:func:`dump`); returns (the gate passed, the report).
+
+    Raises:
+        UsageError: the dumps are not of the same states and controllers.
+    """
+    A, B = np.load(a_path), np.load(b_path)
+    if set(A.files) != set(B.files):
+        raise UsageError(
+            f"{a_path} and {b_path} hold different quantities: dumps of other states or controllers"
+        )
+    worst: dict[str, float] = {}
+    tau = {"solved": 0.0, "relaxed or held": 0.0}
+    status_mismatch = 0
+    for key in A.files:
+        a, b = A[key], B[key]
+        if a.shape != b.shape:
+            raise UsageError(f"{key}: shapes {a.shape} and {b.shape} differ")
+        kind = key.split("/", 2)[2]
+        if kind == "status":
+            status_mismatch += int((a != b).sum())
+            continue
+        worst[kind] = max(worst.get(kind, 0.0), _relative(a, b))
+        if kind == "tau":
+            status = A[key.replace("/tau", "/status")] if key.replace("/tau", "/status") in A.files else None
+            scale = max(float(np.abs(a).max()), 1e-300)
+            per_step = np.abs(a - b).max(axis=1) / scale
+            solved = status == 0 if status is not None else np.ones(len(a), dtype=bool)
+            if solved.any():
+                tau["solved"] = max(tau["solved"], float(per_step[solved].max()))
+            if (~solved).any():
+                tau["relaxed or held"] = max(tau["relaxed or held"], float(per_step[~solved].max()))
+    gated = {k: v for k, v in worst.items() if k.startswith(("qp_", "true_"))}
+    ok = status_mismatch == 0 and all(v <= rtol for v in gated.values())
+    lines = [f"{'quantity':<28}{'max relative difference':>26}"]
+    for k, v in sorted(worst.items()):
+        mark = "  (gated)" if k in gated else ""
+        lines.append(f"{k:<28}{v:>26.3e}{mark}")
+    lines.append(
+        f"torques of solved steps: {tau['solved']:.3e}; "
+        f"of relaxed or held steps: {tau['relaxed or held']:.3e}"
+    )
+    lines.append(f"steps whose QP status differs: {status_mismatch}")
+    lines.append(
+        f"gate (QP data and true quantities ≤ {rtol:g}, the same statuses): {'passed' if ok else 'FAILED'}"
+    )
+    return ok, "\n".join(lines)
+
+
+def _cells(arg: str) -> list[int]:
+    try:
+        return [int(x) for x in arg.split(",") if x]
+    except ValueError:
+        raise UsageError(f"--cells {arg!r}: comma-separated cell indices, e.g. 0,3") from None
+
+
+def cmd_gate(args: argparse.Namespace) -> int:
+    """Run ``gate record``, ``gate dump`` or ``gate compare``."""
+    if args.gate_command == "record":
+        if args.ticks < 1 or args.trials < 1:
+            raise UsageError(f"--ticks {args.ticks}, --trials {args.trials}: both must be ≥ 1")
+        n = record(
+            args.scenario, _cells(args.cells), args.trials, args.ticks, args.controller, Path(args.out)
+        )
+        print(f"recorded {n} trials × {args.ticks} ticks -> {args.out}")
+        return 0
+    if args.gate_command == "dump":
+        names = [x for x in args.controllers.split(",") if x]
+        steps = dump(Path(args.states), names, Path(args.out))
+        print(f"replayed {steps} steps -> {args.out}")
+        return 0
+    if not args.rtol > 0:
+        raise UsageError(f"--rtol {args.rtol}: must be > 0")
+    ok, report = compare(Path(args.a), Path(args.b), args.rtol)
+    print(report)
+    return 0 if ok else 1
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Register ``gate`` and its three steps."""
+    p = sub.add_parser("gate", help="the same states through two checkouts: is a change a refactor?")
+    steps = p.add_subparsers(dest="gate_command", required=True)
+    r = steps.add_parser("record", help="run closed-loop trials, keep the simulator's state at every tick")
+    r.add_argument("out", help="states file (.npz)")
+    r.add_argument("--scenario", default="scenarios/reach_far.toml", help="scenario TOML file")
+    r.add_argument("--cells", default="0", help="cell indices, comma-separated")
+    r.add_argument("--trials", type=int, default=1, help="trials per cell (the batch's seeds)")
+    r.add_argument("--ticks", type=int, default=1200, help="control ticks per trial")
+    r.add_argument("--controller", default="robust", help="the controller that drives the recorded trials")
+    d = steps.add_parser("dump", help="replay recorded states through controllers, keep what they compute")
+    d.add_argument("states", help="states file of `gate record`")
+    d.add_argument("out", help="dump file (.npz)")
+    d.add_argument("--controllers", default="classic,robust,robust_plus", help="comma-separated")
+    c = steps.add_parser("compare", help="two dumps of the same states: largest differences, the gate")
+    c.add_argument("a", help="dump of the reference code")
+    c.add_argument("b", help="dump of the changed code")
+    c.add_argument("--rtol", type=float, default=1e-12, help="the gate's relative tolerance")
+    p.set_defaults(func=cmd_gate)
