@@ -241,6 +241,7 @@ class TorqueLimits(BlockBase):
 
     name = "torque_limits"
     kind = "ineq"
+    lazy = True  # rarely active: left out of the screened QP (``qp_screen_lazy_rows``)
 
     def __init__(self, ia: np.ndarray, tau_max: np.ndarray) -> None:
         self.ia = np.ascontiguousarray(ia, dtype=np.int64)

@@ -8,6 +8,11 @@ calls ``update`` on the blocks that change. Adding a constraint is adding one bl
 
 An inequality block may be *relaxable*: the relaxed QP (:meth:`BlockQP.relaxed`), used when the hard QP
 fails, gives each of its rows a free slack ``s`` (``lo ≤ C x − s ≤ up``) penalized by ``slack_weight ‖s‖²``.
+
+An inequality block may be *lazy*: its rows are rarely active (the torque limits), so a controller may
+solve the screened QP without them (:meth:`BlockQP.screened`) and keep that solution when it satisfies
+them (:meth:`BlockQP.lazy_violation`): it is then the full QP's solution, since an active-set solver's
+solution depends on its active constraints only.
 """
 
 from __future__ import annotations
@@ -75,6 +80,8 @@ class Block(Protocol):
         n_rows: rows owned (0 for a cost).
         relaxable: the relaxed QP gives each row a slack (inequalities only).
         dynamic: ``update`` must run every tick (False: everything is written by ``setup``).
+        lazy: rarely active rows, left out of the screened QP (inequalities only; optional, default
+            False).
     """
 
     name: str
@@ -100,6 +107,7 @@ class BlockBase:
     n_rows: int = 0
     relaxable: bool = False
     dynamic: bool = True
+    lazy: bool = False
 
     def setup(self, qp: QPData, rows: slice) -> None:
         """Nothing constant by default."""
@@ -161,6 +169,15 @@ class BlockQP:
         ns = len(self._slack_rows)
         self.relaxed_qp = QPData.zeros(n + ns, n_eq, n_in)
         self.relaxed_qp.C[self._slack_rows, n + np.arange(ns)] = -1.0
+        # the screened QP: the inequality rows of the blocks that are not lazy
+        lazy = np.zeros(n_in, dtype=bool)
+        for b in self.blocks:
+            if b.kind == "ineq" and getattr(b, "lazy", False):
+                lazy[self._rows[b.name]] = True
+        self._lazy_rows = np.flatnonzero(lazy)
+        self._kept_rows = np.flatnonzero(~lazy)
+        self.screened_qp = QPData.zeros(n, n_eq, len(self._kept_rows))
+        self._lazy_Cx = np.zeros(len(self._lazy_rows))
 
     @property
     def n(self) -> int:
@@ -222,6 +239,31 @@ class BlockQP:
         for b, rows in self._dynamic:
             b.update(terms, qp, rows)
         return qp
+
+    @property
+    def n_lazy(self) -> int:
+        """Number of inequality rows of the lazy blocks (left out of the screened QP)."""
+        return len(self._lazy_rows)
+
+    def screened(self) -> QPData:
+        """This tick's QP without the rows of the lazy blocks (the same costs and equalities)."""
+        qp, s = self.qp, self.screened_qp
+        np.copyto(s.H, qp.H)
+        np.copyto(s.g, qp.g)
+        np.copyto(s.A, qp.A)
+        np.copyto(s.b, qp.b)
+        np.take(qp.C, self._kept_rows, axis=0, out=s.C)
+        np.take(qp.lo, self._kept_rows, out=s.lo)
+        np.take(qp.up, self._kept_rows, out=s.up)
+        return s
+
+    def lazy_violation(self, x: np.ndarray) -> float:
+        """How far ``x`` is outside the lazy rows of this tick's QP, ``max(C x − up, lo − C x, 0)``."""
+        if not len(self._lazy_rows):
+            return 0.0
+        qp, r = self.qp, self._lazy_rows
+        cx = np.matmul(qp.C[r], x, out=self._lazy_Cx)
+        return max(0.0, float(np.max(cx - qp.up[r])), float(np.max(qp.lo[r] - cx)))
 
     def relaxed(self, slack_weight: float) -> QPData:
         """The relaxed QP of this tick's QP: ``x`` plus the slacks, penalized by ``slack_weight ‖s‖²``."""

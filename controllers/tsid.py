@@ -88,6 +88,11 @@ class TSIDConfig:
     qp_eq_reduction: bool = param(
         False, "DAQP eliminates the equality rows before solving (same solution to rounding; faster)"
     )
+    qp_screen_lazy_rows: bool = param(
+        False,
+        "solve first without the torque-limit rows, with them only when a torque is out of its limits "
+        "(where none binds, the same solution; faster)",
+    )
     max_iter: int = param(100, "QP solver iteration limit per solve attempt [-]", 1, 100000)
     max_iter_failing: int = param(
         20, "iteration limit of the hard QP while its failure persists [-]", 1, 100000
@@ -179,6 +184,11 @@ class TSIDController:
         b = self.blocks
         self.solver = make_solver(config.qp_solver, b.n, b.n_eq, b.n_in, st)
         self.relaxed_solver = make_solver(config.qp_solver, b.n + b.n_slack, b.n_eq, b.n_in, st)
+        self.screened_solver = (
+            make_solver(config.qp_solver, b.n, b.n_eq, b.n_in - b.n_lazy, st)
+            if config.qp_screen_lazy_rows
+            else None
+        )
         self.cp_rows = b.rows("capture_point")
         self.cp_slack = b.slack_columns("capture_point")
         self._corner_map = corner_force_map(self.corners - self.centre)
@@ -216,6 +226,8 @@ class TSIDController:
             self.contacts.ref_rot[k] = self.data.oMf[f].rotation
         self.solver.reset()
         self.relaxed_solver.reset()
+        if self.screened_solver is not None:
+            self.screened_solver.reset()
         self._last_status = QPStatus.SOLVED
 
     def compute(self, t: float, state: RobotState) -> ControlOutput:
@@ -316,15 +328,25 @@ class TSIDController:
         the budget an infeasible QP runs to ``max_iter`` every step (proxsuite's normal thresholds are set
         low enough never to flag a feasible QP). The relaxed QP always has the normal settings. A feasible
         QP misjudged in failure mode costs one more relaxed (or held) step; the next step tries again.
+
+        With ``qp_screen_lazy_rows`` (outside failure mode) the screened QP, without the torque-limit rows,
+        is solved first; its solution is kept when it satisfies them (to ``eps_abs``), and is then the full
+        QP's. Otherwise the full QP is solved as above (its solver warm started from the last tick it ran).
         """
         last = self._last_status
         failing = last != QPStatus.SOLVED
         warm = self._relaxed_xyz if last == QPStatus.RELAXED else None
         qp = self.blocks.qp
+        iters = 0
+        sc = self.screened_solver
+        if sc is not None and not failing:  # the QP without the lazy rows, kept if it satisfies them
+            if sc.solve(self.blocks.screened()) and self.blocks.lazy_violation(sc.x) <= self.cfg.eps_abs:
+                return QPStatus.SOLVED, sc.iterations, 0.0, sc.x
+            iters = sc.iterations
         if self.solver.solve(qp, budget=failing, warm=warm):
             self._last_status = QPStatus.SOLVED
-            return QPStatus.SOLVED, self.solver.iterations, 0.0, self.solver.x
-        iters = self.solver.iterations
+            return QPStatus.SOLVED, iters + self.solver.iterations, 0.0, self.solver.x
+        iters += self.solver.iterations
         relaxed = self.blocks.relaxed(self.cfg.slack_weight)
         r = self.relaxed_solver
         ok = r.solve(relaxed)

@@ -17,6 +17,9 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
   equality rows (``qp_eq_reduction = true``; off by default, as it moves the last bits of every solve);
   the steps are timed interleaved with the default's, tick by tick, and ``eq_reduction_step_ratio``
   gives the median of their per-tick ratio (with / without) for each controller;
+* ``*_step_screened_us``: the classic and robust steps with the torque-limit rows screened
+  (``qp_screen_lazy_rows = true``: solved without them first; off by default), interleaved with the
+  default's, and ``screened_step_ratio`` the median of their per-tick ratio;
 * ``qp_solve_us``: the time around the QP solve (``ControlOutput.qp_solve_time``), robust
   controller, and ``robust_build_us``: the rest of its step, tick by tick (Pinocchio terms, QP build,
   torque decode);
@@ -467,6 +470,14 @@ def run_bench(
             if name == "robust":
                 report["qp_solve_eq_reduction_us"] = _stats(red["solve"])
         report["eq_reduction_step_ratio"] = ratios
+    # the torque-limit rows screened (solved without them first), timed interleaved with the default
+    sc_scr = _with_param(sc, "qp_screen_lazy_rows", True)
+    screened = {}
+    for name, rec in (("classic", rec_c), ("robust", rec_r)):
+        base, scr = _replay(nom, [(sc, name), (sc_scr, name)], rec, ticks)
+        report[f"{name}_step_screened_us"] = _stats(scr["step"])
+        screened[name] = float(np.median(scr["step"] / base["step"]))
+    report["screened_step_ratio"] = screened
     rec_p = _record_trial(sc, "robust_plus", ticks, trial_duration)
     plus = _time_controller(nom, sc, "robust_plus", rec_p, ticks)
     report["robust_plus_step_us"] = _stats(plus["step"])
@@ -543,6 +554,8 @@ def format_table(r: dict[str, Any]) -> str:
         "classic_step_eq_reduction_us",
         "robust_step_eq_reduction_us",
         "qp_solve_eq_reduction_us",
+        "classic_step_screened_us",
+        "robust_step_screened_us",
         "robust_plus_step_us",
         "robust_exact_bound_us",
         "robust_bound_us",
@@ -561,6 +574,11 @@ def format_table(r: dict[str, Any]) -> str:
         lines.append(
             "step / reference, timed in the same tick (median per-tick ratio): "
             + ", ".join(f"{k} {x:.2f}" for k, x in r["step_to_reference_interleaved"].items())
+        )
+    if "screened_step_ratio" in r:
+        lines.append(
+            "step with / without the torque-limit rows screened, interleaved (median per-tick ratio): "
+            + ", ".join(f"{k} {x:.3f}" for k, x in r["screened_step_ratio"].items())
         )
     if "eq_reduction_step_ratio" in r:
         er = r["eq_reduction_step_ratio"]

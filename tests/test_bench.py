@@ -19,6 +19,8 @@ KEYS = (
     "classic_step_eq_reduction_us",
     "robust_step_eq_reduction_us",
     "qp_solve_eq_reduction_us",
+    "classic_step_screened_us",
+    "robust_step_screened_us",
     "mj_substep_us",
     "reference_us",
 )
@@ -48,6 +50,8 @@ def test_bench_writes_every_key(tmp_path, capsys):
     assert set(r["step_to_reference_interleaved"]) == {"classic", "robust", "robust_plus"}
     # a step runs computeAllTerms and more (a QP solve): it costs more than the reference alone
     assert all(math.isfinite(x) and x > 1.0 for x in r["step_to_reference_interleaved"].values())
+    assert set(r["screened_step_ratio"]) == {"classic", "robust"}
+    assert all(math.isfinite(x) and x > 0.0 for x in r["screened_step_ratio"].values())
     assert set(r["eq_reduction_step_ratio"]) == {"classic", "robust"}
     assert all(math.isfinite(x) and x > 0.0 for x in r["eq_reduction_step_ratio"].values())
     assert "tsid_ratio" not in r and "tsid_ratio" not in r["targets"]  # measured with --tsid only

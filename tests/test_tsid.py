@@ -259,3 +259,46 @@ def test_equality_elimination_needs_daqp(nom):
     with pytest.raises(ControllerError, match="qp_eq_reduction=true: allowed only with qp_solver='daqp'"):
         TSIDController(nom, TSIDConfig(qp_solver="proxsuite", qp_eq_reduction=True))
     TSIDController(nom, TSIDConfig(qp_solver="daqp", qp_eq_reduction=True))  # builds
+
+
+def _replayed_torques(nom, cfg, states, scale_tau_max=1.0):
+    """The torques and QP statuses of a controller replaying ``states`` (reach_fast's task)."""
+    sc = load("scenarios/reach_fast.toml", [])
+    task = reach_task(sc, nom, states[0][0])
+    c = TSIDController(nom, cfg)
+    limits = c.blocks.block("torque_limits")
+    limits.tau_max = limits.tau_max * scale_tau_max  # a new array: the nominal model's limits stay
+    c.reset(RobotState(states[0][0].copy(), states[0][1].copy()), task)
+    out = [c.compute(0.002 * k, RobotState(q.copy(), v.copy())) for k, (q, v) in enumerate(states)]
+    return np.array([o.tau for o in out]), [o.diagnostics.qp_status for o in out], c
+
+
+@pytest.fixture(scope="module")
+def reach_states(nom):
+    """200 measured states of a zero-error closed-loop reach_fast trial."""
+    from harness.bench import _record_trial
+
+    rec = _record_trial(load("scenarios/reach_fast.toml", []), "classic", 200, 0.4)
+    return list(zip(rec.q[:200], rec.v[:200], strict=True))
+
+
+def test_screening_the_torque_rows_gives_the_same_torques_where_no_limit_binds(nom, reach_states):
+    base, st_base, _ = _replayed_torques(nom, TSIDConfig(), reach_states)
+    scr, st_scr, c = _replayed_torques(nom, TSIDConfig(qp_screen_lazy_rows=True), reach_states)
+    assert c.blocks.n_lazy == 30 and c.blocks.screened_qp.C.shape == (70, 48)
+    assert st_base == st_scr == [QPStatus.SOLVED] * len(reach_states)
+    np.testing.assert_array_equal(scr, base)  # bit for bit: the same active constraints
+    assert c.solver._model is None  # the full QP was never needed
+
+
+def test_screening_falls_back_to_the_full_qp_where_a_limit_binds(nom, reach_states):
+    """With limits at 40 % some torques bind: the screened solution violates them and the full QP decides."""
+    base, st_base, _ = _replayed_torques(nom, TSIDConfig(), reach_states, 0.4)
+    scr, st_scr, c = _replayed_torques(nom, TSIDConfig(qp_screen_lazy_rows=True), reach_states, 0.4)
+    tau_max = c.blocks.block("torque_limits").tau_max
+    binding = np.isclose(np.abs(base), tau_max, rtol=0, atol=1e-6).any(axis=1)
+    assert binding.sum() >= 10  # the case is exercised
+    assert st_base == st_scr
+    solved = np.array([s == QPStatus.SOLVED for s in st_base])
+    assert (np.abs(scr[solved]) <= tau_max + 1e-6).all()
+    np.testing.assert_allclose(scr, base, rtol=0, atol=1e-6 * np.abs(base).max())
