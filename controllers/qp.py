@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
+from numba import njit
 
 INF = 1e20
 
@@ -169,15 +170,24 @@ class BlockQP:
         ns = len(self._slack_rows)
         self.relaxed_qp = QPData.zeros(n + ns, n_eq, n_in)
         self.relaxed_qp.C[self._slack_rows, n + np.arange(ns)] = -1.0
-        # the screened QP: the inequality rows of the blocks that are not lazy
-        lazy = np.zeros(n_in, dtype=bool)
+        # the screened QP: the inequality rows of the blocks that are not lazy (blocks own contiguous rows,
+        # so the lazy rows and the kept ones are runs of rows); costs and equalities are the QP's own arrays
+        self._lazy: list[slice] = []
+        self._kept: list[tuple[slice, slice]] = []  # (rows of the QP, rows of the screened QP)
+        kept = 0
         for b in self.blocks:
-            if b.kind == "ineq" and getattr(b, "lazy", False):
-                lazy[self._rows[b.name]] = True
-        self._lazy_rows = np.flatnonzero(lazy)
-        self._kept_rows = np.flatnonzero(~lazy)
-        self.screened_qp = QPData.zeros(n, n_eq, len(self._kept_rows))
-        self._lazy_Cx = np.zeros(len(self._lazy_rows))
+            if b.kind != "ineq":
+                continue
+            r = self._rows[b.name]
+            if getattr(b, "lazy", False):
+                self._lazy.append(r)
+            else:
+                self._kept.append((r, slice(kept, kept + r.stop - r.start)))
+                kept += r.stop - r.start
+        q = self.qp
+        self.screened_qp = QPData(q.H, q.g, q.A, q.b, np.zeros((kept, n)), np.zeros(kept), np.zeros(kept))
+        self._kept_rows = np.array([[a.start, a.stop, b.start] for a, b in self._kept], dtype=np.int64)
+        self._lazy_rows = np.array([[r.start, r.stop] for r in self._lazy], dtype=np.int64).reshape(-1, 2)
 
     @property
     def n(self) -> int:
@@ -243,27 +253,18 @@ class BlockQP:
     @property
     def n_lazy(self) -> int:
         """Number of inequality rows of the lazy blocks (left out of the screened QP)."""
-        return len(self._lazy_rows)
+        return sum(r.stop - r.start for r in self._lazy)
 
     def screened(self) -> QPData:
-        """This tick's QP without the rows of the lazy blocks (the same costs and equalities)."""
+        """This tick's QP without the lazy blocks' rows (its costs and equalities are the QP's arrays)."""
         qp, s = self.qp, self.screened_qp
-        np.copyto(s.H, qp.H)
-        np.copyto(s.g, qp.g)
-        np.copyto(s.A, qp.A)
-        np.copyto(s.b, qp.b)
-        np.take(qp.C, self._kept_rows, axis=0, out=s.C)
-        np.take(qp.lo, self._kept_rows, out=s.lo)
-        np.take(qp.up, self._kept_rows, out=s.up)
+        _copy_rows(qp.C, qp.lo, qp.up, self._kept_rows, s.C, s.lo, s.up)
         return s
 
     def lazy_violation(self, x: np.ndarray) -> float:
         """How far ``x`` is outside the lazy rows of this tick's QP, ``max(C x − up, lo − C x, 0)``."""
-        if not len(self._lazy_rows):
-            return 0.0
-        qp, r = self.qp, self._lazy_rows
-        cx = np.matmul(qp.C[r], x, out=self._lazy_Cx)
-        return max(0.0, float(np.max(cx - qp.up[r])), float(np.max(qp.lo[r] - cx)))
+        qp = self.qp
+        return float(_violation(qp.C, qp.lo, qp.up, self._lazy_rows, x))
 
     def relaxed(self, slack_weight: float) -> QPData:
         """The relaxed QP of this tick's QP: ``x`` plus the slacks, penalized by ``slack_weight ‖s‖²``."""
@@ -278,3 +279,30 @@ class BlockQP:
         np.copyto(r.lo, qp.lo)
         np.copyto(r.up, qp.up)
         return r
+
+
+@njit(cache=True)
+def _copy_rows(C, lo, up, runs, C_out, lo_out, up_out):  # type: ignore[no-untyped-def]
+    """Copy rows of ``C``, ``lo``, ``up``: per run ``(start, stop, dst)``, rows ``start..stop``.
+
+    They go to rows ``dst..`` of the outputs (one run per block: blocks own contiguous rows).
+    """
+    for k in range(runs.shape[0]):
+        start, stop, dst = runs[k, 0], runs[k, 1], runs[k, 2]
+        for i in range(stop - start):
+            C_out[dst + i] = C[start + i]
+            lo_out[dst + i] = lo[start + i]
+            up_out[dst + i] = up[start + i]
+
+
+@njit(cache=True)
+def _violation(C, lo, up, runs, x):  # type: ignore[no-untyped-def]
+    """``max(0, max_i max(C_i x − up_i, lo_i − C_i x))`` over the rows of the runs ``(start, stop)``."""
+    worst = 0.0
+    for k in range(runs.shape[0]):
+        for i in range(runs[k, 0], runs[k, 1]):
+            cx = 0.0
+            for j in range(x.shape[0]):
+                cx += C[i, j] * x[j]
+            worst = max(worst, cx - up[i], lo[i] - cx)
+    return worst
