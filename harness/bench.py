@@ -460,24 +460,12 @@ def run_bench(
     report["classic_step_other_solver_us"] = _stats(classic_o["step"])
     report["robust_step_other_solver_us"] = _stats(robust_o["step"])
     report["qp_solve_other_solver_us"] = _stats(robust_o["solve"])
+    recs = {"classic": rec_c, "robust": rec_r}
     if solver == "daqp":  # timed interleaved with the default, tick by tick: their ratio is the number
-        sc_red = _with_param(sc, "qp_eq_reduction", True)
-        ratios = {}
-        for name, rec in (("classic", rec_c), ("robust", rec_r)):
-            base, red = _replay(nom, [(sc, name), (sc_red, name)], rec, ticks)
-            report[f"{name}_step_eq_reduction_us"] = _stats(red["step"])
-            ratios[name] = float(np.median(red["step"] / base["step"]))
-            if name == "robust":
-                report["qp_solve_eq_reduction_us"] = _stats(red["solve"])
-        report["eq_reduction_step_ratio"] = ratios
+        red = _time_variant(nom, sc, "qp_eq_reduction", recs, ticks, report, "eq_reduction")
+        report["qp_solve_eq_reduction_us"] = _stats(red["robust"]["solve"])
     # the torque-limit rows screened (solved without them first), timed interleaved with the default
-    sc_scr = _with_param(sc, "qp_screen_lazy_rows", True)
-    screened = {}
-    for name, rec in (("classic", rec_c), ("robust", rec_r)):
-        base, scr = _replay(nom, [(sc, name), (sc_scr, name)], rec, ticks)
-        report[f"{name}_step_screened_us"] = _stats(scr["step"])
-        screened[name] = float(np.median(scr["step"] / base["step"]))
-    report["screened_step_ratio"] = screened
+    _time_variant(nom, sc, "qp_screen_lazy_rows", recs, ticks, report, "screened")
     rec_p = _record_trial(sc, "robust_plus", ticks, trial_duration)
     plus = _time_controller(nom, sc, "robust_plus", rec_p, ticks)
     report["robust_plus_step_us"] = _stats(plus["step"])
@@ -511,6 +499,28 @@ def run_bench(
     report["targets"] = check_targets(report)
     report["machine"] = machine_info()
     return report
+
+
+def _time_variant(
+    nom: Any, sc: Any, key: str, recs: dict[str, Any], ticks: int, report: dict[str, Any], label: str
+) -> dict[str, dict[str, Any]]:
+    """Each controller of ``recs`` with the boolean parameter ``key`` on, interleaved with the default.
+
+    Writes ``<controller>_step_<label>_us`` and ``<label>_step_ratio`` (per controller, the median of
+    the per-tick ratio with / without) into ``report``.
+
+    Returns:
+        Per controller, the variant's run (:func:`_replay`).
+    """
+    variant = _with_param(sc, key, True)
+    runs, ratios = {}, {}
+    for name, rec in recs.items():
+        base, run = _replay(nom, [(sc, name), (variant, name)], rec, ticks)
+        report[f"{name}_step_{label}_us"] = _stats(run["step"])
+        ratios[name] = float(np.median(run["step"] / base["step"]))
+        runs[name] = run
+    report[f"{label}_step_ratio"] = ratios
+    return runs
 
 
 def _with_param(sc: Any, key: str, value: Any) -> Any:
@@ -575,17 +585,15 @@ def format_table(r: dict[str, Any]) -> str:
             "step / reference, timed in the same tick (median per-tick ratio): "
             + ", ".join(f"{k} {x:.2f}" for k, x in r["step_to_reference_interleaved"].items())
         )
-    if "screened_step_ratio" in r:
-        lines.append(
-            "step with / without the torque-limit rows screened, interleaved (median per-tick ratio): "
-            + ", ".join(f"{k} {x:.3f}" for k, x in r["screened_step_ratio"].items())
-        )
-    if "eq_reduction_step_ratio" in r:
-        er = r["eq_reduction_step_ratio"]
-        lines.append(
-            "step with / without the equality elimination, interleaved (median per-tick ratio): "
-            + ", ".join(f"{k} {x:.3f}" for k, x in er.items())
-        )
+    for key, what in (
+        ("screened", "the torque-limit rows screened"),
+        ("eq_reduction", "the equality elimination"),
+    ):
+        if f"{key}_step_ratio" in r:
+            lines.append(
+                f"step with / without {what}, interleaved (median per-tick ratio): "
+                + ", ".join(f"{k} {x:.3f}" for k, x in r[f"{key}_step_ratio"].items())
+            )
     lines.append(
         f"trial real-time factor ({r['trial_duration_s']:g} s, robust): "
         f"{r['trial_realtime_factor']:.2f} without log, {r['trial_realtime_factor_logged']:.2f} with MCAP log"
