@@ -5,7 +5,7 @@ and flip a fall); physics tolerances are. This command compares what two checkou
 states, each in its own process:
 
 1. ``gate record STATES.npz``: run closed-loop trials of a scenario (its cells and seeds, as a batch
-   does) and keep the simulator's state (MuJoCo ``qpos``, ``qvel``) at every control tick;
+   does, through the trial loop itself) and keep the measured state at every control tick;
 2. ``gate dump STATES.npz OUT.npz`` (once per checkout): rebuild each trial's true robot, set the
    recorded states one after the other and run every controller on them, tick by tick (so warm starts
    and fallbacks see the trial's history), keeping the QP's data (for controllers built on
@@ -54,20 +54,43 @@ def _trial_sim(meta: dict[str, Any]) -> tuple[Any, Any, Any]:
     return sc, nom, TrueRobot(true, nom, nom.robot.hand(sc.task.hand))
 
 
+class _States:
+    """A ``run_trial`` recorder keeping the measured state of every step (Pinocchio ``q``, ``v``)."""
+
+    flush_every = 10**9
+
+    def __init__(self) -> None:
+        self.q: list[np.ndarray] = []
+        self.v: list[np.ndarray] = []
+
+    def record(self, t: float, q: np.ndarray, v: np.ndarray, out: Any, /, *args: Any) -> None:
+        self.q.append(q.copy())
+        self.v.append(v.copy())
+
+    def flush(self) -> None:
+        pass
+
+    def close(self, summary: Any = None, /) -> None:
+        pass
+
+
 def record(scenario_path: str, cells: list[int], trials: int, ticks: int, controller: str, out: Path) -> int:
     """Run the trials and write their states; returns the number of trials recorded.
 
     Raises:
         UsageError: a bad scenario, cell or controller.
     """
+    from dataclasses import replace
+
     from controllers.base import ControllerError
-    from harness.loop import make_controller, reach_task
+    from harness.loop import run_trial
     from harness.scenario import load
-    from harness.trial import trial_seed
+    from harness.trial import TrialSpec, trial_seed
 
     sc = load(scenario_path, [])
     if controller not in sc.controllers:
         raise UsageError(f"--controller {controller!r}: not a controller of {scenario_path} {sc.controllers}")
+    sc = replace(sc, duration=ticks * sc.control_period)
     arrays: dict[str, Any] = {}  # (savez's keyword arguments)
     metas: list[dict[str, Any]] = []
     for c in cells:
@@ -75,30 +98,23 @@ def record(scenario_path: str, cells: list[int], trials: int, ticks: int, contro
             raise UsageError(f"--cells {c}: the scenario has cells 0..{len(sc.cells) - 1}")
         mass, com = sc.cells[c]
         for k in range(trials):
-            meta = {
-                "scenario": sc.to_toml(),
-                "controller": controller,
-                "mass_error_pct": mass,
-                "com_error_mm": com,
-                "seed": trial_seed(sc.uncertainty.seed, c, k),
-            }
-            _, nom, sim = _trial_sim(meta)
-            sim.set_state(nom.q_ref, np.zeros(nom.nv))
-            state = sim.read_state()
-            task = reach_task(sc, nom, state.q)
-            try:
-                ctrl = make_controller(controller, nom, sc, mass, com, task)
+            seed = trial_seed(sc.uncertainty.seed, c, k)
+            rec = _States()
+            try:  # the trial loop itself (a trial that falls is recorded up to its fall)
+                run_trial(TrialSpec(sc, controller, mass, com, seed=seed), recorder=rec)
             except ControllerError as exc:
                 raise UsageError(str(exc)) from exc
-            ctrl.reset(state, task)
-            qpos, qvel = np.empty((ticks, sim.model.nq)), np.empty((ticks, sim.model.nv))
-            for tick in range(ticks):
-                qpos[tick], qvel[tick] = sim.data.qpos, sim.data.qvel
-                out_ = ctrl.compute(tick * sc.control_period, sim.read_state())
-                sim.step(getattr(out_, "tau", out_), sc.substeps)
             i = len(metas)
-            arrays[f"{i}/qpos"], arrays[f"{i}/qvel"] = qpos, qvel
-            metas.append(meta)
+            arrays[f"{i}/q"], arrays[f"{i}/v"] = np.array(rec.q), np.array(rec.v)
+            metas.append(
+                {
+                    "scenario": sc.to_toml(),
+                    "controller": controller,
+                    "mass_error_pct": mass,
+                    "com_error_mm": com,
+                    "seed": seed,
+                }
+            )
     out.parent.mkdir(parents=True, exist_ok=True)
     arrays["meta"] = np.array(json.dumps(metas))
     np.savez_compressed(out, **arrays)
@@ -111,8 +127,6 @@ def dump(states: Path, controllers: list[str], out: Path) -> int:
     Returns:
         The number of steps replayed (trials × controllers × ticks).
     """
-    import mujoco
-
     from controllers.base import ControlOutput, RobotState
     from harness.loop import make_controller, reach_task
 
@@ -122,18 +136,16 @@ def dump(states: Path, controllers: list[str], out: Path) -> int:
     steps = 0
     for i, meta in enumerate(metas):
         sc, nom, sim = _trial_sim(meta)
-        qpos, qvel = rec[f"{i}/qpos"], rec[f"{i}/qvel"]
+        qs, vs = rec[f"{i}/q"], rec[f"{i}/v"]
         for name in controllers:
-            sim.data.qpos[:], sim.data.qvel[:] = qpos[0], qvel[0]
-            mujoco.mj_forward(sim.model, sim.data)
+            sim.set_state(qs[0], vs[0])
             s0 = sim.read_state()
             task = reach_task(sc, nom, s0.q.copy())
             ctrl = make_controller(name, nom, sc, meta["mass_error_pct"], meta["com_error_mm"], task)
             ctrl.reset(RobotState(s0.q.copy(), s0.v.copy()), task)
             acc: dict[str, list[np.ndarray]] = {}
-            for tick in range(len(qpos)):
-                sim.data.qpos[:], sim.data.qvel[:] = qpos[tick], qvel[tick]
-                mujoco.mj_forward(sim.model, sim.data)
+            for tick in range(len(qs)):
+                sim.set_state(qs[tick], vs[tick])
                 state = sim.read_state()
                 tq = sim.update_true_quantities()
                 out_ = ctrl.compute(tick * sc.control_period, state)
@@ -162,7 +174,7 @@ def dump(states: Path, controllers: list[str], out: Path) -> int:
                     acc.setdefault(key, []).append(np.array(x, dtype=float, copy=True))
             for key, xs in acc.items():
                 res[f"{i}/{name}/{key}"] = np.array(xs)
-            steps += len(qpos)
+            steps += len(qs)
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(out, **res)
     return steps
@@ -261,7 +273,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Register ``gate`` and its three steps."""
     p = sub.add_parser("gate", help="the same states through two checkouts: is a change a refactor?")
     steps = p.add_subparsers(dest="gate_command", required=True)
-    r = steps.add_parser("record", help="run closed-loop trials, keep the simulator's state at every tick")
+    r = steps.add_parser("record", help="run closed-loop trials, keep the measured state at every tick")
     r.add_argument("out", help="states file (.npz)")
     r.add_argument("--scenario", default="scenarios/reach_far.toml", help="scenario TOML file")
     r.add_argument("--cells", default="0", help="cell indices, comma-separated")

@@ -19,7 +19,7 @@ def dumps(tmp_path_factory):
 def test_the_same_code_passes_the_gate(dumps, capsys):
     _, states, a, b = dumps
     rec = np.load(states)
-    assert rec["0/qpos"].shape[0] == 40 and np.isfinite(rec["0/qvel"]).all()
+    assert rec["0/q"].shape[0] == 40 and np.isfinite(rec["0/v"]).all()
     assert main(["gate", "compare", str(a), str(b)]) == 0
     out = capsys.readouterr().out
     assert "gate (QP data and true quantities ≤ 1e-12, the same statuses): passed" in out
