@@ -85,9 +85,13 @@ def record(scenario_path: str, cells: list[int], trials: int, ticks: int, contro
     from controllers.base import ControllerError
     from harness.loop import run_trial
     from harness.scenario import load
+    from harness.scenario import scenario_path as resolve
     from harness.trial import TrialSpec, trial_seed
 
     sc = load(scenario_path, [])
+    # the scenario's own text, not ``to_toml`` (which writes every parameter, new ones included, so that
+    # an older checkout would refuse it)
+    text = resolve(scenario_path).read_text()
     if controller not in sc.controllers:
         raise UsageError(f"--controller {controller!r}: not a controller of {scenario_path} {sc.controllers}")
     sc = replace(sc, duration=ticks * sc.control_period)
@@ -108,7 +112,7 @@ def record(scenario_path: str, cells: list[int], trials: int, ticks: int, contro
             arrays[f"{i}/q"], arrays[f"{i}/v"] = np.array(rec.q), np.array(rec.v)
             metas.append(
                 {
-                    "scenario": sc.to_toml(),
+                    "scenario": text,
                     "controller": controller,
                     "mass_error_pct": mass,
                     "com_error_mm": com,
