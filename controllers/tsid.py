@@ -86,10 +86,12 @@ class TSIDConfig:
     )
     eps_abs: float = param(1e-6, "QP solver absolute tolerance [-]", 1e-12, 1e-2, lo_open=True)
     qp_eq_reduction: bool = param(
-        False, "DAQP eliminates the equality rows before solving (same solution to rounding; faster)"
+        True,
+        "DAQP eliminates the equality rows before solving (same solution to rounding; faster); "
+        "proxsuite has no such setting and solves the QP as it is",
     )
     qp_screen_lazy_rows: bool = param(
-        False,
+        True,
         "solve first without the torque-limit rows, with them only when a torque is out of its limits "
         "(where none binds, the same solution; faster)",
     )
@@ -128,11 +130,6 @@ class TSIDController:
         if config.qp_solver not in QP_SOLVERS:
             raise ControllerError(
                 f"qp_solver={config.qp_solver!r}: allowed {', '.join(map(repr, QP_SOLVERS))}"
-            )
-        if config.qp_eq_reduction and config.qp_solver != "daqp":
-            raise ControllerError(
-                f"qp_eq_reduction=true: allowed only with qp_solver='daqp' (it is DAQP's equality "
-                f"elimination), not qp_solver={config.qp_solver!r}"
             )
         self.nom = nominal
         self.cfg = config

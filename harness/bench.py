@@ -14,12 +14,11 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
 * ``*_other_solver_us``: the classic and robust steps and the robust solve with the other QP solver than
   the scenario's (``qp_solver``: the scenario's, DAQP by default; the other: proxsuite);
 * ``*_eq_reduction_us``: the classic and robust steps and the robust solve with DAQP's elimination of the
-  equality rows (``qp_eq_reduction = true``; off by default, as it moves the last bits of every solve);
-  the steps are timed interleaved with the default's, tick by tick, and ``eq_reduction_step_ratio``
-  gives the median of their per-tick ratio (with / without) for each controller;
+  equality rows (``qp_eq_reduction``, on by default), timed interleaved with it off, tick by tick, and
+  ``eq_reduction_step_ratio``: the median of their per-tick ratio (on / off) for each controller;
 * ``*_step_screened_us``: the classic and robust steps with the torque-limit rows screened
-  (``qp_screen_lazy_rows = true``: solved without them first; off by default), interleaved with the
-  default's, and ``screened_step_ratio`` the median of their per-tick ratio;
+  (``qp_screen_lazy_rows``, on by default: solved without them first), interleaved with it off, and
+  ``screened_step_ratio`` the median of their per-tick ratio (on / off);
 * ``qp_solve_us``: the time around the QP solve (``ControlOutput.qp_solve_time``), robust
   controller, and ``robust_build_us``: the rest of its step, tick by tick (Pinocchio terms, QP build,
   torque decode);
@@ -461,10 +460,10 @@ def run_bench(
     report["robust_step_other_solver_us"] = _stats(robust_o["step"])
     report["qp_solve_other_solver_us"] = _stats(robust_o["solve"])
     recs = {"classic": rec_c, "robust": rec_r}
-    if solver == "daqp":  # timed interleaved with the default, tick by tick: their ratio is the number
+    if solver == "daqp":  # timed interleaved on / off, tick by tick: their ratio is the number
         red = _time_variant(nom, sc, "qp_eq_reduction", recs, ticks, report, "eq_reduction")
         report["qp_solve_eq_reduction_us"] = _stats(red["robust"]["solve"])
-    # the torque-limit rows screened (solved without them first), timed interleaved with the default
+    # the torque-limit rows screened (solved without them first), timed interleaved on / off
     _time_variant(nom, sc, "qp_screen_lazy_rows", recs, ticks, report, "screened")
     rec_p = _record_trial(sc, "robust_plus", ticks, trial_duration)
     plus = _time_controller(nom, sc, "robust_plus", rec_p, ticks)
@@ -504,18 +503,18 @@ def run_bench(
 def _time_variant(
     nom: Any, sc: Any, key: str, recs: dict[str, Any], ticks: int, report: dict[str, Any], label: str
 ) -> dict[str, dict[str, Any]]:
-    """Each controller of ``recs`` with the boolean parameter ``key`` on, interleaved with the default.
+    """Each controller of ``recs`` with the boolean parameter ``key`` on, interleaved with it off.
 
-    Writes ``<controller>_step_<label>_us`` and ``<label>_step_ratio`` (per controller, the median of
-    the per-tick ratio with / without) into ``report``.
+    Writes ``<controller>_step_<label>_us`` (on) and ``<label>_step_ratio`` (per controller, the median
+    of the per-tick ratio on / off) into ``report``.
 
     Returns:
-        Per controller, the variant's run (:func:`_replay`).
+        Per controller, the run with ``key`` on (:func:`_replay`).
     """
-    variant = _with_param(sc, key, True)
+    on, off = _with_param(sc, key, True), _with_param(sc, key, False)
     runs, ratios = {}, {}
     for name, rec in recs.items():
-        base, run = _replay(nom, [(sc, name), (variant, name)], rec, ticks)
+        base, run = _replay(nom, [(off, name), (on, name)], rec, ticks)
         report[f"{name}_step_{label}_us"] = _stats(run["step"])
         ratios[name] = float(np.median(run["step"] / base["step"]))
         runs[name] = run

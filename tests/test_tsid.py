@@ -255,10 +255,14 @@ def test_held_steps_hold_the_previous_torques(monkeypatch):
     np.testing.assert_allclose(c.tau_prev, gravity, atol=1e-9)
 
 
-def test_equality_elimination_needs_daqp(nom):
-    with pytest.raises(ControllerError, match="qp_eq_reduction=true: allowed only with qp_solver='daqp'"):
-        TSIDController(nom, TSIDConfig(qp_solver="proxsuite", qp_eq_reduction=True))
-    TSIDController(nom, TSIDConfig(qp_solver="daqp", qp_eq_reduction=True))  # builds
+def test_equality_elimination_is_daqps_setting_only(nom):
+    """On by default, it reaches DAQP's settings; proxsuite (no such setting) builds with the default."""
+    assert TSIDConfig().qp_eq_reduction
+    c = TSIDController(nom, TSIDConfig(qp_solver="daqp"))
+    assert c.solver.settings.eq_reduction and c.relaxed_solver.settings.eq_reduction
+    off = TSIDController(nom, TSIDConfig(qp_solver="daqp", qp_eq_reduction=False))
+    assert not off.solver.settings.eq_reduction
+    TSIDController(nom, TSIDConfig(qp_solver="proxsuite"))  # builds
 
 
 def _replayed_torques(nom, cfg, states, scale_tau_max=1.0):
@@ -283,8 +287,8 @@ def reach_states(nom):
 
 
 def test_screening_the_torque_rows_gives_the_same_torques_where_no_limit_binds(nom, reach_states):
-    base, st_base, _ = _replayed_torques(nom, TSIDConfig(), reach_states)
-    scr, st_scr, c = _replayed_torques(nom, TSIDConfig(qp_screen_lazy_rows=True), reach_states)
+    base, st_base, _ = _replayed_torques(nom, TSIDConfig(qp_screen_lazy_rows=False), reach_states)
+    scr, st_scr, c = _replayed_torques(nom, TSIDConfig(), reach_states)  # screened by default
     assert c.blocks.n_lazy == 30 and c.blocks.screened_qp.C.shape == (70, 48)
     assert st_base == st_scr == [QPStatus.SOLVED] * len(reach_states)
     np.testing.assert_array_equal(scr, base)  # bit for bit: the same active constraints
@@ -293,8 +297,8 @@ def test_screening_the_torque_rows_gives_the_same_torques_where_no_limit_binds(n
 
 def test_screening_falls_back_to_the_full_qp_where_a_limit_binds(nom, reach_states):
     """With limits at 40 % some torques bind: the screened solution violates them and the full QP decides."""
-    base, st_base, _ = _replayed_torques(nom, TSIDConfig(), reach_states, 0.4)
-    scr, st_scr, c = _replayed_torques(nom, TSIDConfig(qp_screen_lazy_rows=True), reach_states, 0.4)
+    base, st_base, _ = _replayed_torques(nom, TSIDConfig(qp_screen_lazy_rows=False), reach_states, 0.4)
+    scr, st_scr, c = _replayed_torques(nom, TSIDConfig(), reach_states, 0.4)
     tau_max = c.blocks.block("torque_limits").tau_max
     binding = np.isclose(np.abs(base), tau_max, rtol=0, atol=1e-6).any(axis=1)
     assert binding.sum() >= 10  # the case is exercised
