@@ -4,7 +4,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from controllers.base import ControllerError, QPStatus, RobotState
+from controllers.base import QPStatus, RobotState
 from controllers.kernels import joint_acceleration_bounds as _bounds
 from controllers.tsid import TSIDConfig, TSIDController
 from harness.loop import reach_task, run_trial
