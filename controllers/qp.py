@@ -172,22 +172,22 @@ class BlockQP:
         self.relaxed_qp.C[self._slack_rows, n + np.arange(ns)] = -1.0
         # the screened QP: the inequality rows of the blocks that are not lazy (blocks own contiguous rows,
         # so the lazy rows and the kept ones are runs of rows); costs and equalities are the QP's own arrays
-        self._lazy: list[slice] = []
-        self._kept: list[tuple[slice, slice]] = []  # (rows of the QP, rows of the screened QP)
+        lazy: list[list[int]] = []  # (start, stop) in the QP
+        runs: list[list[int]] = []  # (start, stop) in the QP, start in the screened QP
         kept = 0
         for b in self.blocks:
             if b.kind != "ineq":
                 continue
             r = self._rows[b.name]
             if getattr(b, "lazy", False):
-                self._lazy.append(r)
+                lazy.append([r.start, r.stop])
             else:
-                self._kept.append((r, slice(kept, kept + r.stop - r.start)))
+                runs.append([r.start, r.stop, kept])
                 kept += r.stop - r.start
         q = self.qp
         self.screened_qp = QPData(q.H, q.g, q.A, q.b, np.zeros((kept, n)), np.zeros(kept), np.zeros(kept))
-        self._kept_rows = np.array([[a.start, a.stop, b.start] for a, b in self._kept], dtype=np.int64)
-        self._lazy_rows = np.array([[r.start, r.stop] for r in self._lazy], dtype=np.int64).reshape(-1, 2)
+        self._kept_rows = np.array(runs, dtype=np.int64).reshape(-1, 3)
+        self._lazy_rows = np.array(lazy, dtype=np.int64).reshape(-1, 2)
 
     @property
     def n(self) -> int:
@@ -253,7 +253,7 @@ class BlockQP:
     @property
     def n_lazy(self) -> int:
         """Number of inequality rows of the lazy blocks (left out of the screened QP)."""
-        return sum(r.stop - r.start for r in self._lazy)
+        return int((self._lazy_rows[:, 1] - self._lazy_rows[:, 0]).sum())
 
     def screened(self) -> QPData:
         """This tick's QP without the lazy blocks' rows (its costs and equalities are the QP's arrays)."""
