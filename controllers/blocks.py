@@ -23,14 +23,17 @@ block                      kind      rows    math
 ``joint_acceleration``     ineq      na      ``v̇⁻ ≤ v̇_a ≤ v̇⁺`` (1b), relaxable
 ``capture_point``          ineq      8       eq. (2) (robust: minus eq. 5's offset), relaxable
 ``reach``                  cost              ``w_reach ‖J_h v̇ + J̇_h v − ẍ_des‖²``
+``reach`` (error form)     eq        3       ``J_h v̇ − e = ẍ_des − J̇_h v``, cost ``w_reach ‖e‖²``
 ``posture``                cost              ``w_post ‖v̇_a − (kp (q* − q) − kd q̇)‖²``
 ``contact_force``          cost              ``w_force Σ_k ‖(f_x, f_y, τ_x, τ_y, τ_z)_k‖²``
 ``wrench_regularization``  cost              ``ε_w Σ_k ‖w_k‖²``
 ``regularization``         cost              ``ε ‖x‖²`` (conditioning)
 =========================  ========  ======  ====================================================
 
-(All costs carry the ½ of the QP's ``½ xᵀHx + gᵀx``.) Each block's per-tick numbers come from a compiled
-kernel of :mod:`controllers.kernels`.
+(All costs carry the ½ of the QP's ``½ xᵀHx + gᵀx``.) The reach task comes in one of two forms: a cost
+(:class:`ReachTask`), or with its error ``e`` as 3 variables of its own (:class:`ReachErrorTask`, the
+controllers' ``qp_diagonal_hessian``): the same QP once ``e`` is eliminated, with a diagonal Hessian.
+Each block's per-tick numbers come from a compiled kernel of :mod:`controllers.kernels`.
 """
 
 from __future__ import annotations
@@ -373,6 +376,38 @@ class ReachTask(BlockBase):
         )
 
 
+class ReachErrorTask(ReachTask):
+    """:class:`ReachTask` with the task's error as variables: ``J_h v̇ − e = ẍ_des − J̇_h v``, ``w ‖e‖²``.
+
+    The same QP as :class:`ReachTask`'s once ``e`` is eliminated, but its Hessian is diagonal and constant:
+    the reach task is the only term coupling the accelerations (``J_hᵀ J_h``), and here it adds ``w`` on
+    ``e``'s diagonal instead. A solver that factorizes ``H`` every tick (DAQP: ``H = RᵀR``, then every
+    constraint row through ``R⁻¹``) is left a diagonal scaling (docs/performance.md).
+
+    Args:
+        w: weight [-].
+        kp: proportional gain [1/s²].
+        kd: derivative gain [1/s].
+    """
+
+    kind = "eq"
+    n_rows = 3
+    n_vars = 3  # e, the hand's acceleration error [m/s²]
+
+    def setup(self, qp: QPData, rows: slice) -> None:
+        """``−I`` on ``e`` in the rows, ``w I`` in its Hessian."""
+        c = self.cols
+        qp.A[rows, c] = -np.eye(3)
+        qp.H[c, c] += self.w * np.eye(3)
+
+    def update(self, terms: TickTerms, qp: QPData, rows: slice) -> None:
+        """``J_h`` and the right-hand side."""
+        K.reach_error_rows(
+            terms.jh, terms.hand_drift, terms.hand_pos, self.target, terms.v, self.kp, self.kd, qp.A[rows],
+            qp.b[rows],
+        )  # fmt: skip
+
+
 class PostureTask(BlockBase):
     """The joints keep their initial posture: ``w ‖v̇_a − (kp (q* − q) − kd q̇)‖²``.
 
@@ -453,18 +488,20 @@ class WrenchRegularization(BlockBase):
 
 
 class Regularization(BlockBase):
-    """``ε ‖x‖²`` on every variable (conditioning), constant.
+    """``ε ‖x‖²`` on the problem's variables ``x = (v̇, w̃)`` (conditioning), constant.
 
     Args:
         eps: weight [-].
+        n: the variables regularized, the first ``n`` (the blocks' own variables, e.g. a task's error,
+            have their own cost).
     """
 
     name = "regularization"
     dynamic = False
 
-    def __init__(self, eps: float) -> None:
-        self.eps = float(eps)
+    def __init__(self, eps: float, n: int) -> None:
+        self.eps, self.n = float(eps), int(n)
 
     def setup(self, qp: QPData, rows: slice) -> None:
         """``ε`` on the diagonal."""
-        qp.H[np.diag_indices(qp.n)] += self.eps
+        qp.H[np.diag_indices(self.n)] += self.eps

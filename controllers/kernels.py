@@ -347,6 +347,22 @@ def reach_cost(jh, hand_drift, hand_pos, target, v, kp, kd, w, h_out, g_out):  #
 
 
 @njit(cache=True)
+def reach_error_rows(jh, hand_drift, hand_pos, target, v, kp, kd, a_rows, b_rows):  # type: ignore[no-untyped-def]
+    """The reaching task's error ``e`` as variables: ``J_h v̇ − e = ẍ_des − J̇_h v``.
+
+    ``ẍ_des = kp (x* − x) − kd J_h v``, as in :func:`reach_cost`. Writes ``J_h`` into ``a_rows`` (the
+    ``v̇`` columns; the ``−I`` on ``e`` is constant) and the right-hand side into ``b_rows``.
+    """
+    nv = jh.shape[1]
+    for a in range(3):
+        xd = 0.0
+        for col in range(nv):
+            a_rows[a, col] = jh[a, col]
+            xd += jh[a, col] * v[col]
+        b_rows[a] = kp * (target[a] - hand_pos[a]) - kd * xd - hand_drift[a]
+
+
+@njit(cache=True)
 def posture_gradient(q_ref, q, v, iq, ia, kp, kd, w, g_out):  # type: ignore[no-untyped-def]
     """Posture task ``w ‖q̈_a − (kp (q* − q) − kd q̇)‖²``: its gradient (its Hessian ``w I`` is constant)."""
     for r in range(ia.shape[0]):

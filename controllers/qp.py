@@ -2,9 +2,11 @@ r"""A QP assembled from named blocks, each owning its rows (in the spirit of min
 
 The problem is ``min ½ xᵀ H x + gᵀ x`` subject to ``A x = b`` and ``lo ≤ C x ≤ up`` (proxsuite's form).
 A block is one term of the paper's problem (1)–(3): a cost (adds to ``H``, ``g``), an equality block (owns
-rows of ``A``, ``b``) or an inequality block (owns rows of ``C``, ``lo``, ``up``). :class:`BlockQP` lays
-the blocks' rows out once, lets each block write its constant numbers once (``setup``), and every tick
-calls ``update`` on the blocks that change. Adding a constraint is adding one block.
+rows of ``A``, ``b``) or an inequality block (owns rows of ``C``, ``lo``, ``up``). A block may also own
+variables of its own (``n_vars``, e.g. a task's error): they follow the problem's variables, in block
+order. :class:`BlockQP` lays the blocks' rows out once, lets each block write its constant numbers once
+(``setup``), and every tick calls ``update`` on the blocks that change. Adding a constraint is adding
+one block.
 
 An inequality block may be *relaxable*: the relaxed QP (:meth:`BlockQP.relaxed`), used when the hard QP
 fails, gives each of its rows a free slack ``s`` (``lo ≤ C x − s ≤ up``) penalized by ``slack_weight ‖s‖²``.
@@ -83,6 +85,8 @@ class Block(Protocol):
         dynamic: ``update`` must run every tick (False: everything is written by ``setup``).
         lazy: rarely active rows, left out of the screened QP (inequalities only; optional, default
             False).
+        n_vars: variables the block owns, appended after the problem's own (optional, default 0);
+            :class:`BlockQP` sets the block's ``cols`` (their slice of ``x``) before ``setup``.
     """
 
     name: str
@@ -109,6 +113,8 @@ class BlockBase:
     relaxable: bool = False
     dynamic: bool = True
     lazy: bool = False
+    n_vars: int = 0
+    cols: slice = slice(0, 0)
 
     def setup(self, qp: QPData, rows: slice) -> None:
         """Nothing constant by default."""
@@ -121,10 +127,11 @@ class BlockQP:
     """The QP of a list of blocks: layout, constant parts, per-tick update, and the relaxed QP.
 
     Costs are summed in ``H``, ``g``: their constant parts (``setup``) are kept in a copy restored every
-    tick before the dynamic costs add theirs. Rows keep the blocks' order.
+    tick before the dynamic costs add theirs. Rows keep the blocks' order; the blocks' own variables
+    (``n_vars``) follow the ``n`` variables of the problem, in block order.
 
     Args:
-        n: number of variables.
+        n: number of variables of the problem (without the blocks' own).
         blocks: the blocks (names unique).
 
     Raises:
@@ -150,6 +157,11 @@ class BlockQP:
                 self._rows[b.name] = slice(0, 0)
             else:
                 raise ValueError(f"block '{b.name}': kind {b.kind!r}, allowed 'cost', 'eq', 'ineq'")
+        for b in self.blocks:
+            k = int(getattr(b, "n_vars", 0))
+            if k:
+                b.cols = slice(n, n + k)  # type: ignore[attr-defined]
+                n += k
         self.qp = QPData.zeros(n, n_eq, n_in)
         for b in self.blocks:
             b.setup(self.qp, self._rows[b.name])

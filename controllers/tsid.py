@@ -95,6 +95,12 @@ class TSIDConfig:
         "solve first without the torque-limit rows, with them only when a torque is out of its limits "
         "(where none binds, the same solution; faster)",
     )
+    qp_diagonal_hessian: bool = param(
+        False,
+        "the reach task's error as 3 variables with 3 equality rows, so that the QP's Hessian is diagonal "
+        "(the same QP once they are eliminated; DAQP then skips its factorization; best with "
+        "qp_eq_reduction = false)",
+    )
     max_iter: int = param(100, "QP solver iteration limit per solve attempt [-]", 1, 100000)
     max_iter_failing: int = param(
         20, "iteration limit of the hard QP while its failure persists [-]", 1, 100000
@@ -149,7 +155,8 @@ class TSIDController:
         half = 0.5 * (corners.max(axis=0) - corners.min(axis=0))
         kd_posture = config.kd_posture if config.kd_posture >= 0 else 2.0 * math.sqrt(config.kp_posture)
         self.contacts = bl.RigidContacts(config.kp_contact)
-        self.reach = bl.ReachTask(config.w_reach, 0.0, 0.0)  # the task's gains, set by reset
+        reach = bl.ReachErrorTask if config.qp_diagonal_hessian else bl.ReachTask
+        self.reach = reach(config.w_reach, 0.0, 0.0)  # the task's gains, set by reset
         self.posture = bl.PostureTask(self.ia, self.iq, config.w_posture, config.kp_posture, kd_posture)
         self.blocks = BlockQP(
             self.n,
@@ -168,7 +175,7 @@ class TSIDController:
                 self.posture,
                 bl.ContactForceTask(nv, config.w_force),
                 bl.WrenchRegularization(nv, config.wrench_regularization),
-                bl.Regularization(config.regularization),
+                bl.Regularization(config.regularization, self.n),
             ],
         )  # fmt: skip
         st = SolverSettings(

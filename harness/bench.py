@@ -19,6 +19,10 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
 * ``*_step_screened_us``: the classic and robust steps with the torque-limit rows screened
   (``qp_screen_lazy_rows``, on by default: solved without them first), interleaved with it off, and
   ``screened_step_ratio`` the median of their per-tick ratio (on / off);
+* ``*_step_diagonal_us``: the classic and robust steps with the reach task's error as variables
+  (``qp_diagonal_hessian``, off by default: a diagonal Hessian) and DAQP's equality elimination off,
+  interleaved with the scenario's settings (``qp_diagonal_hessian`` off), and
+  ``diagonal_step_ratio`` the median of their per-tick ratio;
 * ``qp_solve_us``: the time around the QP solve (``ControlOutput.qp_solve_time``), robust
   controller, and ``robust_build_us``: the rest of its step, tick by tick (Pinocchio terms, QP build,
   torque decode);
@@ -30,6 +34,10 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
   bench, which the ratio of two medians timed minutes apart does not). That reference is one call
   between steps, with colder caches than ``reference_us``'s loop, so this ratio is below
   ``step_us / reference_us``: compare it with itself, run to run or version to version.
+
+``--set KEY=VALUE`` overrides fields of both scenarios (the timed one and the logging bench's), as in
+``batch``: e.g. ``--set controllers.classic.qp_diagonal_hessian=true`` times that variant everywhere,
+the TSID comparison included.
 
 Whole trials (robust controller, ``--trial-duration``): ``trial_realtime_factor`` (simulated time / wall
 time, no log) and ``trial_realtime_factor_logged`` (with the MCAP log of ``TrialSpec.log_path``).
@@ -291,7 +299,9 @@ def _trial_rtf(scenario: Any, duration: float, logged: bool) -> float:
     return simulated / wall
 
 
-def log_bench(scenario_path: str, duration: float = 5.0, repeats: int = LOG_REPEATS) -> dict[str, Any]:
+def log_bench(
+    scenario_path: str, duration: float = 5.0, repeats: int = LOG_REPEATS, overrides: list[str] | None = None
+) -> dict[str, Any]:
     """Cost of logging one trial (:data:`LOG_TRIAL` of ``scenario_path``), its log's size, its replay.
 
     The log and replay modules and the libraries they use (mcap, protobuf, rerun) are imported first, as
@@ -303,6 +313,7 @@ def log_bench(scenario_path: str, duration: float = 5.0, repeats: int = LOG_REPE
         scenario_path: scenario TOML file.
         duration: simulated duration of the trial [s].
         repeats: logged and unlogged runs, alternating; the best wall time of each is kept.
+        overrides: ``--set`` overrides of the scenario's fields.
 
     Returns:
         ``log_size_mb`` [MB = 10⁶ bytes], ``logged_wall_ratio``, ``replay_s`` [s], and ``log_trial``: the
@@ -321,7 +332,7 @@ def log_bench(scenario_path: str, duration: float = 5.0, repeats: int = LOG_REPE
     from harness.loop import run_trial
     from harness.trial import TrialSpec
 
-    sc = replace(sc_mod.load(scenario_path, []), duration=duration)
+    sc = replace(sc_mod.load(scenario_path, overrides or []), duration=duration)
     controller, mass, com, seed = LOG_TRIAL
     walls: dict[str, list[float]] = {"unlogged": [], "logged": []}
     cpus: dict[str, list[float]] = {"unlogged": [], "logged": []}
@@ -419,6 +430,7 @@ def run_bench(
     log_scenario: str = LOG_SCENARIO,
     log_duration: float = 5.0,
     with_tsid: bool = False,
+    overrides: list[str] | None = None,
 ) -> dict[str, Any]:
     """Measure everything (see the module docstring).
 
@@ -429,6 +441,7 @@ def run_bench(
         log_scenario: scenario TOML file of the logging bench (:func:`log_bench`).
         log_duration: simulated duration of the logging bench's trial [s] (the targets are for 5 s).
         with_tsid: also time the C++ TSID library side by side (:mod:`harness.tsid_compare`).
+        overrides: ``--set`` overrides of both scenarios' fields.
 
     Returns:
         The bench report: per-tick quantities as ``{median, p90, n}`` [µs], real-time factors, machine
@@ -437,10 +450,12 @@ def run_bench(
     from harness import scenario as sc_mod
     from models.nominal import nominal
 
-    sc = sc_mod.load(scenario_path, [])
+    overrides = list(overrides or [])
+    sc = sc_mod.load(scenario_path, overrides)
     nom = nominal(sc.robot)
     report: dict[str, Any] = {
         "scenario": str(scenario_path),
+        "set": overrides,
         "ticks": ticks,
         "trial_duration_s": trial_duration,
     }
@@ -452,7 +467,7 @@ def run_bench(
     report["robust_step_us"] = _stats(robust["step"])
     solver = sc.params_of("classic").get("qp_solver", "daqp")
     other = "proxsuite" if solver == "daqp" else "daqp"
-    sc_other = _with_param(sc, "qp_solver", other)
+    sc_other = _with_params(sc, {"qp_solver": other})
     classic_o = _time_controller(nom, sc_other, "classic", rec_c, ticks)
     robust_o = _time_controller(nom, sc_other, "robust", rec_r, ticks)
     report["qp_solver"] = solver
@@ -461,10 +476,17 @@ def run_bench(
     report["qp_solve_other_solver_us"] = _stats(robust_o["solve"])
     recs = {"classic": rec_c, "robust": rec_r}
     if solver == "daqp":  # timed interleaved on / off, tick by tick: their ratio is the number
-        red = _time_variant(nom, sc, "qp_eq_reduction", recs, ticks, report, "eq_reduction")
+        on, off = {"qp_eq_reduction": True}, {"qp_eq_reduction": False}
+        red = _time_variant(nom, sc, on, off, recs, ticks, report, "eq_reduction")
         report["qp_solve_eq_reduction_us"] = _stats(red["robust"]["solve"])
     # the torque-limit rows screened (solved without them first), timed interleaved on / off
-    _time_variant(nom, sc, "qp_screen_lazy_rows", recs, ticks, report, "screened")
+    on, off = {"qp_screen_lazy_rows": True}, {"qp_screen_lazy_rows": False}
+    _time_variant(nom, sc, on, off, recs, ticks, report, "screened")
+    # the diagonal Hessian (without the equality elimination, which it makes a loss) against the
+    # scenario's settings with the reach cost
+    on, off = {"qp_diagonal_hessian": True, "qp_eq_reduction": False}, {"qp_diagonal_hessian": False}
+    diag = _time_variant(nom, sc, on, off, recs, ticks, report, "diagonal")
+    report["qp_solve_diagonal_us"] = _stats(diag["robust"]["solve"])
     rec_p = _record_trial(sc, "robust_plus", ticks, trial_duration)
     plus = _time_controller(nom, sc, "robust_plus", rec_p, ticks)
     report["robust_plus_step_us"] = _stats(plus["step"])
@@ -478,7 +500,7 @@ def run_bench(
     report["reference_us"] = _stats(_time_reference(nom))
     report["trial_realtime_factor"] = _trial_rtf(sc, trial_duration, logged=False)
     report["trial_realtime_factor_logged"] = _trial_rtf(sc, trial_duration, logged=True)
-    report.update(log_bench(log_scenario, log_duration))
+    report.update(log_bench(log_scenario, log_duration, overrides=overrides))
     ref = report["reference_us"]["median"]
     report["ratios_to_reference"] = {
         k: report[k]["median"] / ref
@@ -501,20 +523,27 @@ def run_bench(
 
 
 def _time_variant(
-    nom: Any, sc: Any, key: str, recs: dict[str, Any], ticks: int, report: dict[str, Any], label: str
+    nom: Any,
+    sc: Any,
+    on: dict[str, Any],
+    off: dict[str, Any],
+    recs: dict[str, Any],
+    ticks: int,
+    report: dict[str, Any],
+    label: str,
 ) -> dict[str, dict[str, Any]]:
-    """Each controller of ``recs`` with the boolean parameter ``key`` on, interleaved with it off.
+    """Each controller of ``recs`` with the parameters ``on``, interleaved with the parameters ``off``.
 
     Writes ``<controller>_step_<label>_us`` (on) and ``<label>_step_ratio`` (per controller, the median
     of the per-tick ratio on / off) into ``report``.
 
     Returns:
-        Per controller, the run with ``key`` on (:func:`_replay`).
+        Per controller, the run with ``on`` (:func:`_replay`).
     """
-    on, off = _with_param(sc, key, True), _with_param(sc, key, False)
+    sc_on, sc_off = _with_params(sc, on), _with_params(sc, off)
     runs, ratios = {}, {}
     for name, rec in recs.items():
-        base, run = _replay(nom, [(off, name), (on, name)], rec, ticks)
+        base, run = _replay(nom, [(sc_off, name), (sc_on, name)], rec, ticks)
         report[f"{name}_step_{label}_us"] = _stats(run["step"])
         ratios[name] = float(np.median(run["step"] / base["step"]))
         runs[name] = run
@@ -522,11 +551,11 @@ def _time_variant(
     return runs
 
 
-def _with_param(sc: Any, key: str, value: Any) -> Any:
-    """The scenario with ``controllers.<name>.<key> = value`` for each timed TSID controller."""
+def _with_params(sc: Any, params: dict[str, Any]) -> Any:
+    """The scenario with ``controllers.<name>.<key> = value`` of ``params`` for each timed TSID controller."""
     names = ("classic", "robust", "robust_plus")
     return replace(
-        sc, controller_params={**sc.controller_params, **{n: {**sc.params_of(n), key: value} for n in names}}
+        sc, controller_params={**sc.controller_params, **{n: {**sc.params_of(n), **params} for n in names}}
     )
 
 
@@ -551,7 +580,10 @@ def check_targets(report: dict[str, Any]) -> dict[str, dict[str, Any]]:
 def format_table(r: dict[str, Any]) -> str:
     """A readable table of a bench report."""
     machine = r["machine"]["processor"]
-    lines = [f"bench: {r['scenario']}, {r['ticks']} ticks, QP solver {r['qp_solver']}, machine {machine!r}"]
+    sets = "".join(f" --set {x}" for x in r.get("set", []))
+    lines = [
+        f"bench: {r['scenario']}{sets}, {r['ticks']} ticks, QP solver {r['qp_solver']}, machine {machine!r}"
+    ]
     lines.append(f"{'quantity':<32}{'median [µs]':>14}{'p90 [µs]':>12}{'/ reference':>13}")
     ref = r["reference_us"]["median"]
     for k in (
@@ -565,6 +597,9 @@ def format_table(r: dict[str, Any]) -> str:
         "qp_solve_eq_reduction_us",
         "classic_step_screened_us",
         "robust_step_screened_us",
+        "classic_step_diagonal_us",
+        "robust_step_diagonal_us",
+        "qp_solve_diagonal_us",
         "robust_plus_step_us",
         "robust_exact_bound_us",
         "robust_bound_us",
@@ -587,6 +622,7 @@ def format_table(r: dict[str, Any]) -> str:
     for key, what in (
         ("screened", "the torque-limit rows screened"),
         ("eq_reduction", "the equality elimination"),
+        ("diagonal", "the diagonal Hessian (qp_diagonal_hessian, qp_eq_reduction off)"),
     ):
         if f"{key}_step_ratio" in r:
             lines.append(
@@ -622,7 +658,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if not (args.log_duration > 0 and math.isfinite(args.log_duration)):
         raise UsageError(f"--log-duration {args.log_duration}: must be > 0 [s]")
     report = run_bench(
-        args.scenario, args.ticks, args.trial_duration, args.log_scenario, args.log_duration, args.tsid
+        args.scenario,
+        args.ticks,
+        args.trial_duration,
+        args.log_scenario,
+        args.log_duration,
+        args.tsid,
+        args.set or [],
     )
     print(format_table(report))
     if args.json:
@@ -652,6 +694,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=float,
         default=5.0,
         help="simulated duration of the logging bench's trial [s] (the logging targets are for 5 s)",
+    )
+    p.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="override a field of both scenarios (repeatable)"
     )
     p.add_argument(
         "--tsid",

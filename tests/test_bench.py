@@ -21,6 +21,9 @@ KEYS = (
     "qp_solve_eq_reduction_us",
     "classic_step_screened_us",
     "robust_step_screened_us",
+    "classic_step_diagonal_us",
+    "robust_step_diagonal_us",
+    "qp_solve_diagonal_us",
     "mj_substep_us",
     "reference_us",
 )
@@ -52,8 +55,10 @@ def test_bench_writes_every_key(tmp_path, capsys):
     assert all(math.isfinite(x) and x > 1.0 for x in r["step_to_reference_interleaved"].values())
     assert set(r["screened_step_ratio"]) == {"classic", "robust"}
     assert all(math.isfinite(x) and x > 0.0 for x in r["screened_step_ratio"].values())
-    assert set(r["eq_reduction_step_ratio"]) == {"classic", "robust"}
-    assert all(math.isfinite(x) and x > 0.0 for x in r["eq_reduction_step_ratio"].values())
+    for variant in ("eq_reduction", "diagonal"):
+        assert set(r[f"{variant}_step_ratio"]) == {"classic", "robust"}
+        assert all(math.isfinite(x) and x > 0.0 for x in r[f"{variant}_step_ratio"].values())
+    assert r["set"] == []
     assert "tsid_ratio" not in r and "tsid_ratio" not in r["targets"]  # measured with --tsid only
     for key, bound, target in bench.TARGETS:
         if key == "tsid_ratio":
@@ -65,6 +70,24 @@ def test_bench_writes_every_key(tmp_path, capsys):
     m = r["machine"]
     assert m["cpu_count"] >= 1 and m["platform"] and m["packages"]["numpy"]
     assert "robust_step_us" in capsys.readouterr().out
+
+
+def test_bench_set_overrides_reach_the_timed_controllers(monkeypatch):
+    """``--set`` reaches the scenario the steps are timed on (recorded in the report)."""
+    seen = []
+    real = bench._time_controller
+
+    def spy(nom, scenario, controller, rec, ticks):
+        seen.append(scenario.params_of(controller).get("qp_diagonal_hessian"))
+        return real(nom, scenario, controller, rec, ticks)
+
+    monkeypatch.setattr(bench, "_time_controller", spy)
+    monkeypatch.setattr(bench, "log_bench", lambda *a, **k: {})  # not this test's subject
+    monkeypatch.setattr(bench, "_trial_rtf", lambda *a, **k: 1.0)
+    monkeypatch.setattr(bench, "check_targets", lambda r: {})
+    sets = [f"controllers.{c}.qp_diagonal_hessian=true" for c in ("classic", "robust", "robust_plus")]
+    r = bench.run_bench(bench.DEFAULT_SCENARIO, 5, 0.02, overrides=sets)
+    assert r["set"] == sets and seen and all(x is True for x in seen)
 
 
 def test_bench_rejects_bad_ticks(capsys):

@@ -82,6 +82,30 @@ def test_block_layout_rows_and_relaxed_qp():
         BlockQP(4, [_Cost(), _Cost()])
 
 
+class _OwnVars(BlockBase):
+    """An equality block with 2 variables of its own: ``x_0 − u_k = 0`` and the cost ``‖u‖²``."""
+
+    name, kind, n_rows, n_vars, dynamic = "own", "eq", 2, 2, False
+
+    def setup(self, qp, rows):
+        qp.A[rows, 0] = 1.0
+        qp.A[rows, self.cols] = -np.eye(2)
+        qp.H[self.cols, self.cols] += 2.0 * np.eye(2)
+
+
+def test_blocks_own_variables_follow_the_problem_and_precede_the_slacks():
+    own, other = _OwnVars(), _OwnVars()
+    other.name = "own2"
+    b = BlockQP(4, [_Rows("i1", "ineq", 3, relaxable=True), own, other])
+    assert b.n == 8 and own.cols == slice(4, 6) and other.cols == slice(6, 8)
+    np.testing.assert_array_equal(b.qp.A[:2, 4:6], -np.eye(2))
+    np.testing.assert_array_equal(b.qp.A[2:, 6:8], -np.eye(2))
+    assert b.slack_columns("i1") == slice(8, 11)
+    r = b.relaxed(slack_weight=5.0)
+    assert r.n == 11 and r.H[4, 4] == 2.0 and r.H[8, 8] == 5.0
+    np.testing.assert_array_equal(r.C[:, 8:], -np.eye(3))
+
+
 def test_qpdata_zeros():
     qp = QPData.zeros(3, 1, 2)
     assert qp.n == 3 and qp.A.shape == (1, 3) and np.all(qp.lo < -1e19) and np.all(qp.up > 1e19)

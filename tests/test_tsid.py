@@ -306,3 +306,29 @@ def test_screening_falls_back_to_the_full_qp_where_a_limit_binds(nom, reach_stat
     solved = np.array([s == QPStatus.SOLVED for s in st_base])
     assert (np.abs(scr[solved]) <= tau_max + 1e-6).all()
     np.testing.assert_allclose(scr, base, rtol=0, atol=1e-6 * np.abs(base).max())
+
+
+def test_the_reach_error_form_is_the_same_qp_with_a_diagonal_hessian(nom, reach_states):
+    """``qp_diagonal_hessian``: the reach task's error as 3 variables. The Hessian is diagonal (and the
+    same every tick), and the torques are the reach cost's, to rounding, with and without DAQP's equality
+    elimination, and with proxsuite (to its tolerance); so are the wrenches and accelerations."""
+    base, st_base, c0 = _replayed_torques(nom, TSIDConfig(), reach_states)
+    for cfg, tol in (
+        (TSIDConfig(qp_diagonal_hessian=True, qp_eq_reduction=False), 1e-9),
+        (TSIDConfig(qp_diagonal_hessian=True), 1e-9),
+        (TSIDConfig(qp_diagonal_hessian=True, qp_solver="proxsuite"), 1e-3),
+    ):
+        states = reach_states if tol < 1e-6 else reach_states[:60]
+        tau, st, c = _replayed_torques(nom, cfg, states)
+        H = c.blocks.qp.H
+        assert c.blocks.n == c0.blocks.n + 3 and c.blocks.n_eq == c0.blocks.n_eq + 3
+        np.testing.assert_array_equal(H, np.diag(np.diag(H)))
+        np.testing.assert_array_equal(np.diag(H)[-3:], c.cfg.w_reach)  # w on e, no regularization
+        assert st == st_base[: len(states)]
+        np.testing.assert_allclose(tau, base[: len(states)], rtol=0, atol=tol * np.abs(base).max())
+        if tol < 1e-6:  # both replayed every state: the same warm start for one more step
+            q, v = reach_states[-1]
+            out = c.compute(0.0, RobotState(q.copy(), v.copy())).diagnostics
+            ref = c0.compute(0.0, RobotState(q.copy(), v.copy())).diagnostics
+            np.testing.assert_allclose(out.contact_wrenches, ref.contact_wrenches, rtol=0, atol=1e-6)
+            np.testing.assert_allclose(out.dv, ref.dv, rtol=0, atol=1e-9)
