@@ -199,6 +199,7 @@ class TrueRobot:
         self.corners = nom.robot.sole_corners()
         self.q = np.zeros(nom.nq)
         self.v = np.zeros(nom.nv)
+        self._stepping = False  # :meth:`sense` began a step that :meth:`step` finishes
         npts = len(self.corners) * len(self.sole_bodies)
         self.tq = TrueQuantities(
             np.zeros(3),
@@ -214,6 +215,7 @@ class TrueRobot:
         """Set the simulator state from Pinocchio ``q, v``."""
         self.bridge.to_mujoco(q, v, self.data.qpos, self.data.qvel)
         mujoco.mj_forward(self.model, self.data)
+        self._stepping = False
 
     def read_state(self) -> RobotState:
         """The measured state in Pinocchio conventions (views on preallocated arrays)."""
@@ -226,6 +228,23 @@ class TrueRobot:
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         mujoco.mj_comVel(m, d)
+        return self._true_quantities()
+
+    def sense(self) -> TrueQuantities:
+        """Begin a MuJoCo step at the current state, and read the true quantities from it.
+
+        ``mj_step1`` runs MuJoCo's position and velocity stages (the kinematics, CoM and CoM velocity
+        among them), which the step needs anyway; :meth:`step` finishes it with ``mj_step2``. Together they
+        are ``mj_step`` (the Euler integrator), so a tick computes the kinematics once, not twice. The
+        quantities are :meth:`update_true_quantities`'s, to the bit.
+        """
+        mujoco.mj_step1(self.model, self.data)
+        self._stepping = True
+        return self._true_quantities()
+
+    def _true_quantities(self) -> TrueQuantities:
+        """The true quantities from MuJoCo's kinematics, CoM and CoM velocity at the current state."""
+        m, d = self.model, self.data
         mujoco.mj_subtreeVel(m, d)
         tq = self.tq
         tq.base_tilt, tq.sole_tilt, tq.sole_lift = _true_quantities(
@@ -236,9 +255,13 @@ class TrueRobot:
         return tq
 
     def step(self, tau: np.ndarray, substeps: int) -> None:
-        """Hold ``tau`` (Pinocchio order) for ``substeps`` MuJoCo steps."""
+        """Hold ``tau`` (Pinocchio order) for ``substeps`` MuJoCo steps (the first begun by :meth:`sense`)."""
         self.bridge.torques_to_ctrl(tau, self.data.ctrl)
-        for _ in range(substeps):
+        first = 0
+        if self._stepping:
+            mujoco.mj_step2(self.model, self.data)
+            self._stepping, first = False, 1
+        for _ in range(first, substeps):
             mujoco.mj_step(self.model, self.data)
 
 
@@ -428,7 +451,7 @@ def run_trial(
         for k in range(n_steps):
             t = k * sc.control_period
             state = sim.read_state()
-            tq = sim.update_true_quantities()
+            tq = sim.sense()
             if not (np.isfinite(state.q).all() and np.isfinite(state.v).all()):
                 fell, fall_time, fall_reason = True, t, "non-finite state"
                 break

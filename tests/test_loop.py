@@ -139,3 +139,24 @@ def test_true_quantities_are_mujocos(nom, true_zero):
         np.testing.assert_allclose(tq.B[: tq.ns], B, atol=1e-12)
         np.testing.assert_allclose(tq.b[: tq.ns], b, atol=1e-12)
         assert cp_violation(B, b, tq.cp) == pytest.approx(max(0.0, float((B @ tq.cp - b).max())), abs=1e-15)
+
+
+def test_sense_then_step_is_mj_step_bit_for_bit(nom, true_zero):
+    """The loop's tick, ``sense`` (``mj_step1`` and the true quantities) then ``step`` (``mj_step2`` and
+    the other substeps), reads and simulates exactly what ``update_true_quantities`` then ``mj_step`` do."""
+    a, b = TrueRobot(true_zero, nom), TrueRobot(true_zero, nom)
+    rng = np.random.default_rng(3)
+    v0 = 0.05 * rng.standard_normal(nom.nv)
+    for sim in (a, b):
+        sim.set_state(nom.q_ref, v0)
+    tau = 5.0 * rng.standard_normal(nom.na)
+    for _ in range(20):
+        ta, tb = a.sense(), b.update_true_quantities()
+        for f in ("com", "com_vel", "cp", "hand", "points"):
+            np.testing.assert_array_equal(getattr(ta, f), getattr(tb, f))
+        assert (ta.base_tilt, ta.sole_tilt, ta.sole_lift) == (tb.base_tilt, tb.sole_tilt, tb.sole_lift)
+        a.step(tau, 2)
+        b.step(tau, 2)
+        np.testing.assert_array_equal(a.data.qpos, b.data.qpos)
+        np.testing.assert_array_equal(a.data.qvel, b.data.qvel)
+    assert a.data.time == b.data.time == pytest.approx(20 * 2 * true_zero.model.opt.timestep)
