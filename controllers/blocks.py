@@ -423,6 +423,7 @@ class PostureTask(BlockBase):
     """
 
     name = "posture"
+    updates_hessian = False  # its Hessian is constant (setup)
 
     def __init__(self, ia: np.ndarray, iq: np.ndarray, w: float, kp: float, kd: float) -> None:
         self.ia = np.asarray(ia, dtype=np.int64)

@@ -41,6 +41,8 @@ class QPData:
         C: inequality matrix.  # (n_in, n)
         lo: inequality lower bounds (``-INF``: none).  # (n_in,)
         up: inequality upper bounds (``INF``: none).  # (n_in,)
+        AC: the buffer whose two parts (views) ``A`` and ``C`` are, or None: a solver that takes the rows
+            stacked (DAQP) reads it without copying them (:meth:`stacked_rows`).  # (n_eq + n_in, n)
     """
 
     H: np.ndarray
@@ -50,18 +52,21 @@ class QPData:
     C: np.ndarray
     lo: np.ndarray
     up: np.ndarray
+    AC: np.ndarray | None = None
 
     @staticmethod
     def zeros(n: int, n_eq: int, n_in: int) -> QPData:
-        """An all-zero QP of the given sizes (no inequality bound active)."""
+        """An all-zero QP of the given sizes (no inequality bound active), ``A`` and ``C`` stacked."""
+        ac = np.zeros((n_eq + n_in, n))
         return QPData(
             np.zeros((n, n)),
             np.zeros(n),
-            np.zeros((n_eq, n)),
+            ac[:n_eq],
             np.zeros(n_eq),
-            np.zeros((n_in, n)),
+            ac[n_eq:],
             np.full(n_in, -INF),
             np.full(n_in, INF),
+            ac,
         )
 
     @property
@@ -69,8 +74,20 @@ class QPData:
         """Number of variables."""
         return int(self.H.shape[0])
 
+    def stacked_rows(self) -> np.ndarray | None:
+        """``[A; C]`` without a copy while ``A`` and ``C`` are the two parts of ``AC``; else None."""
+        ac = self.AC
+        if (
+            ac is not None
+            and self.A.base is ac
+            and self.C.base is ac
+            and ac.shape[0] == self.A.shape[0] + self.C.shape[0]
+        ):
+            return ac
+        return None
+
     def arrays(self) -> tuple[np.ndarray, ...]:
-        """``(H, g, A, b, C, lo, up)``."""
+        """``(H, g, A, b, C, lo, up)`` (proxsuite's order)."""
         return self.H, self.g, self.A, self.b, self.C, self.lo, self.up
 
 
@@ -87,6 +104,8 @@ class Block(Protocol):
             False).
         n_vars: variables the block owns, appended after the problem's own (optional, default 0);
             :class:`BlockQP` sets the block's ``cols`` (their slice of ``x``) before ``setup``.
+        updates_hessian: a dynamic cost's ``update`` adds to ``H`` (optional, default True; False: to
+            ``g`` only, so that ``H`` need not be restored every tick).
     """
 
     name: str
@@ -115,6 +134,7 @@ class BlockBase:
     lazy: bool = False
     n_vars: int = 0
     cols: slice = slice(0, 0)
+    updates_hessian: bool = True
 
     def setup(self, qp: QPData, rows: slice) -> None:
         """Nothing constant by default."""
@@ -127,8 +147,9 @@ class BlockQP:
     """The QP of a list of blocks: layout, constant parts, per-tick update, and the relaxed QP.
 
     Costs are summed in ``H``, ``g``: their constant parts (``setup``) are kept in a copy restored every
-    tick before the dynamic costs add theirs. Rows keep the blocks' order; the blocks' own variables
-    (``n_vars``) follow the ``n`` variables of the problem, in block order.
+    tick before the dynamic costs add theirs (``H`` only when one of them adds to it). Rows keep the
+    blocks' order; the blocks' own variables (``n_vars``) follow the ``n`` variables of the problem, in
+    block order.
 
     Args:
         n: number of variables of the problem (without the blocks' own).
@@ -168,7 +189,9 @@ class BlockQP:
         self._h0 = self.qp.H.copy()  # the constant costs
         self._g0 = self.qp.g.copy()
         self._dynamic = [(b, self._rows[b.name]) for b in self.blocks if b.dynamic]
-        self._dynamic_costs = any(b.dynamic and b.kind == "cost" for b in self.blocks)
+        costs = [b for b in self.blocks if b.dynamic and b.kind == "cost"]
+        self._dynamic_gradient = bool(costs)
+        self._dynamic_hessian = any(getattr(b, "updates_hessian", True) for b in costs)
         # the relaxed QP: one slack column per row of the relaxable blocks
         relax = [b.name for b in self.blocks if b.kind == "ineq" and b.relaxable]
         self._slack_cols: dict[str, slice] = {}
@@ -197,7 +220,8 @@ class BlockQP:
                 runs.append([r.start, r.stop, kept])
                 kept += r.stop - r.start
         q = self.qp
-        self.screened_qp = QPData(q.H, q.g, q.A, q.b, np.zeros((kept, n)), np.zeros(kept), np.zeros(kept))
+        s = QPData.zeros(n, n_eq, kept)  # its equality rows are the QP's, copied next to the kept rows
+        self.screened_qp = QPData(q.H, q.g, s.A, q.b, s.C, s.lo, s.up, s.AC)
         self._kept_rows = np.array(runs, dtype=np.int64).reshape(-1, 3)
         self._lazy_rows = np.array(lazy, dtype=np.int64).reshape(-1, 2)
 
@@ -255,8 +279,9 @@ class BlockQP:
     def update(self, terms: Any) -> QPData:
         """This tick's QP: constant costs restored, then every dynamic block's ``update``."""
         qp = self.qp
-        if self._dynamic_costs:
+        if self._dynamic_hessian:
             np.copyto(qp.H, self._h0)
+        if self._dynamic_gradient:
             np.copyto(qp.g, self._g0)
         for b, rows in self._dynamic:
             b.update(terms, qp, rows)
@@ -268,8 +293,9 @@ class BlockQP:
         return int((self._lazy_rows[:, 1] - self._lazy_rows[:, 0]).sum())
 
     def screened(self) -> QPData:
-        """This tick's QP without the lazy blocks' rows (its costs and equalities are the QP's arrays)."""
+        """This tick's QP without the lazy blocks' rows (its costs and ``b`` are the QP's arrays)."""
         qp, s = self.qp, self.screened_qp
+        np.copyto(s.A, qp.A)
         _copy_rows(qp.C, qp.lo, qp.up, self._kept_rows, s.C, s.lo, s.up)
         return s
 

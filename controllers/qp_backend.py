@@ -192,7 +192,8 @@ class ProxsuiteSolver:
 class DaqpSolver:
     """DAQP (Arnström, Bemporad & Axehill 2022): a dual active-set solver, exact on convergence.
 
-    The equalities and inequalities are stacked (``[A; C]``, the equalities flagged immutable); the
+    The equalities and inequalities are stacked (``[A; C]``, the equalities flagged immutable; the QP's
+    own ``AC`` when it has one, else a copy); the
     workspace, and with it the active set, is kept between ticks. Under a budget the iteration limit is
     ``max_iter_failing``.
 
@@ -245,8 +246,11 @@ class DaqpSolver:
     def solve(self, qp: QPData, budget: bool = False, warm: tuple[np.ndarray, ...] | None = None) -> bool:
         """Update (or set up) and solve."""
         ne = self.n_eq
-        self._ac[:ne] = qp.A
-        self._ac[ne:] = qp.C
+        ac = qp.stacked_rows()
+        if ac is None:  # A and C apart: stacked here
+            ac = self._ac
+            ac[:ne] = qp.A
+            ac[ne:] = qp.C
         self._up[:ne] = qp.b
         self._up[ne:] = qp.up
         self._lo[:ne] = qp.b
@@ -254,9 +258,9 @@ class DaqpSolver:
         if self._model is None:
             self._model = self._daqp.Model()
             self._iter_limit = -1
-            flag = self._model.setup(qp.H, qp.g, self._ac, self._up, self._lo, self._sense)[0]
+            flag = self._model.setup(qp.H, qp.g, ac, self._up, self._lo, self._sense)[0]
         else:
-            flag = self._model.update(H=qp.H, f=qp.g, A=self._ac, bupper=self._up, blower=self._lo)
+            flag = self._model.update(H=qp.H, f=qp.g, A=ac, bupper=self._up, blower=self._lo)
         if flag < 0:  # e.g. lower bounds above upper ones, or H not positive definite
             self.reset()
             self.iterations = 0

@@ -110,3 +110,24 @@ def test_daqp_equality_reduction_gives_the_same_solutions_and_verdicts(recorded_
     s = DaqpSolver(n, n_eq, n_in + 1, SolverSettings(eq_reduction=True))
     assert not s.solve(bad)
     assert not s.solve(bad, budget=True)
+
+
+def test_daqp_reads_stacked_rows_in_place_and_the_same_as_a_copy(recorded_qps):
+    """A QP whose ``A`` and ``C`` are the parts of one buffer (``QPData.zeros``) goes to DAQP without a
+    copy of its rows; one whose rows are apart (a deep copy, or ``C`` replaced) is stacked by the solver.
+    Both give the same solutions, bit for bit."""
+    qp0 = recorded_qps[0]
+    n, n_eq, n_in = qp0.n, qp0.A.shape[0], qp0.C.shape[0]
+    assert qp0.stacked_rows() is None  # a deep copy: A and C are no longer views of AC
+    stacked = QPData.zeros(n, n_eq, n_in)
+    ac = stacked.stacked_rows()
+    assert ac is not None and ac.shape == (n_eq + n_in, n)
+    apart, together = DaqpSolver(n, n_eq, n_in, SolverSettings()), DaqpSolver(n, n_eq, n_in, SolverSettings())
+    for qp in recorded_qps[:40]:
+        for name in ("H", "g", "A", "b", "C", "lo", "up"):
+            np.copyto(getattr(stacked, name), getattr(qp, name))
+        assert apart.solve(qp) and together.solve(stacked)
+        np.testing.assert_array_equal(together.x, apart.x)
+    assert not together._ac.any()  # never needed
+    stacked.C = stacked.C.copy()
+    assert stacked.stacked_rows() is None
