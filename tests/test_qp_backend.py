@@ -40,15 +40,15 @@ def recorded_qps(nom):
     return qps
 
 
-def test_solvers_agree_on_the_forces(recorded_qps):
+def test_solvers_agree_on_the_forces(nom, recorded_qps):
     tight = SolverSettings(eps_abs=1e-12, max_iter=1000)
     n, n_eq, n_in = recorded_qps[0].n, recorded_qps[0].A.shape[0], recorded_qps[0].C.shape[0]
     prox, daqp = ProxsuiteSolver(n, n_eq, n_in, tight), DaqpSolver(n, n_eq, n_in, tight)
-    nv = n - 12
+    nv, w = nom.nv, slice(nom.nv, nom.nv + 12)  # x = (v̇, the two wrenches, the blocks' own variables)
     worst_f = worst_a = 0.0
     for qp in recorded_qps:
         assert prox.solve(qp) and daqp.solve(qp)
-        worst_f = max(worst_f, float(np.abs(WRENCH_SCALE * (prox.x[nv:] - daqp.x[nv:])).max()))
+        worst_f = max(worst_f, float(np.abs(WRENCH_SCALE * (prox.x[w] - daqp.x[w])).max()))
         worst_a = max(worst_a, float(np.abs(prox.x[:nv] - daqp.x[:nv]).max()))
     assert len(recorded_qps) >= 100
     assert worst_f < 1e-6, worst_f  # [N], [N·m]
@@ -66,10 +66,10 @@ def test_solutions_satisfy_their_constraints(recorded_qps):
             assert np.all(cx <= qp.up + 1e-5) and np.all(cx >= qp.lo - 1e-5)
 
 
-def test_an_infeasible_qp_is_refused_by_both(recorded_qps):
+def test_an_infeasible_qp_is_refused_by_both(nom, recorded_qps):
     qp = copy.deepcopy(recorded_qps[0])
     # the vertical forces of both feet at most −1 N: no wrench can hold the robot
-    nv = qp.n - 12
+    nv = nom.nv
     row = np.zeros(qp.n)
     row[nv + 2] = row[nv + 8] = 1.0
     qp.C = np.vstack([qp.C, row])
@@ -86,7 +86,7 @@ def test_unknown_solver():
         make_solver("osqp", 3, 0, 0, SolverSettings())
 
 
-def test_daqp_equality_reduction_gives_the_same_solutions_and_verdicts(recorded_qps):
+def test_daqp_equality_reduction_gives_the_same_solutions_and_verdicts(nom, recorded_qps):
     """``qp_eq_reduction`` (DAQP eliminates the 18 equality rows first) changes the work, not the answer:
     the same solutions to rounding on the recorded QPs, warm started tick after tick, and the same refusal
     of an infeasible one."""
@@ -101,7 +101,7 @@ def test_daqp_equality_reduction_gives_the_same_solutions_and_verdicts(recorded_
         assert np.abs(qp.A @ reduced.x - qp.b).max() < 1e-9
     assert worst < 1e-10, worst
     bad = copy.deepcopy(qp0)
-    nv = n - 12
+    nv = nom.nv
     row = np.zeros(n)
     row[nv + 2] = row[nv + 8] = 1.0  # both feet's vertical forces at most −1 N
     bad.C = np.vstack([bad.C, row])

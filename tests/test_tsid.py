@@ -289,7 +289,7 @@ def reach_states(nom):
 def test_screening_the_torque_rows_gives_the_same_torques_where_no_limit_binds(nom, reach_states):
     base, st_base, _ = _replayed_torques(nom, TSIDConfig(qp_screen_lazy_rows=False), reach_states)
     scr, st_scr, c = _replayed_torques(nom, TSIDConfig(), reach_states)  # screened by default
-    assert c.blocks.n_lazy == 30 and c.blocks.screened_qp.C.shape == (70, 48)
+    assert c.blocks.n_lazy == 30 and c.blocks.screened_qp.C.shape == (70, c.blocks.n)
     assert st_base == st_scr == [QPStatus.SOLVED] * len(reach_states)
     np.testing.assert_array_equal(scr, base)  # bit for bit: the same active constraints
     assert c.solver._model is None  # the full QP was never needed
@@ -312,7 +312,8 @@ def test_the_reach_error_form_is_the_same_qp_with_a_diagonal_hessian(nom, reach_
     """``qp_diagonal_hessian``: the reach task's error as 3 variables. The Hessian is diagonal (and the
     same every tick), and the torques are the reach cost's, to rounding, with and without DAQP's equality
     elimination, and with proxsuite (to its tolerance); so are the wrenches and accelerations."""
-    base, st_base, c0 = _replayed_torques(nom, TSIDConfig(), reach_states)
+    cost = TSIDConfig(qp_diagonal_hessian=False, qp_eq_reduction=True)  # the reach task as a cost
+    base, st_base, c0 = _replayed_torques(nom, cost, reach_states)
     for cfg, tol in (
         (TSIDConfig(qp_diagonal_hessian=True, qp_eq_reduction=False), 1e-9),
         (TSIDConfig(qp_diagonal_hessian=True), 1e-9),
