@@ -87,8 +87,9 @@ class TSIDConfig:
     eps_abs: float = param(1e-6, "QP solver absolute tolerance [-]", 1e-12, 1e-2, lo_open=True)
     qp_eq_reduction: bool = param(
         True,
-        "DAQP eliminates the equality rows before solving (same solution to rounding; faster); "
-        "proxsuite has no such setting and solves the QP as it is",
+        "DAQP eliminates the equality rows before solving (same solution to rounding; faster with the "
+        "reach task as a cost, slower with qp_diagonal_hessian); proxsuite has no such setting and solves "
+        "the QP as it is",
     )
     qp_screen_lazy_rows: bool = param(
         True,

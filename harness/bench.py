@@ -20,9 +20,9 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
   (``qp_screen_lazy_rows``, on by default: solved without them first), interleaved with it off, and
   ``screened_step_ratio`` the median of their per-tick ratio (on / off);
 * ``*_step_diagonal_us``: the classic and robust steps with the reach task's error as variables
-  (``qp_diagonal_hessian``, off by default: a diagonal Hessian) and DAQP's equality elimination off,
-  interleaved with the scenario's settings (``qp_diagonal_hessian`` off), and
-  ``diagonal_step_ratio`` the median of their per-tick ratio;
+  (``qp_diagonal_hessian``: a diagonal Hessian) and DAQP's equality elimination off, interleaved with the
+  reach task as a cost and the elimination on (each formulation with the setting that makes it faster),
+  and ``diagonal_step_ratio`` the median of their per-tick ratio;
 * ``qp_solve_us``: the time around the QP solve (``ControlOutput.qp_solve_time``), robust
   controller, and ``robust_build_us``: the rest of its step, tick by tick (Pinocchio terms, QP build,
   torque decode);
@@ -482,9 +482,10 @@ def run_bench(
     # the torque-limit rows screened (solved without them first), timed interleaved on / off
     on, off = {"qp_screen_lazy_rows": True}, {"qp_screen_lazy_rows": False}
     _time_variant(nom, sc, on, off, recs, ticks, report, "screened")
-    # the diagonal Hessian (without the equality elimination, which it makes a loss) against the
-    # scenario's settings with the reach cost
-    on, off = {"qp_diagonal_hessian": True, "qp_eq_reduction": False}, {"qp_diagonal_hessian": False}
+    # the diagonal Hessian (without the equality elimination, which it makes a loss) against the reach
+    # cost with the elimination
+    on = {"qp_diagonal_hessian": True, "qp_eq_reduction": False}
+    off = {"qp_diagonal_hessian": False, "qp_eq_reduction": True}
     diag = _time_variant(nom, sc, on, off, recs, ticks, report, "diagonal")
     report["qp_solve_diagonal_us"] = _stats(diag["robust"]["solve"])
     rec_p = _record_trial(sc, "robust_plus", ticks, trial_duration)
