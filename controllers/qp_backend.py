@@ -193,9 +193,8 @@ class DaqpSolver:
     """DAQP (Arnström, Bemporad & Axehill 2022): a dual active-set solver, exact on convergence.
 
     The equalities and inequalities are stacked (``[A; C]``, the equalities flagged immutable; the QP's
-    own ``AC`` when it has one, else a copy); the
-    workspace, and with it the active set, is kept between ticks. Under a budget the iteration limit is
-    ``max_iter_failing``.
+    own ``AC`` when it has one, else a copy); the workspace, and with it the active set, is kept between
+    ticks. Under a budget the iteration limit is ``max_iter_failing``.
 
     Args:
         n: variables.
