@@ -86,7 +86,7 @@ class TSIDConfig:
     )
     eps_abs: float = param(1e-6, "QP solver absolute tolerance [-]", 1e-12, 1e-2, lo_open=True)
     qp_eq_reduction: bool = param(
-        True,
+        False,
         "DAQP eliminates the equality rows before solving (same solution to rounding; faster with the "
         "reach task as a cost, slower with qp_diagonal_hessian); proxsuite has no such setting and solves "
         "the QP as it is",
@@ -97,7 +97,7 @@ class TSIDConfig:
         "(where none binds, the same solution; faster)",
     )
     qp_diagonal_hessian: bool = param(
-        False,
+        True,
         "the reach task's error as 3 variables with 3 equality rows, so that the QP's Hessian is diagonal "
         "(the same QP once they are eliminated; DAQP then skips its factorization; best with "
         "qp_eq_reduction = false)",
