@@ -14,7 +14,7 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
 * ``*_other_solver_us``: the classic and robust steps and the robust solve with the other QP solver than
   the scenario's (``qp_solver``: the scenario's, DAQP by default; the other: proxsuite);
 * ``*_eq_reduction_us``: the classic and robust steps and the robust solve with DAQP's elimination of the
-  equality rows (``qp_eq_reduction``, on by default), timed interleaved with it off, tick by tick, and
+  equality rows (``qp_eq_reduction``, off by default), timed interleaved with it off, tick by tick, and
   ``eq_reduction_step_ratio``: the median of their per-tick ratio (on / off) for each controller;
 * ``*_step_screened_us``: the classic and robust steps with the torque-limit rows screened
   (``qp_screen_lazy_rows``, on by default: solved without them first), interleaved with it off, and

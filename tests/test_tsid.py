@@ -256,13 +256,13 @@ def test_held_steps_hold_the_previous_torques(monkeypatch):
 
 
 def test_equality_elimination_is_daqps_setting_only(nom):
-    """On by default, it reaches DAQP's settings; proxsuite (no such setting) builds with the default."""
-    assert TSIDConfig().qp_eq_reduction
-    c = TSIDController(nom, TSIDConfig(qp_solver="daqp"))
-    assert c.solver.settings.eq_reduction and c.relaxed_solver.settings.eq_reduction
-    off = TSIDController(nom, TSIDConfig(qp_solver="daqp", qp_eq_reduction=False))
-    assert not off.solver.settings.eq_reduction
-    TSIDController(nom, TSIDConfig(qp_solver="proxsuite"))  # builds
+    """Off by default (with the diagonal Hessian it costs more than it saves); on, it reaches DAQP's
+    settings; proxsuite (no such setting) builds either way."""
+    assert not TSIDConfig().qp_eq_reduction and TSIDConfig().qp_diagonal_hessian
+    on = TSIDController(nom, TSIDConfig(qp_solver="daqp", qp_eq_reduction=True))
+    assert on.solver.settings.eq_reduction and on.relaxed_solver.settings.eq_reduction
+    assert not TSIDController(nom, TSIDConfig(qp_solver="daqp")).solver.settings.eq_reduction
+    TSIDController(nom, TSIDConfig(qp_solver="proxsuite", qp_eq_reduction=True))  # builds
 
 
 def _replayed_torques(nom, cfg, states, scale_tau_max=1.0):
