@@ -14,13 +14,14 @@ fails, gives each of its rows a free slack ``s`` (``lo ≤ C x − s ≤ up``) p
 An inequality block may be *lazy*: its rows are rarely active (the torque limits), so a controller may
 solve the screened QP without them (:meth:`BlockQP.screened`) and keep that solution when it satisfies
 them (:meth:`BlockQP.lazy_violation`): it is then the full QP's solution, since an active-set solver's
-solution depends on its active constraints only.
+solution depends on its active constraints only. The lazy blocks' rows come after all the others, so the
+screened QP is the first rows of the QP: views, not a copy.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -53,6 +54,24 @@ class QPData:
     lo: np.ndarray
     up: np.ndarray
     AC: np.ndarray | None = None
+    _parts: tuple[np.ndarray, np.ndarray] | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        """Note whether ``A`` and ``C`` are the two parts of ``AC`` in memory (checked once, here)."""
+        ac = self.AC
+        if ac is None or not ac.flags.c_contiguous:
+            return
+        start = ac.__array_interface__["data"][0]
+        row = ac.strides[0]
+        a, c = self.A, self.C
+        if (
+            a.shape[0] + c.shape[0] == ac.shape[0]
+            and a.shape[1:] == c.shape[1:] == ac.shape[1:]
+            and a.strides == c.strides == ac.strides
+            and a.__array_interface__["data"][0] == start
+            and c.__array_interface__["data"][0] == start + a.shape[0] * row
+        ):
+            self._parts = (a, c)
 
     @staticmethod
     def zeros(n: int, n_eq: int, n_in: int) -> QPData:
@@ -76,14 +95,11 @@ class QPData:
 
     def stacked_rows(self) -> np.ndarray | None:
         """``[A; C]`` without a copy while ``A`` and ``C`` are the two parts of ``AC``; else None."""
-        ac = self.AC
-        if (
-            ac is not None
-            and self.A.base is ac
-            and self.C.base is ac
-            and ac.shape[0] == self.A.shape[0] + self.C.shape[0]
-        ):
-            return ac
+        parts, a, c = self._parts, self.A, self.C
+        # the same arrays as when checked, still views of one buffer (a deep copy or a pickle of the QP
+        # copies them apart: then their base is gone)
+        if parts is not None and a is parts[0] and c is parts[1] and a.base is not None and a.base is c.base:
+            return self.AC
         return None
 
     def arrays(self) -> tuple[np.ndarray, ...]:
@@ -148,8 +164,8 @@ class BlockQP:
 
     Costs are summed in ``H``, ``g``: their constant parts (``setup``) are kept in a copy restored every
     tick before the dynamic costs add theirs (``H`` only when one of them adds to it). Rows keep the
-    blocks' order; the blocks' own variables (``n_vars``) follow the ``n`` variables of the problem, in
-    block order.
+    blocks' order, the lazy blocks' inequality rows after all the others; the blocks' own variables
+    (``n_vars``) follow the ``n`` variables of the problem, in block order.
 
     Args:
         n: number of variables of the problem (without the blocks' own).
@@ -171,13 +187,18 @@ class BlockQP:
             if b.kind == "eq":
                 self._rows[b.name] = slice(n_eq, n_eq + b.n_rows)
                 n_eq += b.n_rows
-            elif b.kind == "ineq":
+            elif b.kind == "ineq" and not getattr(b, "lazy", False):
                 self._rows[b.name] = slice(n_in, n_in + b.n_rows)
                 n_in += b.n_rows
             elif b.kind == "cost":
                 self._rows[b.name] = slice(0, 0)
-            else:
+            elif b.kind != "ineq":
                 raise ValueError(f"block '{b.name}': kind {b.kind!r}, allowed 'cost', 'eq', 'ineq'")
+        kept = n_in  # the rows of the screened QP
+        for b in self.blocks:  # the lazy blocks' rows last
+            if b.kind == "ineq" and getattr(b, "lazy", False):
+                self._rows[b.name] = slice(n_in, n_in + b.n_rows)
+                n_in += b.n_rows
         for b in self.blocks:
             k = int(getattr(b, "n_vars", 0))
             if k:
@@ -205,25 +226,12 @@ class BlockQP:
         ns = len(self._slack_rows)
         self.relaxed_qp = QPData.zeros(n + ns, n_eq, n_in)
         self.relaxed_qp.C[self._slack_rows, n + np.arange(ns)] = -1.0
-        # the screened QP: the inequality rows of the blocks that are not lazy (blocks own contiguous rows,
-        # so the lazy rows and the kept ones are runs of rows); costs and equalities are the QP's own arrays
-        lazy: list[list[int]] = []  # (start, stop) in the QP
-        runs: list[list[int]] = []  # (start, stop) in the QP, start in the screened QP
-        kept = 0
-        for b in self.blocks:
-            if b.kind != "ineq":
-                continue
-            r = self._rows[b.name]
-            if getattr(b, "lazy", False):
-                lazy.append([r.start, r.stop])
-            else:
-                runs.append([r.start, r.stop, kept])
-                kept += r.stop - r.start
-        q = self.qp
-        s = QPData.zeros(n, n_eq, kept)  # its equality rows are the QP's, copied next to the kept rows
-        self.screened_qp = QPData(q.H, q.g, s.A, q.b, s.C, s.lo, s.up, s.AC)
-        self._kept_rows = np.array(runs, dtype=np.int64).reshape(-1, 3)
-        self._lazy_rows = np.array(lazy, dtype=np.int64).reshape(-1, 2)
+        # the screened QP: the QP's arrays without the lazy rows, its first ``kept`` inequality rows (views)
+        q, ac = self.qp, self.qp.AC
+        if ac is None:  # QPData.zeros stacks A and C
+            raise RuntimeError("the block QP's rows are not stacked")
+        self.screened_qp = QPData(q.H, q.g, q.A, q.b, q.C[:kept], q.lo[:kept], q.up[:kept], ac[: n_eq + kept])
+        self._lazy_rows = np.array([[kept, n_in]], dtype=np.int64)
 
     @property
     def n(self) -> int:
@@ -293,11 +301,8 @@ class BlockQP:
         return int((self._lazy_rows[:, 1] - self._lazy_rows[:, 0]).sum())
 
     def screened(self) -> QPData:
-        """This tick's QP without the lazy blocks' rows (its costs and ``b`` are the QP's arrays)."""
-        qp, s = self.qp, self.screened_qp
-        np.copyto(s.A, qp.A)
-        _copy_rows(qp.C, qp.lo, qp.up, self._kept_rows, s.C, s.lo, s.up)
-        return s
+        """This tick's QP without the lazy blocks' rows (views of the QP's arrays: nothing to copy)."""
+        return self.screened_qp
 
     def lazy_violation(self, x: np.ndarray) -> float:
         """How far ``x`` is outside the lazy rows of this tick's QP, ``max(C x − up, lo − C x, 0)``."""
@@ -317,20 +322,6 @@ class BlockQP:
         np.copyto(r.lo, qp.lo)
         np.copyto(r.up, qp.up)
         return r
-
-
-@njit(cache=True)
-def _copy_rows(C, lo, up, runs, C_out, lo_out, up_out):  # type: ignore[no-untyped-def]
-    """Copy rows of ``C``, ``lo``, ``up``: per run ``(start, stop, dst)``, rows ``start..stop``.
-
-    They go to rows ``dst..`` of the outputs (one run per block: blocks own contiguous rows).
-    """
-    for k in range(runs.shape[0]):
-        start, stop, dst = runs[k, 0], runs[k, 1], runs[k, 2]
-        for i in range(stop - start):
-            C_out[dst + i] = C[start + i]
-            lo_out[dst + i] = lo[start + i]
-            up_out[dst + i] = up[start + i]
 
 
 @njit(cache=True)

@@ -9,8 +9,9 @@ states, each in its own process:
 2. ``gate dump STATES.npz OUT.npz`` (once per checkout): rebuild each trial's true robot, set the
    recorded states one after the other and run every controller on them, tick by tick (so warm starts
    and fallbacks see the trial's history), keeping the QP's data (for controllers built on
-   :class:`controllers.qp.BlockQP`), the torques, the QP status, the diagnostics' arrays and the harness's
-   true quantities;
+   :class:`controllers.qp.BlockQP`; its inequality rows block by block, in the blocks' order, so that a
+   change of their layout compares), the torques, the QP status, the diagnostics' arrays and the
+   harness's true quantities;
 3. ``gate compare A.npz B.npz``: the largest relative difference of each quantity, the torques split by
    QP status; exit status 1 when the QP data or the true quantities differ by more than ``--rtol``
    (default 1e-12) or a step's QP status differs.
@@ -163,8 +164,10 @@ def dump(states: Path, controllers: list[str], out: Path) -> int:
                 row["true_scalars"] = [tq.ns, tq.base_tilt, tq.sole_tilt, tq.sole_lift]
                 blocks = getattr(ctrl, "blocks", None)
                 if blocks is not None:
+                    order = _inequality_rows_by_block(blocks)
                     for f in QP_FIELDS:
-                        row[f"qp_{f}"] = getattr(blocks.qp, f)
+                        x = getattr(blocks.qp, f)
+                        row[f"qp_{f}"] = x[order] if f in ("C", "lo", "up") else x
                 d = out_.diagnostics
                 if d is not None:
                     row["status"] = -1 if d.qp_status is None else int(d.qp_status)
@@ -182,6 +185,16 @@ def dump(states: Path, controllers: list[str], out: Path) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(out, **res)
     return steps
+
+
+def _inequality_rows_by_block(blocks: Any) -> np.ndarray:
+    """The indices of the QP's inequality rows, block after block in the blocks' order.
+
+    A :class:`controllers.qp.BlockQP` may lay the rows out in another order (the lazy blocks' last): the
+    dump compares the rows of each block, wherever they are.
+    """
+    rows = [blocks.rows(b.name) for b in blocks.blocks if b.kind == "ineq"]
+    return np.concatenate([np.arange(r.start, r.stop) for r in rows] or [np.zeros(0, dtype=np.int64)])
 
 
 def _relative(a: np.ndarray, b: np.ndarray) -> float:

@@ -1,5 +1,7 @@
 """The QP blocks: the contact wrench cone against corner forces, the layout of BlockQP, the relaxed QP."""
 
+import copy
+
 import numpy as np
 import pytest
 from scipy.optimize import linprog
@@ -104,6 +106,51 @@ def test_blocks_own_variables_follow_the_problem_and_precede_the_slacks():
     r = b.relaxed(slack_weight=5.0)
     assert r.n == 11 and r.H[4, 4] == 2.0 and r.H[8, 8] == 5.0
     np.testing.assert_array_equal(r.C[:, 8:], -np.eye(3))
+
+
+class _Lazy(_Rows):
+    """Inequality rows left out of the screened QP, ``x_0 ≤ up`` (``up`` set by the test)."""
+
+    lazy = True
+
+    def setup(self, qp, rows):
+        qp.C[rows, 0] = 1.0
+        qp.up[rows] = 1.0
+
+    def update(self, terms, qp, rows):
+        """Constant rows."""
+
+
+def test_lazy_rows_come_last_and_the_screened_qp_is_views_of_the_qp():
+    lazy = _Lazy("lazy", "ineq", 2)
+    rows = [_Rows("e1", "eq", 1), lazy, _Rows("i1", "ineq", 3, relaxable=True), _Rows("i2", "ineq", 1)]
+    b = BlockQP(4, rows)
+    assert b.rows("i1") == slice(0, 3) and b.rows("i2") == slice(3, 4) and b.rows("lazy") == slice(4, 6)
+    assert b.n_lazy == 2 and b.slack_columns("i1") == slice(4, 7)
+    qp = b.update(2.0)
+    s = b.screened()
+    assert s.C.shape == (4, 4) and np.shares_memory(s.C, qp.C) and np.shares_memory(s.A, qp.A)
+    np.testing.assert_array_equal(s.C, qp.C[:4])
+    np.testing.assert_array_equal(s.up, qp.up[:4])
+    stacked = s.stacked_rows()  # DAQP reads the screened rows in place too
+    assert stacked is not None and stacked.shape == (5, 4) and np.shares_memory(stacked, qp.AC)
+    np.testing.assert_array_equal(stacked, np.vstack([qp.A, qp.C[:4]]))
+    x = np.array([3.0, 0.0, 0.0, 0.0])
+    assert b.lazy_violation(x) == 2.0 and b.lazy_violation(0.5 * x) == 0.5
+    r = b.relaxed(slack_weight=5.0)
+    np.testing.assert_array_equal(r.C[4:, 4:], 0.0)  # no slack for the lazy rows
+
+
+def test_stacked_rows_only_while_a_and_c_are_the_parts_of_ac():
+    qp = QPData.zeros(3, 1, 2)
+    assert qp.stacked_rows() is qp.AC
+    assert copy.deepcopy(qp).stacked_rows() is None  # its arrays copied apart
+    assert copy.copy(qp).stacked_rows() is qp.AC  # the same arrays
+    qp.C = qp.C.copy()
+    assert qp.stacked_rows() is None
+    ac = np.zeros((3, 3))
+    swapped = QPData(np.eye(3), np.zeros(3), ac[1:], np.zeros(2), ac[:1], np.zeros(1), np.zeros(1), ac)
+    assert swapped.stacked_rows() is None  # C before A in the buffer
 
 
 def test_qpdata_zeros():
