@@ -31,6 +31,7 @@ import pinocchio as pin
 from controllers import blocks as bl
 from controllers import kernels as K
 from controllers.base import ControllerError, ControlOutput, QPStatus, ReachTask, RobotState, TSIDDiagnostics
+from controllers.model_terms import ModelTerms
 from controllers.params import param
 from controllers.polygon import support_polygon_rows
 from controllers.qp import BlockQP
@@ -201,6 +202,15 @@ class TSIDController:
         self.terms = bl.TickTerms.zeros(nominal.nq, nv)
         self.hand_frame = nominal.hand_frame
         self.sole_frames = nominal.sole_frames
+        # the Pinocchio terms of a tick in one compiled call, and the views tick_terms takes of them
+        self.pin_terms = ModelTerms(self.model, (self.sole_frames[0], self.sole_frames[1]), self.hand_frame)
+        pt = self.pin_terms
+        self._feet_terms = (
+            (pt.J_feet[0], pt.J_feet[1]),
+            (pt.a_feet[0], pt.a_feet[1]),
+            (pt.H_feet[0], pt.H_feet[1]),
+        )
+        self._com_terms = (pt.com[0], pt.com[1], pt.com[2])  # the CoM, its velocity, its acceleration
         self.tau_prev = np.zeros(na)
         self.target = np.zeros(3)
         #: outcome of the previous step: the failure mode of :meth:`_solve` while it is not SOLVED
@@ -220,6 +230,7 @@ class TSIDController:
             self.hand_frame = self.nom.frame_id(task.frame)
         except ValueError as exc:
             raise ControllerError(f"task frame: {exc}") from exc
+        self.pin_terms.set_hand(self.hand_frame)
         pin.framesForwardKinematics(self.model, self.data, state.q)
         self.posture.q_ref[:] = state.q[self.iq]
         self.target = np.array(task.target, dtype=float)
@@ -298,22 +309,19 @@ class TSIDController:
 
     def _terms(self, q: np.ndarray, v: np.ndarray) -> bl.TickTerms:
         """This tick's model quantities (nominal model) and capture-point scalars (eq. 2)."""
-        model, data, t = self.model, self.data, self.terms
+        t, pt = self.terms, self.pin_terms
         np.copyto(t.q, q)
         np.copyto(t.v, v)
-        # M, h, the joint Jacobians, the CoM, its Jacobian and velocity, and the kinematics at v̇ = 0
-        pin.computeAllTerms(model, data, q, v)
-        com = pin.centerOfMass(model, data, pin.KinematicLevel.ACCELERATION, False)  # and J̇_com v
-        lwa = pin.LOCAL_WORLD_ALIGNED
-        feet, hand = self.sole_frames, self.hand_frame
+        # M, h, the CoM, its Jacobian, velocity and acceleration at v̇ = 0 (J̇_com v), and the soles' and
+        # the hand's Jacobians, accelerations at v̇ = 0 and placements (LOCAL_WORLD_ALIGNED): Pinocchio's
+        # computeAllTerms, centerOfMass, getFrameJacobian, getFrame(Classical)Acceleration and
+        # updateFramePlacement, in one compiled call (controllers.model_terms)
+        pt.compute(q, v)
+        j_feet, a_feet, h_feet = self._feet_terms
+        com, com_vel, com_acc = self._com_terms
         alpha, t.gamma = K.tick_terms(
-            data.M, data.nle, data.Jcom, com, data.vcom[0], data.acom[0],
-            tuple(pin.getFrameJacobian(model, data, f, lwa) for f in feet),
-            tuple(pin.getFrameAcceleration(model, data, f, lwa).vector for f in feet),
-            tuple(pin.updateFramePlacement(model, data, f).homogeneous for f in feet),
-            pin.getFrameJacobian(model, data, hand, lwa),
-            pin.getFrameClassicalAcceleration(model, data, hand, lwa).linear,
-            pin.updateFramePlacement(model, data, hand).translation,
+            pt.M, pt.nle, pt.Jcom, com, com_vel, com_acc, j_feet, a_feet, h_feet,
+            pt.J_hand, pt.a_hand, pt.p_hand,
             self.centre, self.corners, self.cp_dt, self.cfg.cp_discretization == "exact",
             t.M, t.h, t.jcom_xy, t.com, t.com_vel, t.com_drift, t.jf, t.foot_drift, t.sole_pos, t.sole_rot,
             t.jc, t.points, t.jh, t.hand_drift, t.hand_pos, t.rhs_point, self._xi,
