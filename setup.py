@@ -23,7 +23,7 @@ def cmeel_prefix(package: str) -> Path:
     try:
         prefix = Path(str(distribution(package).locate_file("cmeel.prefix")))
     except PackageNotFoundError as exc:
-        raise RuntimeError(f"building controllers._model_terms needs {package} in the build environment") from exc
+        raise RuntimeError(f"building controllers._model_terms needs {package}: not installed") from exc
     if not (prefix / "include").is_dir():
         raise RuntimeError(f"building controllers._model_terms: {package} has no headers in {prefix}")
     return prefix

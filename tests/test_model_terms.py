@@ -87,8 +87,9 @@ def test_an_output_array_it_could_not_write_in_place_is_refused(nom):
     from controllers import _model_terms
 
     m = nom.model
-    mt = ModelTerms(m, (nom.sole_frames[0], nom.sole_frames[1]), nom.hand_frame)
+    feet = (nom.sole_frames[0], nom.sole_frames[1])
+    mt = ModelTerms(m, feet, nom.hand_frame)
     out = dict(mt._ext_out)
     out["nle"] = np.zeros(m.nv, dtype=np.float32)  # would be converted to a copy
     with pytest.raises(ValueError, match="output 'nle' must be a C-ordered float64 numpy array"):
-        _model_terms.ModelTerms(m.saveToString(), (nom.sole_frames[0], nom.sole_frames[1]), nom.hand_frame, out)
+        _model_terms.ModelTerms(m.saveToString(), feet, nom.hand_frame, out)
