@@ -40,7 +40,9 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
 the TSID comparison included.
 
 Whole trials (robust controller, ``--trial-duration``): ``trial_realtime_factor`` (simulated time / wall
-time, no log) and ``trial_realtime_factor_logged`` (with the MCAP log of ``TrialSpec.log_path``).
+time, no log) and ``trial_realtime_factor_logged`` (with the MCAP log of ``TrialSpec.log_path``), each
+the median of ``TRIAL_REPEATS`` runs, the two kinds alternating (every run in
+``trial_realtime_factor_runs``): one run of a 5 s trial moved by 2× on a shared machine.
 
 Logging (:func:`log_bench`, on ``--log-scenario``, reach_far by default: the robust controller at 20 % /
 20 mm, seed 0, 5 s): ``log_size_mb`` (the trial's MCAP log), ``logged_wall_ratio`` (wall time of the
@@ -95,6 +97,8 @@ LOG_SCENARIO = "scenarios/reach_far.toml"
 LOG_TRIAL = ("robust", 20.0, 20.0, 0)
 #: logged and unlogged runs of the logging bench, alternating (the best of each is kept)
 LOG_REPEATS = 3
+#: whole trials timed for each real-time factor (its median is reported)
+TRIAL_REPEATS = 3
 
 
 @dataclass
@@ -499,8 +503,13 @@ def run_bench(
     report["classic_qp_solve_us"] = _stats(classic["solve"])
     report["mj_substep_us"] = _stats(_time_mujoco(nom, sc, rec_r, ticks))
     report["reference_us"] = _stats(_time_reference(nom))
-    report["trial_realtime_factor"] = _trial_rtf(sc, trial_duration, logged=False)
-    report["trial_realtime_factor_logged"] = _trial_rtf(sc, trial_duration, logged=True)
+    runs: dict[str, list[float]] = {"unlogged": [], "logged": []}
+    for _ in range(TRIAL_REPEATS):  # alternating, so that a slow spell of the machine slows both
+        runs["unlogged"].append(_trial_rtf(sc, trial_duration, logged=False))
+        runs["logged"].append(_trial_rtf(sc, trial_duration, logged=True))
+    report["trial_realtime_factor"] = float(np.median(runs["unlogged"]))
+    report["trial_realtime_factor_logged"] = float(np.median(runs["logged"]))
+    report["trial_realtime_factor_runs"] = runs
     report.update(log_bench(log_scenario, log_duration, overrides=overrides))
     ref = report["reference_us"]["median"]
     report["ratios_to_reference"] = {
@@ -632,7 +641,8 @@ def format_table(r: dict[str, Any]) -> str:
             )
     lines.append(
         f"trial real-time factor ({r['trial_duration_s']:g} s, robust): "
-        f"{r['trial_realtime_factor']:.2f} without log, {r['trial_realtime_factor_logged']:.2f} with MCAP log"
+        f"{r['trial_realtime_factor']:.2f} without log, {r['trial_realtime_factor_logged']:.2f} with MCAP "
+        f"log (medians of {len(r['trial_realtime_factor_runs']['logged'])} runs each)"
     )
     lt = r["log_trial"]
     lines.append(

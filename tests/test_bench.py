@@ -3,6 +3,7 @@
 import json
 import math
 
+import numpy as np
 import pytest
 
 from harness import bench
@@ -50,6 +51,10 @@ def test_bench_writes_every_key(tmp_path, capsys):
         "replay_s",
     ):
         assert isinstance(r[k], float) and math.isfinite(r[k]) and r[k] > 0.0, (k, r[k])
+    runs = r["trial_realtime_factor_runs"]  # the factors are the medians of the runs
+    assert [len(runs[k]) for k in ("unlogged", "logged")] == [bench.TRIAL_REPEATS] * 2
+    assert r["trial_realtime_factor"] == float(np.median(runs["unlogged"]))
+    assert r["trial_realtime_factor_logged"] == float(np.median(runs["logged"]))
     assert set(r["step_to_reference_interleaved"]) == {"classic", "robust", "robust_plus"}
     # a step runs computeAllTerms and more (a QP solve): it costs more than the reference alone
     assert all(math.isfinite(x) and x > 1.0 for x in r["step_to_reference_interleaved"].values())
