@@ -40,10 +40,11 @@ double* buffer(Array& a, const char* name, std::initializer_list<py::ssize_t> sh
   return static_cast<double*>(info.ptr);
 }
 
+using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
 template <typename Mat>
-void put(const Mat& m, double* out) {  // row by row (C order)
-  for (Eigen::Index i = 0; i < m.rows(); ++i)
-    for (Eigen::Index j = 0; j < m.cols(); ++j) out[i * m.cols() + j] = m(i, j);
+void put(const Mat& m, double* out) {  // into a C-ordered buffer of m's shape
+  Eigen::Map<RowMajor>(out, m.rows(), m.cols()) = m;
 }
 
 }  // namespace
@@ -60,7 +61,6 @@ class ModelTerms {
     check(feet[1]);
     check(hand);
     const auto nv = static_cast<py::ssize_t>(model_.nv);
-    out_ = out;
     auto get = [&](const char* k) {  // the caller's own array (a converted copy would not be seen)
       py::object o = out[k];
       Array a = o.cast<Array>();
@@ -131,8 +131,7 @@ class ModelTerms {
   pin::Data data_;
   std::array<pin::FrameIndex, 2> feet_;
   pin::FrameIndex hand_;
-  py::dict out_;  // keeps the output arrays alive
-  std::array<Array, 10> arrays_;
+  std::array<Array, 10> arrays_;  // the output arrays, kept alive
   double *M_, *nle_, *jcom_, *com_, *jf_, *af_, *hf_, *jh_, *ah_, *ph_;
   pin::Data::Matrix6x J_;
 };

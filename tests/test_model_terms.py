@@ -74,13 +74,9 @@ def test_the_build_pins_pinocchio_and_boost_at_the_constraints_versions():
     pins = dict(line.split("==") for line in lines if "==" in line)
     for name in ("pin", "cmeel-boost"):
         assert f"{name}=={pins[name]}" in build, (name, build)
-    assert _model_terms_version() == pins["pin"]
-
-
-def _model_terms_version() -> str:
     from controllers import _model_terms
 
-    return _model_terms.PINOCCHIO_VERSION
+    assert _model_terms.PINOCCHIO_VERSION == pins["pin"]
 
 
 def test_an_output_array_it_could_not_write_in_place_is_refused(nom):
