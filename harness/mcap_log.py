@@ -29,6 +29,7 @@ this format's (:func:`read_trial`); their other channels are ignored, as this fo
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import io
 import itertools
@@ -122,8 +123,13 @@ class LogError(ValueError):
     """A trial log that cannot be written or read: not an MCAP file, not a trial log, corrupt, bad input."""
 
 
+@functools.cache
 def distribution_version(name: str) -> str:
-    """Installed version of the distribution ``name`` (``"not installed"`` when it is missing)."""
+    """Installed version of the distribution ``name`` (``"not installed"`` when it is missing).
+
+    Read once per process: each reading parses the distribution's metadata file (about 0.7 ms, 14 ms of
+    a log's creation before), and a process reports the versions of the code it imported.
+    """
     try:
         return importlib.metadata.version(name)
     except importlib.metadata.PackageNotFoundError:
@@ -293,7 +299,7 @@ class TrialRecorder:
             index_types=IndexType.ALL,
             use_chunking=True,
         )
-        version = package_versions()["balance-harness"]
+        version = distribution_version("balance-harness")
         self._writer.start(profile="", library=f"balance-harness/{version} {LIBRARY_IDENTIFIER}")
         self._writer.add_metadata(MD_TRIAL, self._meta)
         self._writer.add_metadata(MD_VERSIONS, package_versions())

@@ -30,6 +30,8 @@ from harness.mcap_log import (
     TRIAL_KEYS,
     LogError,
     TrialRecorder,
+    distribution_version,
+    package_versions,
     read_metadata,
     read_raw_steps,
     read_trial,
@@ -698,3 +700,17 @@ def test_logging_does_not_change_the_trial(tmp_path: Path) -> None:
     assert log.n_steps == plain["steps"] and log.result is not None and log.result["fell"] == plain["fell"]
     assert int(np.nansum(log.steps["qp_status"] == 1)) == plain["qp_relaxed"]
     assert int(np.nansum(log.steps["qp_status"] == 2)) == plain["qp_failures"]
+
+
+def test_package_versions_are_the_installed_ones_read_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    import importlib.metadata
+
+    assert distribution_version("mujoco") == importlib.metadata.version("mujoco") == mujoco.__version__
+    assert distribution_version("no-such-distribution-here") == "not installed"
+    versions = package_versions()
+
+    def unreadable(name: str) -> str:
+        raise AssertionError(f"the metadata of {name} was read again")
+
+    monkeypatch.setattr(importlib.metadata, "version", unreadable)
+    assert package_versions() == versions  # a log's creation reads no metadata file once they are known
