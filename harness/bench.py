@@ -52,6 +52,13 @@ On a machine shared with other jobs identical trials vary by tens of percent fro
 logging costs; ``log_trial["logged_wall_ratio_in_run"]`` gives, for each logged run, its wall time over
 the same minus the recorder's own time in that run (the log's ``recorder`` record).
 
+Falling trials (:func:`fall_bench`, on the timed scenario): the classic controller's first
+``FALL_TRIALS`` trials of the grid's cell with the largest errors (the seeds a batch gives them), each
+run once without a log. ``fall_cost["step_ratio"]`` is the median wall time per control step
+(``wall_time_s / steps``, the trial's set-up included, as a batch pays it) of those that fell over that of
+those that stood, ``fall_cost["trial_ratio"]`` the same per trial (a falling trial ends at its fall);
+``falling_step_cost_ratio`` is the first, when at least one trial fell and one stood.
+
 ``targets`` compares the report with the project's speed targets (:data:`TARGETS`): it says whether each
 is met on this machine; nothing fails when one is not.
 
@@ -90,6 +97,7 @@ TARGETS: tuple[tuple[str, str, float], ...] = (
     ("logged_wall_ratio", "max", 1.15),
     ("replay_s", "max", 2.0),
     ("tsid_ratio", "max", 0.8),
+    ("falling_step_cost_ratio", "max", 1.0),
 )
 #: scenario of the logging bench (a 5 s reach_far trial is the logging targets' reference)
 LOG_SCENARIO = "scenarios/reach_far.toml"
@@ -99,6 +107,8 @@ LOG_TRIAL = ("robust", 20.0, 20.0, 0)
 LOG_REPEATS = 3
 #: whole trials timed for each real-time factor (its median is reported)
 TRIAL_REPEATS = 3
+#: trials of the falling-trial bench (:func:`fall_bench`): the first of its cell, classic controller
+FALL_TRIALS = 8
 
 
 @dataclass
@@ -303,6 +313,59 @@ def _trial_rtf(scenario: Any, duration: float, logged: bool) -> float:
     return simulated / wall
 
 
+def fall_bench(scenario: Any, trials: int = FALL_TRIALS) -> dict[str, Any]:
+    """Cost of the trials that fall against the trials that stand (see the module docstring).
+
+    Args:
+        scenario: the timed scenario (its grid's cell with the largest mass, then CoM, errors is run).
+        trials: trials ``0 … trials − 1`` of that cell, classic controller, no log.
+
+    Returns:
+        ``cell`` ``[%, mm]``, ``controller``, per trial ``fell``, ``steps`` and ``wall_s`` [s], the
+        medians ``falling_step_ms`` and ``standing_step_ms`` (wall time per control step [ms]) and
+        ``step_ratio`` and ``trial_ratio`` (falling over standing; None unless both kinds occurred).
+    """
+    from harness.loop import run_trial
+    from harness.trial import TrialSpec, trial_seed
+
+    cells = scenario.cells
+    ci = max(range(len(cells)), key=lambda i: cells[i])
+    mass, com = cells[ci]
+    controller = "classic"
+    fell, steps, walls = [], [], []
+    for k in range(trials):
+        seed = trial_seed(scenario.uncertainty.seed, ci, k)
+        r = run_trial(TrialSpec(scenario, controller, mass, com, seed, cell=ci, trial=k))
+        fell.append(bool(r["fell"]))
+        steps.append(int(r["steps"]))
+        walls.append(float(r["wall_time_s"]))
+
+    out: dict[str, Any] = {
+        "cell": [mass, com],
+        "controller": controller,
+        "fell": fell,
+        "steps": steps,
+        "wall_s": walls,
+        "falling_step_ms": None,
+        "standing_step_ms": None,
+        "step_ratio": None,
+        "trial_ratio": None,
+    }
+    runs = list(zip(fell, steps, walls, strict=True))
+    falling = [(n, w) for f, n, w in runs if f and n]
+    standing = [(n, w) for f, n, w in runs if not f and n]
+    if falling and standing:
+        f_step, s_step = (float(np.median([w / n for n, w in x])) for x in (falling, standing))
+        f_trial, s_trial = (float(np.median([w for _, w in x])) for x in (falling, standing))
+        out.update(
+            falling_step_ms=f_step * 1e3,
+            standing_step_ms=s_step * 1e3,
+            step_ratio=f_step / s_step,
+            trial_ratio=f_trial / s_trial,
+        )
+    return out
+
+
 def log_bench(
     scenario_path: str, duration: float = 5.0, repeats: int = LOG_REPEATS, overrides: list[str] | None = None
 ) -> dict[str, Any]:
@@ -435,6 +498,7 @@ def run_bench(
     log_duration: float = 5.0,
     with_tsid: bool = False,
     overrides: list[str] | None = None,
+    fall_trials: int = FALL_TRIALS,
 ) -> dict[str, Any]:
     """Measure everything (see the module docstring).
 
@@ -446,6 +510,7 @@ def run_bench(
         log_duration: simulated duration of the logging bench's trial [s] (the targets are for 5 s).
         with_tsid: also time the C++ TSID library side by side (:mod:`harness.tsid_compare`).
         overrides: ``--set`` overrides of both scenarios' fields.
+        fall_trials: trials of the falling-trial bench (:func:`fall_bench`; 0: not run).
 
     Returns:
         The bench report: per-tick quantities as ``{median, p90, n}`` [µs], real-time factors, machine
@@ -511,6 +576,10 @@ def run_bench(
     report["trial_realtime_factor_logged"] = float(np.median(runs["logged"]))
     report["trial_realtime_factor_runs"] = runs
     report.update(log_bench(log_scenario, log_duration, overrides=overrides))
+    if fall_trials > 0:
+        report["fall_cost"] = fall_bench(sc, fall_trials)
+        if report["fall_cost"]["step_ratio"] is not None:
+            report["falling_step_cost_ratio"] = report["fall_cost"]["step_ratio"]
     ref = report["reference_us"]["median"]
     report["ratios_to_reference"] = {
         k: report[k]["median"] / ref
@@ -653,6 +722,20 @@ def format_table(r: dict[str, Any]) -> str:
         f"(the whole command {lt['replay_command_s'] or float('nan'):.2f} s); "
         f"Foxglove export {lt['foxglove_export_mb']:.1f} MB in {lt['foxglove_export_s']:.2f} s"
     )
+    fc = r.get("fall_cost")
+    if fc is not None:
+        what = (
+            f"{sum(fc['fell'])} of {len(fc['fell'])} {fc['controller']} trials of cell "
+            f"{fc['cell'][0]:g} %/{fc['cell'][1]:g} mm fell"
+        )
+        if fc["step_ratio"] is None:
+            lines.append(f"falling trials: {what}; no ratio (it needs both trials that fell and that stood)")
+        else:
+            lines.append(
+                f"falling trials: {what}; wall time per control step {fc['falling_step_ms']:.3f} ms "
+                f"against {fc['standing_step_ms']:.3f} ms standing ({fc['step_ratio']:.2f}×), per trial "
+                f"{fc['trial_ratio']:.2f}× (medians)"
+            )
     lines.append("targets (2-core reference machine):")
     for key, t in r["targets"].items():
         op = "≤" if t["bound"] == "max" else "≥"
@@ -668,6 +751,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise UsageError(f"--trial-duration {args.trial_duration}: must be > 0 [s]")
     if not (args.log_duration > 0 and math.isfinite(args.log_duration)):
         raise UsageError(f"--log-duration {args.log_duration}: must be > 0 [s]")
+    if args.fall_trials < 0:
+        raise UsageError(f"--fall-trials {args.fall_trials}: must be ≥ 0 (0: no falling-trial bench)")
     report = run_bench(
         args.scenario,
         args.ticks,
@@ -676,6 +761,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         args.log_duration,
         args.tsid,
         args.set or [],
+        args.fall_trials,
     )
     print(format_table(report))
     if args.json:
@@ -708,6 +794,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--set", action="append", metavar="KEY=VALUE", help="override a field of both scenarios (repeatable)"
+    )
+    p.add_argument(
+        "--fall-trials",
+        type=int,
+        default=FALL_TRIALS,
+        help="classic trials of the largest-error cell timed to compare falling and standing trials "
+        f"(default {FALL_TRIALS}; 0: none)",
     )
     p.add_argument(
         "--tsid",

@@ -32,7 +32,8 @@ KEYS = (
 
 def test_bench_writes_every_key(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    args = ["bench", "--ticks", "50", "--trial-duration", "0.2", "--log-duration", "0.2", "--json", str(out)]
+    args = ["bench", "--ticks", "50", "--trial-duration", "0.2", "--log-duration", "0.2"]
+    args += ["--fall-trials", "2", "--json", str(out)]
     assert main(args) == 0
     r = json.loads(out.read_text())
     for k in KEYS:
@@ -65,8 +66,13 @@ def test_bench_writes_every_key(tmp_path, capsys):
         assert all(math.isfinite(x) and x > 0.0 for x in r[f"{variant}_step_ratio"].values())
     assert r["set"] == []
     assert "tsid_ratio" not in r and "tsid_ratio" not in r["targets"]  # measured with --tsid only
+    fc = r["fall_cost"]
+    assert fc["controller"] == "classic" and len(fc["fell"]) == len(fc["steps"]) == len(fc["wall_s"]) == 2
+    assert all(n > 0 for n in fc["steps"]) and all(w > 0.0 for w in fc["wall_s"])
+    # the ratio exists exactly when the two trials are one of each kind
+    assert ("falling_step_cost_ratio" in r) == (len(set(fc["fell"])) == 2) == (fc["step_ratio"] is not None)
     for key, bound, target in bench.TARGETS:
-        if key == "tsid_ratio":
+        if key == "tsid_ratio" or (key == "falling_step_cost_ratio" and key not in r):
             continue
         t = r["targets"][key]
         value = r[key]["median"] if isinstance(r[key], dict) else r[key]
@@ -93,6 +99,37 @@ def test_bench_set_overrides_reach_the_timed_controllers(monkeypatch):
     sets = [f"controllers.{c}.qp_diagonal_hessian=true" for c in ("classic", "robust", "robust_plus")]
     r = bench.run_bench(bench.DEFAULT_SCENARIO, 5, 0.02, overrides=sets)
     assert r["set"] == sets and seen and all(x is True for x in seen)
+
+
+def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypatch):
+    """Trials 0.. of the largest-error cell with the batch's seeds; medians per step and per trial."""
+    from harness import loop
+    from harness.scenario import load
+    from harness.trial import trial_seed
+
+    sc = load(bench.DEFAULT_SCENARIO, [])
+    # (fell, steps, wall [s]) of four trials: per step 0.5, 0.4 ms falling and 0.3, 0.32 ms standing
+    rows = [(True, 1000, 0.5), (False, 2500, 0.75), (True, 1500, 0.6), (False, 2500, 0.8)]
+    seen = []
+
+    def fake_trial(spec):
+        s = spec
+        seen.append((s.controller, s.mass_error_pct, s.com_error_mm, s.cell, s.trial, s.seed))
+        fell, steps, wall = rows[spec.trial]
+        return {"fell": fell, "steps": steps, "wall_time_s": wall}
+
+    monkeypatch.setattr(loop, "run_trial", fake_trial)
+    fc = bench.fall_bench(sc, trials=4)
+    ci = len(sc.cells) - 1  # mass-major grid: the last cell has the largest errors of both kinds
+    mass, com = sc.cells[ci]
+    assert (mass, com) == (max(sc.uncertainty.mass_error_pct), max(sc.uncertainty.com_error_mm))
+    assert seen == [("classic", mass, com, ci, k, trial_seed(sc.uncertainty.seed, ci, k)) for k in range(4)]
+    assert fc["fell"] == [True, False, True, False] and fc["cell"] == [mass, com]
+    assert fc["falling_step_ms"] == pytest.approx(0.45) and fc["standing_step_ms"] == pytest.approx(0.31)
+    assert fc["step_ratio"] == pytest.approx(0.45 / 0.31)
+    assert fc["trial_ratio"] == pytest.approx(0.55 / 0.775)
+    rows[:] = [(False, 2500, 0.75)] * 4  # nothing fell: no ratio
+    assert bench.fall_bench(sc, trials=4)["step_ratio"] is None
 
 
 def test_bench_rejects_bad_ticks(capsys):
