@@ -42,7 +42,9 @@ the TSID comparison included.
 Whole trials (robust controller, ``--trial-duration``): ``trial_realtime_factor`` (simulated time / wall
 time, no log) and ``trial_realtime_factor_logged`` (with the MCAP log of ``TrialSpec.log_path``), each
 the median of ``TRIAL_REPEATS`` runs, the two kinds alternating (every run in
-``trial_realtime_factor_runs``): one run of a 5 s trial moved by 2× on a shared machine.
+``trial_realtime_factor_runs``): one run of a 5 s trial moved by 2× on a shared machine. The log's
+modules (mcap, protobuf: 0.08 s) are imported before the first run, as :func:`log_bench` does and as a
+batch worker imports them once for all its trials (until 2026-12-18 the first logged run paid for them).
 
 Logging (:func:`log_bench`, on ``--log-scenario``, reach_far by default: the robust controller at 20 % /
 20 mm, seed 0, 5 s): ``log_size_mb`` (the trial's MCAP log), ``logged_wall_ratio`` (wall time of the
@@ -568,6 +570,8 @@ def run_bench(
     report["classic_qp_solve_us"] = _stats(classic["solve"])
     report["mj_substep_us"] = _stats(_time_mujoco(nom, sc, rec_r, ticks))
     report["reference_us"] = _stats(_time_reference(nom))
+    import harness.mcap_log  # noqa: F401 (imported before timing, as a batch worker imports it once)
+
     runs: dict[str, list[float]] = {"unlogged": [], "logged": []}
     for _ in range(TRIAL_REPEATS):  # alternating, so that a slow spell of the machine slows both
         runs["unlogged"].append(_trial_rtf(sc, trial_duration, logged=False))
