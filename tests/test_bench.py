@@ -112,10 +112,9 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     rows = [(True, 1000, 0.5), (False, 2500, 0.75), (True, 1500, 0.6), (False, 2500, 0.8)]
     seen = []
 
-    def fake_trial(spec):
-        s = spec
+    def fake_trial(s):
         seen.append((s.controller, s.mass_error_pct, s.com_error_mm, s.cell, s.trial, s.seed))
-        fell, steps, wall = rows[spec.trial]
+        fell, steps, wall = rows[s.trial]
         return {"fell": fell, "steps": steps, "wall_time_s": wall}
 
     monkeypatch.setattr(loop, "run_trial", fake_trial)
