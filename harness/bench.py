@@ -302,6 +302,7 @@ def _time_reference(nom: Any, calls: int = 1000) -> np.ndarray:
 
 def _trial_rtf(scenario: Any, duration: float, logged: bool) -> float:
     """Real-time factor (simulated / wall time) of one whole zero-error robust trial."""
+    import harness.mcap_log  # noqa: F401 (imported before timing, as a batch worker imports it once)
     from harness.loop import run_trial
     from harness.trial import TrialSpec
 
@@ -570,8 +571,6 @@ def run_bench(
     report["classic_qp_solve_us"] = _stats(classic["solve"])
     report["mj_substep_us"] = _stats(_time_mujoco(nom, sc, rec_r, ticks))
     report["reference_us"] = _stats(_time_reference(nom))
-    import harness.mcap_log  # noqa: F401 (imported before timing, as a batch worker imports it once)
-
     runs: dict[str, list[float]] = {"unlogged": [], "logged": []}
     for _ in range(TRIAL_REPEATS):  # alternating, so that a slow spell of the machine slows both
         runs["unlogged"].append(_trial_rtf(sc, trial_duration, logged=False))
