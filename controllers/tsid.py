@@ -16,7 +16,8 @@ Capture-point discretization: with ``Δt`` the preview horizon (the control peri
 
 When the hard QP fails, the relaxed QP (penalized slacks on the capture-point and joint-acceleration
 rows, :meth:`controllers.qp.BlockQP.relaxed`) is solved; when that fails too, the previous torques are
-held (:meth:`TSIDController._solve`).
+held (:meth:`TSIDController._solve`). While a failure persists, each QP that failed at the previous step
+is tried on a budget (``max_iter_failing``).
 """
 
 from __future__ import annotations
@@ -105,10 +106,14 @@ class TSIDConfig:
     )
     max_iter: int = param(100, "QP solver iteration limit per solve attempt [-]", 1, 100000)
     max_iter_failing: int = param(
-        20, "iteration limit of the hard QP while its failure persists [-]", 1, 100000
+        20,
+        "iteration limit of a QP while its failure persists (the hard QP after a relaxed or held step, the "
+        "relaxed QP after a held one) [-]",
+        1,
+        100000,
     )
     eps_inf_failing: float = param(
-        1e-4, "proxsuite infeasibility thresholds of the hard QP while its failure persists [-]", 0.0, 1.0
+        1e-4, "proxsuite infeasibility thresholds of a QP while its failure persists [-]", 0.0, 1.0
     )
     wrench_regularization: float = param(
         1e-8, "weight of ‖w‖² on every contact wrench component [1/N², 1/(N·m)²]", 0.0, 1e-2
@@ -342,6 +347,12 @@ class TSIDController:
         low enough never to flag a feasible QP). The relaxed QP always has the normal settings. A feasible
         QP misjudged in failure mode costs one more relaxed (or held) step; the next step tries again.
 
+        After a held step the relaxed QP is on the budget too. A relaxed QP that fails is nearly always
+        infeasible (the torque limits cannot be met with the feet's contacts held, on a robot tipping over),
+        and DAQP took 130–1300 iterations, 3–23 ms, to say so at each held step (in the rotor-inertia
+        ablation's held trials, of which every one fell; 32 of 1433 relaxed QPs after a held step were
+        solved, in 340–741 iterations): a held step cost 15–20 normal ones (``docs/performance.md``).
+
         With ``qp_screen_lazy_rows`` (outside failure mode) the screened QP, without the torque-limit rows,
         is solved first; its solution is kept when it satisfies them (to ``eps_abs``), and is then the full
         QP's. Otherwise the full QP is solved as above (its solver warm started from the last tick it ran).
@@ -362,7 +373,7 @@ class TSIDController:
         iters += self.solver.iterations
         relaxed = self.blocks.relaxed(self.cfg.slack_weight)
         r = self.relaxed_solver
-        ok = r.solve(relaxed)
+        ok = r.solve(relaxed, budget=last == QPStatus.HELD)
         iters += r.iterations
         if ok:
             n = qp.n

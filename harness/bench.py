@@ -57,9 +57,13 @@ the same minus the recorder's own time in that run (the log's ``recorder`` recor
 Falling trials (:func:`fall_bench`, on the timed scenario): the classic controller's first
 ``FALL_TRIALS`` trials of the grid's cell with the largest errors (the seeds a batch gives them), each
 run once without a log. ``fall_cost["step_ratio"]`` is the median wall time per control step
-(``wall_time_s / steps``, the trial's set-up included, as a batch pays it) of those that fell over that of
-those that stood, ``fall_cost["trial_ratio"]`` the same per trial (a falling trial ends at its fall);
-``falling_step_cost_ratio`` is the first, when at least one trial fell and one stood.
+(``wall_time_s / steps``, the trial's set-up included, as a batch pays it) of those that fell over that
+of those that stood (neither fell nor held a step), ``fall_cost["trial_ratio"]`` the same per trial (a
+falling trial ends at its fall); ``falling_step_cost_ratio`` is the first, when both kinds occurred.
+Holding trials (``hold_cost``, the same measurement): the robust controller's first trials of that cell
+of the logging bench's scenario with :data:`HOLD_SETTINGS` (the nominal model without the rotors'
+inertia, the study's ablation, in which the controllers hold steps: their relaxed QP fails), those that
+held at least one step against those that stood; ``holding_step_cost_ratio`` is its per-step ratio.
 
 ``targets`` compares the report with the project's speed targets (:data:`TARGETS`): it says whether each
 is met on this machine; nothing fails when one is not.
@@ -100,6 +104,7 @@ TARGETS: tuple[tuple[str, str, float], ...] = (
     ("replay_s", "max", 2.0),
     ("tsid_ratio", "max", 0.8),
     ("falling_step_cost_ratio", "max", 1.0),
+    ("holding_step_cost_ratio", "max", 1.0),
 )
 #: scenario of the logging bench (a 5 s reach_far trial is the logging targets' reference)
 LOG_SCENARIO = "scenarios/reach_far.toml"
@@ -111,6 +116,10 @@ LOG_REPEATS = 3
 TRIAL_REPEATS = 3
 #: trials of the falling-trial bench (:func:`fall_bench`): the first of its cell, classic controller
 FALL_TRIALS = 8
+#: the holding-trial bench: the controller, and the settings of the logging bench's scenario under which
+#: it holds steps (the study's rotor-inertia ablation: the nominal model without the rotors' inertia)
+HOLD_CONTROLLER = "robust"
+HOLD_SETTINGS = ("rotor_inertia=false",)
 
 
 @dataclass
@@ -316,17 +325,23 @@ def _trial_rtf(scenario: Any, duration: float, logged: bool) -> float:
     return simulated / wall
 
 
-def fall_bench(scenario: Any, trials: int = FALL_TRIALS) -> dict[str, Any]:
-    """Cost of the trials that fall against the trials that stand (see the module docstring).
+def fall_bench(
+    scenario: Any, trials: int = FALL_TRIALS, controller: str = "classic", holding: bool = False
+) -> dict[str, Any]:
+    """Cost of the trials that fall, or that hold steps, against the trials that stand (module docstring).
 
     Args:
-        scenario: the timed scenario (its grid's cell with the largest mass, then CoM, errors is run).
-        trials: trials ``0 … trials − 1`` of that cell, classic controller, no log.
+        scenario: the scenario (its grid's cell with the largest mass, then CoM, errors is run).
+        trials: trials ``0 … trials − 1`` of that cell, no log.
+        controller: the controller run.
+        holding: compare the trials that held at least one step (``qp_failures > 0``) with those that
+            stood; False: the trials that fell. A standing trial neither fell nor held a step.
 
     Returns:
-        ``cell`` ``[%, mm]``, ``controller``, per trial ``fell``, ``steps`` and ``wall_s`` [s], the
-        medians ``falling_step_ms`` and ``standing_step_ms`` (wall time per control step [ms]) and
-        ``step_ratio`` and ``trial_ratio`` (falling over standing; None unless both kinds occurred).
+        ``cell`` ``[%, mm]``, ``controller``, per trial ``fell``, ``held`` (held steps), ``steps`` and
+        ``wall_s`` [s], the medians ``falling_step_ms`` (or ``holding_step_ms``) and ``standing_step_ms``
+        (wall time per control step [ms]) and ``step_ratio`` and ``trial_ratio`` (over standing; None
+        unless both kinds occurred).
     """
     from harness.loop import run_trial
     from harness.trial import TrialSpec, trial_seed
@@ -334,37 +349,41 @@ def fall_bench(scenario: Any, trials: int = FALL_TRIALS) -> dict[str, Any]:
     cells = scenario.cells
     ci = max(range(len(cells)), key=lambda i: cells[i])
     mass, com = cells[ci]
-    controller = "classic"
-    fell, steps, walls = [], [], []
+    fell, held, steps, walls = [], [], [], []
     for k in range(trials):
         seed = trial_seed(scenario.uncertainty.seed, ci, k)
         r = run_trial(TrialSpec(scenario, controller, mass, com, seed, cell=ci, trial=k))
         fell.append(bool(r["fell"]))
+        held.append(int(r.get("qp_failures") or 0))
         steps.append(int(r["steps"]))
         walls.append(float(r["wall_time_s"]))
 
+    kind = "holding" if holding else "falling"
     out: dict[str, Any] = {
         "cell": [mass, com],
         "controller": controller,
         "fell": fell,
+        "held": held,
         "steps": steps,
         "wall_s": walls,
-        "falling_step_ms": None,
+        f"{kind}_step_ms": None,
         "standing_step_ms": None,
         "step_ratio": None,
         "trial_ratio": None,
     }
-    runs = list(zip(fell, steps, walls, strict=True))
-    falling = [(n, w) for f, n, w in runs if f and n]
-    standing = [(n, w) for f, n, w in runs if not f and n]
-    if falling and standing:
-        f_step, s_step = (float(np.median([w / n for n, w in x])) for x in (falling, standing))
-        f_trial, s_trial = (float(np.median([w for _, w in x])) for x in (falling, standing))
+    runs = list(zip(fell, held, steps, walls, strict=True))
+    picked = [(n, w) for f, h, n, w in runs if (h > 0 if holding else f) and n]
+    standing = [(n, w) for f, h, n, w in runs if not f and not h and n]
+    if picked and standing:
+        p_step, s_step = (float(np.median([w / n for n, w in x])) for x in (picked, standing))
+        p_trial, s_trial = (float(np.median([w for _, w in x])) for x in (picked, standing))
         out.update(
-            falling_step_ms=f_step * 1e3,
-            standing_step_ms=s_step * 1e3,
-            step_ratio=f_step / s_step,
-            trial_ratio=f_trial / s_trial,
+            {
+                f"{kind}_step_ms": p_step * 1e3,
+                "standing_step_ms": s_step * 1e3,
+                "step_ratio": p_step / s_step,
+                "trial_ratio": p_trial / s_trial,
+            }
         )
     return out
 
@@ -513,7 +532,8 @@ def run_bench(
         log_duration: simulated duration of the logging bench's trial [s] (the targets are for 5 s).
         with_tsid: also time the C++ TSID library side by side (:mod:`harness.tsid_compare`).
         overrides: ``--set`` overrides of both scenarios' fields.
-        fall_trials: trials of the falling-trial bench (:func:`fall_bench`; 0: not run).
+        fall_trials: trials of the falling-trial and of the holding-trial bench (:func:`fall_bench`; 0: not
+            run).
 
     Returns:
         The bench report: per-tick quantities as ``{median, p90, n}`` [µs], real-time factors, machine
@@ -583,6 +603,12 @@ def run_bench(
         report["fall_cost"] = fall_bench(sc, fall_trials)
         if report["fall_cost"]["step_ratio"] is not None:
             report["falling_step_cost_ratio"] = report["fall_cost"]["step_ratio"]
+        hold_sc = sc_mod.load(log_scenario, [*overrides, *HOLD_SETTINGS])
+        report["hold_cost"] = fall_bench(hold_sc, fall_trials, HOLD_CONTROLLER, holding=True)
+        report["hold_cost"]["scenario"] = str(log_scenario)
+        report["hold_cost"]["set"] = list(HOLD_SETTINGS)
+        if report["hold_cost"]["step_ratio"] is not None:
+            report["holding_step_cost_ratio"] = report["hold_cost"]["step_ratio"]
     ref = report["reference_us"]["median"]
     report["ratios_to_reference"] = {
         k: report[k]["median"] / ref
@@ -725,17 +751,21 @@ def format_table(r: dict[str, Any]) -> str:
         f"(the whole command {lt['replay_command_s'] or float('nan'):.2f} s); "
         f"Foxglove export {lt['foxglove_export_mb']:.1f} MB in {lt['foxglove_export_s']:.2f} s"
     )
-    fc = r.get("fall_cost")
-    if fc is not None:
+    for key, kind in (("fall_cost", "falling"), ("hold_cost", "holding")):
+        fc = r.get(key)
+        if fc is None:
+            continue
+        n = sum(1 for h in fc.get("held", ()) if h) if kind == "holding" else sum(fc["fell"])
+        where = f" ({Path(fc['scenario']).stem}, {', '.join(fc['set'])})" if "set" in fc else ""
         what = (
-            f"{sum(fc['fell'])} of {len(fc['fell'])} {fc['controller']} trials of cell "
-            f"{fc['cell'][0]:g} %/{fc['cell'][1]:g} mm fell"
+            f"{n} of {len(fc['fell'])} {fc['controller']} trials of cell {fc['cell'][0]:g} %/"
+            f"{fc['cell'][1]:g} mm{where} {'held steps' if kind == 'holding' else 'fell'}"
         )
         if fc["step_ratio"] is None:
-            lines.append(f"falling trials: {what}; no ratio (it needs both trials that fell and that stood)")
+            lines.append(f"{kind} trials: {what}; no ratio (it needs both kinds and a trial that stood)")
         else:
             lines.append(
-                f"falling trials: {what}; wall time per control step {fc['falling_step_ms']:.3f} ms "
+                f"{kind} trials: {what}; wall time per control step {fc[f'{kind}_step_ms']:.3f} ms "
                 f"against {fc['standing_step_ms']:.3f} ms standing ({fc['step_ratio']:.2f}×), per trial "
                 f"{fc['trial_ratio']:.2f}× (medians)"
             )
@@ -802,8 +832,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--fall-trials",
         type=int,
         default=FALL_TRIALS,
-        help="classic trials of the largest-error cell timed to compare falling and standing trials "
-        f"(default {FALL_TRIALS}; 0: none)",
+        help="trials of the largest-error cell timed to compare falling (classic) and holding (robust, "
+        f"no rotor inertia) trials with standing ones (default {FALL_TRIALS}; 0: none)",
     )
     p.add_argument(
         "--tsid",

@@ -71,8 +71,12 @@ def test_bench_writes_every_key(tmp_path, capsys):
     assert all(n > 0 for n in fc["steps"]) and all(w > 0.0 for w in fc["wall_s"])
     # the ratio exists exactly when the two trials are one of each kind
     assert ("falling_step_cost_ratio" in r) == (len(set(fc["fell"])) == 2) == (fc["step_ratio"] is not None)
+    hc = r["hold_cost"]
+    assert hc["controller"] == bench.HOLD_CONTROLLER and hc["set"] == list(bench.HOLD_SETTINGS)
+    assert len(hc["held"]) == len(hc["steps"]) == 2 and all(h >= 0 for h in hc["held"])
+    assert ("holding_step_cost_ratio" in r) == (hc["step_ratio"] is not None)
     for key, bound, target in bench.TARGETS:
-        if key == "tsid_ratio" or (key == "falling_step_cost_ratio" and key not in r):
+        if key == "tsid_ratio" or (key.endswith("_step_cost_ratio") and key not in r):
             continue
         t = r["targets"][key]
         value = r[key]["median"] if isinstance(r[key], dict) else r[key]
@@ -110,12 +114,13 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     sc = load(bench.DEFAULT_SCENARIO, [])
     # (fell, steps, wall [s]) of four trials: per step 0.5, 0.4 ms falling and 0.3, 0.32 ms standing
     rows = [(True, 1000, 0.5), (False, 2500, 0.75), (True, 1500, 0.6), (False, 2500, 0.8)]
+    held = [0, 0, 0, 0]
     seen = []
 
     def fake_trial(s):
         seen.append((s.controller, s.mass_error_pct, s.com_error_mm, s.cell, s.trial, s.seed))
         fell, steps, wall = rows[s.trial]
-        return {"fell": fell, "steps": steps, "wall_time_s": wall}
+        return {"fell": fell, "steps": steps, "wall_time_s": wall, "qp_failures": held[s.trial]}
 
     monkeypatch.setattr(loop, "run_trial", fake_trial)
     fc = bench.fall_bench(sc, trials=4)
@@ -127,6 +132,14 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     assert fc["falling_step_ms"] == pytest.approx(0.45) and fc["standing_step_ms"] == pytest.approx(0.31)
     assert fc["step_ratio"] == pytest.approx(0.45 / 0.31)
     assert fc["trial_ratio"] == pytest.approx(0.55 / 0.775)
+    # holding trials: those that held a step (fallen or not) against those that neither fell nor held
+    held[:] = [30, 0, 0, 5]
+    hc = bench.fall_bench(sc, trials=4, controller="robust", holding=True)
+    assert seen[-1][0] == "robust" and hc["held"] == held and "falling_step_ms" not in hc
+    assert hc["holding_step_ms"] == pytest.approx(0.41) and hc["standing_step_ms"] == pytest.approx(0.3)
+    assert hc["step_ratio"] == pytest.approx(0.41 / 0.3) and hc["trial_ratio"] == pytest.approx(0.65 / 0.75)
+    # a trial that stood but held a step is not a standing one
+    assert bench.fall_bench(sc, trials=4)["standing_step_ms"] == pytest.approx(0.3)
     rows[:] = [(False, 2500, 0.75)] * 4  # nothing fell: no ratio
     assert bench.fall_bench(sc, trials=4)["step_ratio"] is None
 

@@ -230,11 +230,13 @@ def test_failure_mode_gives_up_only_on_infeasible_qps(monkeypatch, solver):
 
 def test_held_steps_hold_the_previous_torques(monkeypatch):
     """When the relaxed QP fails too, the step holds the previous torques (the first step's: the gravity
-    torques of the reset) and the trial goes on. (The shipped scenarios no longer reach this: with rotor
-    inertia and a well-posed QP, no trial tried held a step; the relaxed solver is made to fail here.)"""
+    torques of the reset) and the trial goes on; from the second held step on, the relaxed QP is tried on
+    the failure budget, as the hard QP is. (Few trials of the shipped scenarios hold a step, robots that
+    are falling; the relaxed solver is made to fail here.)"""
     import harness.loop as loop
 
     made = []
+    budgets: dict[str, list[bool]] = {"hard": [], "relaxed": []}
     original = loop.make_controller
 
     def failing_relaxed(*args, **kwargs):
@@ -242,7 +244,18 @@ def test_held_steps_hold_the_previous_torques(monkeypatch):
         # the hard QP fails at once (a new array: the block's own aliases the cached nominal model's limits)
         limits = c.blocks.block("torque_limits")
         limits.tau_max = np.full_like(limits.tau_max, 1e-3)
-        monkeypatch.setattr(c.relaxed_solver, "solve", lambda *a, **k: False)
+        hard_solve = c.solver.solve
+
+        def hard(qp, budget=False, warm=None):
+            budgets["hard"].append(budget)
+            return hard_solve(qp, budget=budget, warm=warm)
+
+        def relaxed(qp, budget=False, warm=None):
+            budgets["relaxed"].append(budget)
+            return False
+
+        monkeypatch.setattr(c.solver, "solve", hard)
+        monkeypatch.setattr(c.relaxed_solver, "solve", relaxed)
         made.append(c)
         return c
 
@@ -250,6 +263,8 @@ def test_held_steps_hold_the_previous_torques(monkeypatch):
     sc = load("scenarios/reach_fast.toml", ["duration=0.05"])
     r = loop.run_trial(TrialSpec(sc, "classic", 0.0, 0.0))
     assert r["steps"] == 25 and r["qp_failures"] == 25 and r["qp_relaxed"] == 0
+    # the first step's QPs have the normal iteration limit, every later one the budget
+    assert budgets["hard"] == budgets["relaxed"] == [False] + [True] * 24
     c = made[0]
     gravity = pin.rnea(c.model, c.model.createData(), c.nom.q_ref, np.zeros(c.nv), np.zeros(c.nv))[c.ia]
     np.testing.assert_allclose(c.tau_prev, gravity, atol=1e-9)
