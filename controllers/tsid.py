@@ -348,10 +348,11 @@ class TSIDController:
         QP misjudged in failure mode costs one more relaxed (or held) step; the next step tries again.
 
         After a held step the relaxed QP is on the budget too. A relaxed QP that fails is nearly always
-        infeasible (the torque limits cannot be met with the feet's contacts held, on a robot tipping over),
-        and DAQP took 130–1300 iterations, 3–23 ms, to say so at each held step (in the rotor-inertia
-        ablation's held trials, of which every one fell; 32 of 1433 relaxed QPs after a held step were
-        solved, in 340–741 iterations): a held step cost 15–20 normal ones (``docs/performance.md``).
+        infeasible (the torque limits cannot be met with the feet's contacts held, on a robot tipping
+        over), and DAQP took 126–1271 iterations, 3–23 ms, to say so at each held step: a held step cost
+        15–20 normal ones. In the rotor-inertia ablation's trials with the most held steps, all falling, 32
+        of the 1433 relaxed QPs after a held step were solved, in 115–741 iterations
+        (``docs/performance.md``).
 
         With ``qp_screen_lazy_rows`` (outside failure mode) the screened QP, without the torque-limit rows,
         is solved first; its solution is kept when it satisfies them (to ``eps_abs``), and is then the full
