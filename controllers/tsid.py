@@ -344,8 +344,9 @@ class TSIDController:
         (``max_iter_failing`` iterations and, for proxsuite, its own infeasibility thresholds
         ``eps_inf_failing``), warm started from the applied relaxed solution when there is one. Without
         the budget an infeasible QP runs to ``max_iter`` every step (proxsuite's normal thresholds are set
-        low enough never to flag a feasible QP). The relaxed QP always has the normal settings. A feasible
-        QP misjudged in failure mode costs one more relaxed (or held) step; the next step tries again.
+        low enough never to flag a feasible QP). The relaxed QP has the normal settings, but after a held
+        step (below). A feasible QP misjudged in failure mode costs one more relaxed (or held) step; the next
+        step tries again.
 
         After a held step the relaxed QP is on the budget too. A relaxed QP that fails is nearly always
         infeasible (the torque limits cannot be met with the feet's contacts held, on a robot tipping
