@@ -755,7 +755,7 @@ def format_table(r: dict[str, Any]) -> str:
         fc = r.get(key)
         if fc is None:
             continue
-        n = sum(1 for h in fc.get("held", ()) if h) if kind == "holding" else sum(fc["fell"])
+        n = sum(1 for h in fc["held"] if h) if kind == "holding" else sum(fc["fell"])
         where = f" ({Path(fc['scenario']).stem}, {', '.join(fc['set'])})" if "set" in fc else ""
         what = (
             f"{n} of {len(fc['fell'])} {fc['controller']} trials of cell {fc['cell'][0]:g} %/"
@@ -785,7 +785,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if not (args.log_duration > 0 and math.isfinite(args.log_duration)):
         raise UsageError(f"--log-duration {args.log_duration}: must be > 0 [s]")
     if args.fall_trials < 0:
-        raise UsageError(f"--fall-trials {args.fall_trials}: must be ≥ 0 (0: no falling-trial bench)")
+        raise UsageError(
+            f"--fall-trials {args.fall_trials}: must be ≥ 0 (0: neither the falling- nor the holding-trial "
+            "bench)"
+        )
     report = run_bench(
         args.scenario,
         args.ticks,
