@@ -1,14 +1,16 @@
 """``balance-harness export-foxglove``: a trial log as an MCAP file laid out for Foxglove's 3D panel.
 
-A trial log holds only ``/step`` (what each step computed and measured, :mod:`harness.mcap_log`).
-Foxglove opens it as it is (its plots read ``/step.q[7]``, ``/step.cp_real[0]``, ...); its 3D panel
-needs frames and primitives, which this command derives offline, from ``/step`` and the attached MJCF
-(:mod:`harness.derive`), at a chosen rate::
+A trial log holds only ``/steps`` (what each step computed and measured, one message per flush,
+:mod:`harness.mcap_log`). Foxglove opens it as it is; its plots need one message per step and its 3D
+panel frames and primitives, which this command derives offline, from the log and the attached MJCF
+(:mod:`harness.derive`)::
 
     balance-harness export-foxglove TRIAL.mcap [--out TRIAL.foxglove.mcap] [--rate 50]
 
-The export holds, besides the log's metadata records, attachments and ``/step`` messages (copied as
-they are, at 500 Hz):
+The export holds, besides the log's metadata records and attachments:
+
+- ``/step`` (``balance_harness.Step``): one message per control step, at 500 Hz
+  (:func:`harness.mcap_log.step_messages`; the plots read ``/step.q[7]``, ``/step.cp_real[0]``, ...);
 
 - ``/tf`` (``foxglove.FrameTransforms``): every body's pose, parent ``world``, child = body name;
 - ``/joint_states`` (``foxglove.JointStates``): actuated joints' position [rad], velocity [rad/s] and
@@ -46,9 +48,10 @@ from harness.mcap_log import (
     attachment_media_type,
     chunk_compression,
     read_metadata,
-    read_raw_steps,
     read_trial,
+    step_messages,
 )
+from harness.proto.step import Step
 
 TOPIC_TF = "/tf"
 TOPIC_JOINTS = "/joint_states"
@@ -124,7 +127,6 @@ def export_foxglove(src: Path, out: Path, rate: float = DEFAULT_RATE) -> ExportS
     log = read_trial(src)
     if log.n_steps == 0:
         raise LogError(f"'{src}' holds no control step (the trial stopped before its first flush)")
-    raw = read_raw_steps(src)
     idx = export_steps(log, rate)
     pics = derive.pictures(log, idx)
     classes = _classes()
@@ -143,13 +145,10 @@ def export_foxglove(src: Path, out: Path, rate: float = DEFAULT_RATE) -> ExportS
             w.add_attachment(
                 create_time=0, log_time=0, name=name, media_type=attachment_media_type(name), data=data
             )
-        channels: dict[str, int] = {}
-        if raw.schema is not None:
-            sid = w.register_schema(raw.schema.name, raw.schema.encoding, raw.schema.data)
-            channels[TOPIC_STEP] = w.register_channel(TOPIC_STEP, MessageEncoding.Protobuf, sid)
         from mcap_protobuf.schema import build_file_descriptor_set
 
-        for topic, cls in classes.items():
+        channels: dict[str, int] = {}
+        for topic, cls in {TOPIC_STEP: Step, **classes}.items():
             sid = w.register_schema(
                 cls.DESCRIPTOR.full_name,
                 SchemaEncoding.Protobuf,
@@ -161,9 +160,9 @@ def export_foxglove(src: Path, out: Path, rate: float = DEFAULT_RATE) -> ExportS
             w.add_message(channels[topic], lt, msg.SerializeToString(), lt, sequence=seq)
             counts[topic] = counts.get(topic, 0) + 1
 
-        for lt, seq, data in raw.messages:
+        for lt, seq, data in step_messages(log):
             w.add_message(channels[TOPIC_STEP], lt, data, lt, sequence=seq)
-        counts[TOPIC_STEP] = len(raw.messages)
+        counts[TOPIC_STEP] = log.n_steps
         times = [round(float(x) * 1e9) for x in log.t[idx]]
         add(TOPIC_ROBOT, times[0], _robot_scene(log, times[0], classes[TOPIC_ROBOT]), 0)
         for i, k in enumerate(idx.tolist()):
@@ -363,8 +362,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "export-foxglove",
         help="write a trial log with frames, joint states and scene primitives for Foxglove's 3D panel",
-        description="Derive /tf, /joint_states, /scene and /robot (URDF meshes) from a trial log's /step "
-        "and its attached MJCF, and write them with the log's /step, metadata and attachments.",
+        description="Derive /step (one message per control step), /tf, /joint_states, /scene and /robot "
+        "(URDF meshes) from a trial log and its attached MJCF, and write them with its metadata and "
+        "attachments.",
     )
     p.add_argument("log", help="a trial's .mcap log")
     p.add_argument("--out", help="output .mcap (default: TRIAL.foxglove.mcap beside the log)")

@@ -1,11 +1,12 @@
 """MCAP trial logs: :class:`TrialRecorder` writes one trial, :func:`read_trial` reads it back.
 
 A log (format :data:`FORMAT`) is a chunked, indexed MCAP file (zstd-compressed chunks) with one channel,
-``/step`` (``balance_harness.Step``, protobuf, :mod:`harness.proto.step`): one message per control step
-holding what the step computed and measured. It records, it does not draw: the body poses, support
-polygon, capture-point polytope and robust polygon are derived from it at replay or export time
-(:mod:`harness.derive`; ``balance-harness replay``, ``balance-harness export-foxglove``). Message
-``log_time`` is the simulation time in nanoseconds. See ``docs/log-format.md``.
+``/steps`` (``balance_harness.StepBlock``, protobuf, :mod:`harness.proto.step`): one message per flush
+holding what its control steps computed and measured, field by field. It records, it does not draw:
+the body poses, support polygon, capture-point polytope and robust polygon are derived from it at
+replay or export time (:mod:`harness.derive`; ``balance-harness replay``, ``balance-harness
+export-foxglove``). A message's ``log_time`` is the simulation time of its first step in nanoseconds.
+See ``docs/log-format.md``.
 
 Metadata records: ``trial`` (the recorder's ``metadata`` argument: scenario TOML, controller, cell, trial,
 seed, bounds, errors JSON, robot), ``versions`` (package versions), ``layout`` (format, sizes and joint
@@ -13,10 +14,14 @@ names, written with the first chunk) and ``result`` (the trial's result row, JSO
 by :meth:`TrialRecorder.close`). Attachments: whatever the caller passes (the trial loop passes
 ``true_robot.xml``, the full-precision MJCF the trial simulated, and ``errors.json``).
 
-Encoding: every message is a ``Step`` built with the protobuf runtime's message class and
+Encoding: every message is a ``StepBlock`` built with the protobuf runtime's message class and
 ``SerializeToString()``; nothing here writes wire bytes by hand. :meth:`TrialRecorder.record` only copies
-the step into numpy buffers; :meth:`TrialRecorder.flush` builds the buffered steps' messages and writes
-them as one chunk.
+the step into numpy buffers; :meth:`TrialRecorder.flush` builds the buffered steps' message and writes
+it as one chunk. :func:`step_messages` cuts a log back into one ``Step`` per control step (the Foxglove
+export's ``/step``, for plots over time).
+
+Logs of the second format (``balance-harness-trial/2``: the same fields, one ``Step`` message per control
+step on ``/step``) are read into the same arrays.
 
 Crash safety: :meth:`TrialRecorder.flush` closes the current chunk and flushes the file, so a trial that
 crashes or is killed leaves a file readable up to its last flush; :func:`read_trial` reads such a file
@@ -52,14 +57,19 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from harness.proto.step import STEP_FIELDS, Step, StepField
+from harness.proto.step import STEP_FIELDS, Step, StepBlock, StepField
 
-#: value of ``layout["format"]``; bumped when a field changes meaning
-FORMAT = "balance-harness-trial/2"
+#: value of ``layout["format"]``; bumped when a field or the layout changes meaning
+FORMAT = "balance-harness-trial/3"
+#: the second format (one ``Step`` message per control step on ``/step``), still read
+FORMAT_V2 = "balance-harness-trial/2"
 #: the first format (per-step Step with 29 fields, /tf, /joint_states, /scene), still read
 FORMAT_V1 = "balance-harness-trial/1"
 #: formats :func:`read_trial` reads
-READABLE_FORMATS = (FORMAT_V1, FORMAT)
+READABLE_FORMATS = (FORMAT_V1, FORMAT_V2, FORMAT)
+#: the log's channel: one ``StepBlock`` message per flush (format 3)
+TOPIC_STEPS = "/steps"
+#: one ``Step`` message per control step: the logs of formats 1 and 2, and the Foxglove export
 TOPIC_STEP = "/step"
 #: metadata record names
 MD_TRIAL, MD_VERSIONS, MD_LAYOUT, MD_RESULT = "trial", "versions", "layout", "result"
@@ -172,7 +182,7 @@ def decode_result(md: Mapping[str, str]) -> dict[str, Any]:
 
 
 class _Column:
-    """The buffered values of one ``Step`` field over a flush block.
+    """The buffered values of one controller field of ``Step`` over a flush block.
 
     A ``floats`` field is a (cap, width) float64 array (``width`` = the product of its shape; for an
     ``ns`` field, :data:`MAX_ROWS` rows of the rest) with the number of values of each step in ``count``
@@ -212,6 +222,16 @@ class _Column:
         self.data[: len(old)] = old
         self.count = np.zeros(cap, dtype=np.int64)
         self.count[: len(oldc)] = oldc
+
+    def present(self, n: int) -> np.ndarray:
+        """The values of the first ``n`` steps laid end to end, the absent ones left out.
+
+        A step's values are the first ``count`` of its row (row-major); integer kinds as int64.
+        """
+        if not self.repeated:
+            vals = self.data[:n][self.count[:n] > 0]
+            return vals if self.f.kind == "float" else vals.astype(np.int64)
+        return self.data[:n][np.arange(self.width) < self.count[:n, None]]
 
     def put(self, i: int, value: Any) -> None:
         """Store ``value`` (None: absent) as step ``i`` of the block.
@@ -308,12 +328,12 @@ class TrialRecorder:
                 create_time=0, log_time=0, name=name, media_type=attachment_media_type(name), data=bytes(data)
             )
         sid = self._writer.register_schema(
-            name=Step.DESCRIPTOR.full_name,
+            name=StepBlock.DESCRIPTOR.full_name,
             encoding=SchemaEncoding.Protobuf,
-            data=build_file_descriptor_set(Step).SerializeToString(),
+            data=build_file_descriptor_set(StepBlock).SerializeToString(),
         )
         self._channel = self._writer.register_channel(
-            topic=TOPIC_STEP, message_encoding=MessageEncoding.Protobuf, schema_id=sid
+            topic=TOPIC_STEPS, message_encoding=MessageEncoding.Protobuf, schema_id=sid
         )
         self._file.flush()
         #: wall time spent in the recorder so far: creating it (with its metadata and attachments), in
@@ -411,7 +431,7 @@ class TrialRecorder:
     # -- encoding and I/O ----------------------------------------------------------------------------------
 
     def flush(self) -> None:
-        """Build the buffered steps' ``Step`` messages, write them as one chunk and flush the file.
+        """Build the buffered steps' ``StepBlock`` message, write it as one chunk and flush the file.
 
         Raises:
             LogError: the recorder is closed, or an integer field is out of its protobuf range.
@@ -431,31 +451,22 @@ class TrialRecorder:
             return
         if not self._layout_written:
             self._write_layout(slices)
-        wr, ch, step0 = self._writer, self._channel, self._total
-        harness = self._hbuf[:n].tolist()
-        rep = [(c.name, c.data[:n].tolist(), c.count[:n].tolist()) for c in self._ctrl if c.repeated]
-        scal = [(c.name, c.f.kind != "float", c.data[:n].tolist()) for c in self._ctrl if not c.repeated]
+        h = self._hbuf[:n]
         try:
-            for j in range(n):
-                row = harness[j]
-                msg = Step(t=row[0], step=step0 + j)
-                for name, a, b in slices:
-                    getattr(msg, name).extend(row[a:b])
-                for name, rows, counts in rep:
-                    k = counts[j]
-                    if k:
-                        getattr(msg, name).extend(rows[j][:k])
-                for name, integer, vals in scal:
-                    x = vals[j]
-                    if x == x:  # not NaN: present
-                        setattr(msg, name, int(x) if integer else x)
-                lt = round(row[0] * 1e9)
-                wr.add_message(ch, lt, msg.SerializeToString(), lt, sequence=step0 + j)
+            block = StepBlock(t=h[:, 0].tolist(), step=range(self._total, self._total + n))
+            for name, a, b in slices:
+                getattr(block, name).extend(h[:, a:b].ravel().tolist())
+            for c in self._ctrl:
+                count = c.count[:n]
+                getattr(block, c.name).extend(c.present(n).tolist())
+                getattr(block, f"{c.name}_count").extend(count.tolist())
         except ValueError as exc:  # e.g. a negative or huge uint32
             raise LogError(
                 f"flush() of '{self.path}': a value does not fit its protobuf field: {exc}"
             ) from exc
-        wr.flush()  # closes the chunk, writes it with its message indexes, flushes the file
+        lt = round(h[0, 0] * 1e9)
+        self._writer.add_message(self._channel, lt, block.SerializeToString(), lt, sequence=self._total)
+        self._writer.flush()  # closes the chunk, writes it with its message index, flushes the file
         self._total += n
         self._n = 0
 
@@ -544,8 +555,9 @@ class TrialLog:
         path: the file.
         metadata: ``{record name: {key: value}}``: ``trial``, ``versions``, ``layout``, ``result``.
         attachments: ``{name: bytes}``.
-        steps: per-step arrays from ``/step``, keyed by :data:`harness.proto.step.STEP_FIELDS` name, first
-            axis = step (T), float64 (the ``floats`` fields hold the logged float32 values exactly).
+        steps: per-step arrays from ``/steps`` (or ``/step``), keyed by
+            :data:`harness.proto.step.STEP_FIELDS` name, first axis = step (T), float64 (the ``floats``
+            fields hold the logged float32 values exactly).
             Matrices have their logical shape (``contact_forces`` (T, nc, 3), ``cp_rows_slack``
             (T, ns_max)); rows beyond a step's count, and the steps where an optional field is absent,
             are NaN. Optional scalars (``qp_status``, ``qp_iterations``, ...) are float64, NaN where
@@ -555,7 +567,8 @@ class TrialLog:
             steps of its complete chunks.
         truncation: why it is considered truncated ("" if not).
         joint_names: actuated joints (``layout``), Pinocchio order.
-        format: the log's format (:data:`FORMAT` or :data:`FORMAT_V1`; "" if no layout was written).
+        format: the log's format (:data:`FORMAT`, :data:`FORMAT_V2` or :data:`FORMAT_V1`; "" if no layout
+            was written).
     """
 
     path: Path
@@ -605,19 +618,25 @@ class TrialLog:
 
 
 class _Collector:
-    """Accumulates decoded records of either read path (with ``raw``, also the /step messages' bytes)."""
+    """Accumulates the decoded records of either read path."""
 
-    def __init__(self, raw: bool = False) -> None:
+    def __init__(self) -> None:
         self.metadata: dict[str, dict[str, str]] = {}
         self.attachments: dict[str, bytes] = {}
+        #: decoded ``StepBlock`` (format 3) or ``Step`` (formats 1, 2; exports) messages, and their times
+        self.blocks: list[Any] = []
+        self.block_times: list[int] = []
         self.steps: list[Any] = []
         self.step_times: list[int] = []
         self.topics: set[str] = set()
         self.library = ""
-        self.raw: list[tuple[int, int, bytes]] | None = [] if raw else None
-        self.schema: Schema | None = None
         self._decoders: dict[int, Any] = {}
         self._factory = DecoderFactory()
+
+    @property
+    def n_steps(self) -> int:
+        """Control steps decoded so far."""
+        return len(self.steps) + sum(len(b.t) for b in self.blocks)
 
     def metadata_record(self, rec: Metadata) -> None:
         self.metadata[rec.name] = dict(rec.metadata)
@@ -627,25 +646,29 @@ class _Collector:
 
     def message(self, schema: Schema | None, channel: Channel, msg: Message) -> None:
         self.topics.add(channel.topic)
-        if channel.topic != TOPIC_STEP:
+        expect = _SCHEMAS.get(channel.topic)
+        if expect is None:
             return
         dec = self._decoders.get(channel.id)
         if dec is None:
-            if schema is None or schema.name != "balance_harness.Step":
+            if schema is None or schema.name != expect:
                 raise LogError(
-                    f"channel {TOPIC_STEP} has schema {schema.name if schema else None!r}, "
-                    "not balance_harness.Step"
+                    f"channel {channel.topic} has schema {schema.name if schema else None!r}, not {expect}"
                 )
             dec = self._factory.decoder_for(channel.message_encoding, schema)
             if dec is None:
-                raise LogError(f"channel {TOPIC_STEP}: no protobuf decoder for its encoding")
+                raise LogError(f"channel {channel.topic}: no protobuf decoder for its encoding")
             self._decoders[channel.id] = dec
-            self.schema = schema
-        data = bytes(msg.data)
-        self.steps.append(dec(data))
-        self.step_times.append(msg.log_time)
-        if self.raw is not None:
-            self.raw.append((msg.log_time, msg.sequence, data))
+        if channel.topic == TOPIC_STEPS:
+            self.blocks.append(dec(bytes(msg.data)))
+            self.block_times.append(msg.log_time)
+        else:
+            self.steps.append(dec(bytes(msg.data)))
+            self.step_times.append(msg.log_time)
+
+
+#: the channels holding control steps, and their schemas
+_SCHEMAS = {TOPIC_STEPS: "balance_harness.StepBlock", TOPIC_STEP: "balance_harness.Step"}
 
 
 def read_trial(path: Path | str) -> TrialLog:
@@ -653,7 +676,7 @@ def read_trial(path: Path | str) -> TrialLog:
 
     Args:
         path: an ``.mcap`` file written by :class:`TrialRecorder` (format :data:`FORMAT`, or
-            :data:`FORMAT_V1` by an earlier version).
+            :data:`FORMAT_V2`, :data:`FORMAT_V1` by an earlier version), or its Foxglove export.
 
     Returns:
         The log; ``truncated`` is True when the file lacks its footer (the steps of its complete
@@ -664,42 +687,64 @@ def read_trial(path: Path | str) -> TrialLog:
             does not read, or corrupt before its first control step.
     """
     p = Path(path)
-    col, truncated, reason = _collect(p, raw=False)
+    col, truncated, reason = _collect(p)
     return _assemble(p, col, truncated, reason)
 
 
-@dataclass
-class RawSteps:
-    """A log's ``/step`` messages as written (for copying them into another MCAP file).
+def step_messages(log: TrialLog) -> Iterator[tuple[int, int, bytes]]:
+    """The log's control steps as ``Step`` messages, one per step (what the Foxglove export writes).
 
-    Attributes:
-        schema: the ``/step`` schema record (None: no message).
-        messages: ``(log_time [ns], sequence, data)`` per message, in time order.
-    """
+    Each is built with the protobuf runtime's class from the arrays :func:`read_trial` returned: the
+    logged single-precision values exactly, an absent controller field (NaN at that step) unset.
 
-    schema: Schema | None
-    messages: list[tuple[int, int, bytes]]
-
-
-def read_raw_steps(path: Path | str) -> RawSteps:
-    """The ``/step`` messages of a log, undecoded (up to the cut of a truncated file).
+    Yields:
+        ``(log_time [ns], step index, the serialized Step)``, in step order.
 
     Raises:
-        LogError: as :func:`read_trial`.
+        LogError: an integer field is out of its protobuf range.
     """
-    col, _, _ = _collect(Path(path), raw=True)
-    raw = sorted(col.raw or [], key=lambda m: m[0])
-    return RawSteps(col.schema, raw)
+    n = log.n_steps
+    rep: list[tuple[str, list[list[float]], list[int]]] = []
+    scal: list[tuple[str, bool, list[float]]] = []
+    for f in STEP_FIELDS:
+        a = log.steps.get(f.name)
+        if a is None or f.name in ("t", "step"):
+            continue
+        if f.kind != "floats":
+            scal.append((f.name, f.kind != "float", a.tolist()))
+            continue
+        flat = a.reshape(n, -1)
+        if f.variable:
+            k = (log.counts[f.name] * (flat.shape[1] // max(1, a.shape[1]))).tolist()
+        elif f.optional:
+            k = np.where(np.isnan(flat).all(axis=1), 0, flat.shape[1]).tolist()
+        else:
+            k = [flat.shape[1]] * n
+        rep.append((f.name, flat.tolist(), k))
+    t, index = log.t.tolist(), log.steps["step"].tolist()
+    try:
+        for j in range(n):
+            msg = Step(t=t[j], step=index[j])
+            for name, rows, counts in rep:
+                if counts[j]:
+                    getattr(msg, name).extend(rows[j][: counts[j]])
+            for name, integer, vals in scal:
+                x = vals[j]
+                if x == x:  # not NaN: present
+                    setattr(msg, name, int(x) if integer else x)
+            yield round(t[j] * 1e9), index[j], msg.SerializeToString()
+    except ValueError as exc:
+        raise LogError(f"'{log.path}': a value does not fit its protobuf field: {exc}") from exc
 
 
-def _collect(p: Path, raw: bool) -> tuple[_Collector, bool, str]:
+def _collect(p: Path) -> tuple[_Collector, bool, str]:
     """Read the records of a log; return them, whether the file is truncated, and why."""
     complete = _check_file(p)
     col: _Collector | None = None
     reason = ""
     if complete:
         try:
-            col = _read_indexed(p, raw)
+            col = _read_indexed(p)
         except LogError:
             raise
         except Exception as exc:  # noqa: BLE001 (any failure of the indexed path: fall back)
@@ -707,7 +752,7 @@ def _collect(p: Path, raw: bool) -> tuple[_Collector, bool, str]:
             col = None
     truncated = False
     if col is None:
-        col, truncated, why = _read_linear(p, raw)
+        col, truncated, why = _read_linear(p)
         reason = why if truncated else reason
     return col, truncated, reason
 
@@ -739,8 +784,8 @@ def _check_file(p: Path) -> bool:
     )
 
 
-def _read_indexed(p: Path, raw: bool) -> _Collector:
-    col = _Collector(raw)
+def _read_indexed(p: Path) -> _Collector:
+    col = _Collector()
     with open(p, "rb") as fh:
         reader = make_reader(fh, validate_crcs=True)
         summary = reader.get_summary()
@@ -752,7 +797,7 @@ def _read_indexed(p: Path, raw: bool) -> _Collector:
         for att in reader.iter_attachments():
             col.attachment(att)
         col.topics = {c.topic for c in summary.channels.values()}
-        for schema, channel, msg in reader.iter_messages(topics=[TOPIC_STEP], log_time_order=False):
+        for schema, channel, msg in reader.iter_messages(topics=list(_SCHEMAS), log_time_order=False):
             col.message(schema, channel, msg)
     return col
 
@@ -776,14 +821,14 @@ def _record_spans(data: bytes) -> tuple[int, bool, str]:
         pos = end
 
 
-def _read_linear(p: Path, raw: bool) -> tuple[_Collector, bool, str]:
+def _read_linear(p: Path) -> tuple[_Collector, bool, str]:
     """Read records in file order, stopping at the first incomplete (or corrupt) record."""
     try:
         data = p.read_bytes()
     except OSError as exc:
         raise LogError(f"cannot read '{p}': {exc.strerror or exc}") from exc
     end, complete, why = _record_spans(data)
-    col = _Collector(raw)
+    col = _Collector()
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     reader = StreamReader(io.BytesIO(memoryview(data)[:end]), skip_magic=False, validate_crcs=True)
@@ -812,8 +857,8 @@ def _read_linear(p: Path, raw: bool) -> tuple[_Collector, bool, str]:
     except Exception as exc:  # noqa: BLE001 (EndOfFile at the cut, or corruption)
         if isinstance(exc, EndOfFile) and not complete:
             pass  # the expected end of the complete records
-        elif col.steps:
-            return col, True, f"corrupt record after step {len(col.steps)}: {exc}"
+        elif col.n_steps:
+            return col, True, f"corrupt record after step {col.n_steps}: {exc}"
         else:
             raise LogError(f"'{p}' is corrupt: {type(exc).__name__}: {exc}") from exc
     return col, not complete, why
@@ -821,11 +866,12 @@ def _read_linear(p: Path, raw: bool) -> tuple[_Collector, bool, str]:
 
 def _assemble(p: Path, col: _Collector, truncated: bool, reason: str) -> TrialLog:
     layout = col.metadata.get(MD_LAYOUT, {})
-    ours = col.library.startswith("balance-harness/")
-    if not col.steps and MD_TRIAL not in col.metadata and TOPIC_STEP not in col.topics and not ours:
+    ours = col.library.startswith("balance-harness")
+    stepped = col.topics & set(_SCHEMAS)
+    if not col.n_steps and MD_TRIAL not in col.metadata and not stepped and not ours:
         raise LogError(
             f"'{p}' is an MCAP file but not a balance-harness trial log (no '{MD_TRIAL}' metadata, "
-            f"no {TOPIC_STEP} channel)"
+            f"no {TOPIC_STEPS} or {TOPIC_STEP} channel)"
         )
     fmt = layout.get("format", "")
     if fmt and fmt not in READABLE_FORMATS:
@@ -835,11 +881,14 @@ def _assemble(p: Path, col: _Collector, truncated: bool, reason: str) -> TrialLo
             f"({distribution_version('balance-harness')}) reads {', '.join(READABLE_FORMATS)}: "
             f"read it with balance-harness {writer} or newer"
         )
-    if col.steps and not fmt:
+    if col.n_steps and not fmt:
         raise LogError(f"'{p}': control steps but no '{MD_LAYOUT}' metadata record (format unknown)")
-    order = np.argsort(np.asarray(col.step_times, dtype=np.int64), kind="stable")
-    msgs = [col.steps[i] for i in order]
-    steps, counts = _steps_to_arrays(msgs, layout, v1=fmt == FORMAT_V1)
+    if col.blocks:
+        order = np.argsort(np.asarray(col.block_times, dtype=np.int64), kind="stable")
+        steps, counts = _blocks_to_arrays(p, [col.blocks[i] for i in order], layout)
+    else:  # per-step messages: a log of format 1 or 2, or an export
+        order = np.argsort(np.asarray(col.step_times, dtype=np.int64), kind="stable")
+        steps, counts = _steps_to_arrays([col.steps[i] for i in order], layout, v1=fmt == FORMAT_V1)
     return TrialLog(
         path=p,
         metadata=col.metadata,
@@ -863,6 +912,73 @@ def _json_list(text: str | None) -> list[str]:
     return [str(x) for x in v] if isinstance(v, list) else []
 
 
+def _sizes(layout: Mapping[str, str]) -> dict[str, int]:
+    """The size symbols of the ``layout`` record (``nq``, ``nv``, ``na``, ``nc``, ``nd``) it has."""
+    sizes: dict[str, int] = {}
+    for key in ("nq", "nv", "na", "nc", "nd"):
+        try:
+            sizes[key] = int(layout[key])
+        except (KeyError, ValueError):
+            pass
+    return sizes
+
+
+def _blocks_to_arrays(
+    p: Path, blocks: list[Any], layout: Mapping[str, str]
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The ``StepBlock`` messages' fields as arrays of their logical shapes (see :class:`TrialLog`).
+
+    Raises:
+        LogError: a block's values do not match its counts (or a harness field its width).
+    """
+    sizes = _sizes(layout)
+    nt = sum(len(b.t) for b in blocks)
+    steps: dict[str, np.ndarray] = {"t": np.zeros(0)}
+    counts: dict[str, np.ndarray] = {}
+    if nt == 0:
+        return steps, counts
+
+    def cat(name: str, dtype: type = np.float64) -> np.ndarray:
+        return np.concatenate([np.array(getattr(b, name), dtype=dtype) for b in blocks])
+
+    for f in STEP_FIELDS:
+        if f.kind != "floats" and not f.optional:  # t, step
+            steps[f.name] = cat(f.name, np.float64 if f.kind == "double" else np.int64)
+            continue
+        vals = cat(f.name)
+        if not f.optional:
+            width = _width(f, sizes) or len(vals) // nt
+            if len(vals) != nt * width:
+                raise LogError(f"'{p}': {f.name} has {len(vals)} values for {nt} steps of {width}")
+            steps[f.name] = vals.reshape(nt, *_logical(f, sizes, width))
+            continue
+        count = cat(f"{f.name}_count", np.int64)
+        if len(count) == len(vals) == 0:  # no counts, no values: absent at every step
+            continue
+        if len(count) != nt or count.sum() != len(vals):
+            raise LogError(f"'{p}': {f.name} has {len(vals)} values, its counts {int(count.sum())}")
+        if not count.any():
+            continue
+        if f.kind != "floats":
+            out = np.full(nt, np.nan)
+            out[count > 0] = vals
+            steps[f.name] = out
+            continue
+        row = _width(f, sizes) or (1 if f.variable else int(count.max()))  # values per row (per step)
+        if f.variable:  # (T, most rows, *rest), NaN beyond a step's rows
+            rows = count // row
+            shape: tuple[int, ...] = (int(rows.max()), *_logical(f, sizes, row)[1:])
+            counts[f.name] = rows
+        else:
+            if np.any((count != 0) & (count != row)):
+                raise LogError(f"'{p}': {f.name} has a step with other than {row} values")
+            shape = _logical(f, sizes, row)
+        grid = np.full((nt, math.prod(shape)), np.nan)
+        grid[np.arange(grid.shape[1]) < count[:, None]] = vals  # each step's values, row-major
+        steps[f.name] = grid.reshape(nt, *shape)
+    return steps, counts
+
+
 def _steps_to_arrays(
     msgs: list[Any], layout: Mapping[str, str], v1: bool = False
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
@@ -873,12 +989,7 @@ def _steps_to_arrays(
     log's ``cp_rows_slack`` is computed from its ``cp_rows_u − cp_rows_A · dv``.
     """
     nt = len(msgs)
-    sizes: dict[str, int] = {}
-    for key in ("nq", "nv", "na", "nc", "nd"):
-        try:
-            sizes[key] = int(layout[key])
-        except (KeyError, ValueError):
-            pass
+    sizes = _sizes(layout)
     steps: dict[str, np.ndarray] = {}
     counts: dict[str, np.ndarray] = {}
     if nt == 0:
@@ -1020,11 +1131,12 @@ def read_metadata(path: Path | str) -> tuple[dict[str, dict[str, str]], bool]:
 __all__ = [
     "FORMAT",
     "FORMAT_V1",
+    "FORMAT_V2",
     "LogError",
     "MD_RECORDER",
     "READABLE_FORMATS",
     "TOPIC_STEP",
-    "RawSteps",
+    "TOPIC_STEPS",
     "TrialLog",
     "TrialRecorder",
     "decode_result",
@@ -1032,6 +1144,6 @@ __all__ = [
     "encode_result",
     "package_versions",
     "read_metadata",
-    "read_raw_steps",
     "read_trial",
+    "step_messages",
 ]

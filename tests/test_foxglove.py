@@ -14,7 +14,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from harness import derive
 from harness.cli import main
 from harness.foxglove import export_foxglove, export_steps
-from harness.mcap_log import read_raw_steps, read_trial
+from harness.mcap_log import read_trial, step_messages
 from models.nominal import nominal
 from tests.test_mcap_log import synthetic_trial, write_log
 
@@ -60,12 +60,15 @@ def test_export_has_frames_joints_scene_and_robot(logs: dict[str, Path], tmp_pat
     counts = {t: len(v) for t, v in by.items()}
     assert counts == {"/step": N, "/tf": len(idx), "/joint_states": len(idx), "/scene": len(idx), "/robot": 1}
     assert stats.messages == counts
-    # /step is copied byte for byte
-    raw = read_raw_steps(logs["robust"]).messages
-    assert [bytes(m.data) for m, _ in by["/step"]] == [d for _, _, d in raw]
-    # metadata and attachments come along (run --from-log works on the export too)
-    assert read_trial(out).trial == log.trial
-    assert read_trial(out).attachments["true_robot.xml"] == log.attachments["true_robot.xml"]
+    # /step: one Step per control step, the log's blocks cut into steps
+    assert [(m.log_time, m.sequence, bytes(m.data)) for m, _ in by["/step"]] == list(step_messages(log))
+    # metadata and attachments come along (run --from-log works on the export too), and its steps read
+    # back as the log's
+    back = read_trial(out)
+    assert back.trial == log.trial and back.attachments["true_robot.xml"] == log.attachments["true_robot.xml"]
+    assert set(back.steps) == set(log.steps)
+    for name, arr in log.steps.items():
+        np.testing.assert_array_equal(back.steps[name], arr, err_msg=name)
 
     kin = derive.kinematics(log, idx)
     polygons = derive.support_polygons(kin.contact_points)
@@ -167,25 +170,33 @@ def test_foxglove_js_stack_reads_log_and_export(logs: dict[str, Path], tmp_path:
         return json.loads(out)
 
     log = read_trial(logs["robust"])
-    r = read(logs["robust"], "/step")
-    assert r["counts"] == {"/step": N} and r["metadata"] == [
+    r = read(logs["robust"], "/steps")
+    assert r["counts"] == {"/steps": N // 20} and r["metadata"] == [
         "trial",
         "versions",
         "layout",
         "result",
         "recorder",
     ]
+    blocks = r["messages"]["/steps"]  # 20 steps each
+    np.testing.assert_array_equal(np.concatenate([b["q"] for b in blocks]), log.steps["q"].ravel())
+    np.testing.assert_array_equal(np.concatenate([b["t"] for b in blocks]), log.t)
+    assert [b["logTime"] for b in blocks] == [round(log.t[k] * 1e9) for k in (0, 20, 40)]
+    present = np.all(np.isfinite(log.steps["cp_est"]), axis=1)  # step 4 has none: a count of 0
+    np.testing.assert_array_equal(np.concatenate([b["cp_est_count"] for b in blocks]), 2 * present)
+    cp_est = np.concatenate([b["cp_est"] for b in blocks])
+    np.testing.assert_array_equal(cp_est, log.steps["cp_est"][present].ravel())
+    out = tmp_path / "e.mcap"
+    export_foxglove(logs["robust"], out)
+    r = read(out, "/step", "/robot", "/tf")
+    assert r["counts"]["/step"] == N and r["counts"]["/robot"] == 1 and r["counts"]["/tf"] > 1
     steps = r["messages"]["/step"]
-    for k in (0, 4, N - 1):  # step 4 has no estimated capture point: absent, not zeros
+    for k in (0, 4, N - 1):  # the export's per-step messages, for Foxglove's plots
         m = steps[k]
         assert m["logTime"] == round(log.t[k] * 1e9)
         np.testing.assert_array_equal(m["q"], log.steps["q"][k])
         np.testing.assert_array_equal(m["cp_real"], log.steps["cp_real"][k])
-        assert ("cp_est" in m) == bool(np.all(np.isfinite(log.steps["cp_est"][k])))
-    out = tmp_path / "e.mcap"
-    export_foxglove(logs["robust"], out)
-    r = read(out, "/robot", "/tf")
-    assert r["counts"]["/step"] == N and r["counts"]["/robot"] == 1 and r["counts"]["/tf"] > 1
+        assert ("cp_est" in m) == bool(present[k])
     models = [m for e in r["messages"]["/robot"][0]["entities"] for m in e.get("models", [])]
     assert len(models) >= 30 and all(m["media_type"] == "model/stl" for m in models)
     assert len(r["messages"]["/tf"][0]["transforms"]) == len(derive.kinematics(log, [0]).body_names)

@@ -21,22 +21,24 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from harness.mcap_log import (
     FORMAT,
     FORMAT_V1,
+    FORMAT_V2,
     MD_LAYOUT,
     MD_RECORDER,
     MD_RESULT,
     MD_TRIAL,
     MD_VERSIONS,
     TOPIC_STEP,
+    TOPIC_STEPS,
     TRIAL_KEYS,
     LogError,
     TrialRecorder,
     distribution_version,
     package_versions,
     read_metadata,
-    read_raw_steps,
     read_trial,
+    step_messages,
 )
-from harness.proto.step import STEP_FIELDS
+from harness.proto.step import COUNT_OFFSET, STEP_FIELDS, Step
 from harness.scenario import Scenario
 from models.inertial import InertialErrors
 from models.mjcf import build_true_model
@@ -220,23 +222,51 @@ def _plain_read(path: Path) -> tuple[Any, list[tuple[Any, Any]], dict[str, dict[
     return summary, msgs, md, att
 
 
+def split_block(block: Any) -> list[dict[str, Any]]:
+    """A ``StepBlock`` cut back into its steps, from its counts alone: ``{field: value(s)}`` per step.
+
+    A repeated field gives a list, a scalar its value; a controller field absent at a step is left out.
+    """
+    n = len(block.t)
+    out: list[dict[str, Any]] = [{} for _ in range(n)]
+    for f in STEP_FIELDS:
+        vals = list(getattr(block, f.name))
+        if f.optional:
+            counts = list(getattr(block, f"{f.name}_count"))
+        else:  # a harness field: the same width at every step
+            counts = [len(vals) // n] * n
+        assert len(counts) == n and sum(counts) == len(vals), f.name
+        pos = 0
+        for j, k in enumerate(counts):
+            if k:
+                out[j][f.name] = vals[pos : pos + k] if f.kind == "floats" else vals[pos]
+            pos += k
+    return out
+
+
 def test_standard_decoders_read_every_field_and_value(log_path: Path, trial: dict[str, Any]) -> None:
     summary, msgs, md, att = _plain_read(log_path)
     n = len(trial["steps"])
-    assert [c.topic for c in summary.channels.values()] == [TOPIC_STEP]
+    assert [c.topic for c in summary.channels.values()] == [TOPIC_STEPS]
     (channel,) = summary.channels.values()
     assert channel.message_encoding == "protobuf"
-    assert summary.schemas[channel.schema_id].name == "balance_harness.Step"
-    assert len(msgs) == n
-    assert summary.statistics.chunk_count == math.ceil(n / 50)  # one chunk per flush
+    assert summary.schemas[channel.schema_id].name == "balance_harness.StepBlock"
+    assert len(msgs) == math.ceil(n / 50)  # one message per flush, in a chunk of its own
+    assert summary.statistics.chunk_count == len(msgs)
     assert all(ci.compression == "zstd" for ci in summary.chunk_indexes)
 
-    for k, ((message, step), s) in enumerate(zip(msgs, trial["steps"], strict=True)):
-        out: FakeOutput = s["out"]
-        assert message.log_time == message.publish_time == round(s["t"] * 1e9) and message.sequence == k
-        assert step.t == s["t"] and step.step == k
+    decoded: list[dict[str, Any]] = []
+    for message, block in msgs:
+        first = len(decoded)
+        assert message.sequence == first and len(block.t) == min(50, n - first)
+        assert message.log_time == message.publish_time == round(trial["steps"][first]["t"] * 1e9)
         # the bytes are the protobuf runtime's own serialization of the message
-        assert step.SerializeToString() == bytes(message.data)
+        assert block.SerializeToString() == bytes(message.data)
+        decoded += split_block(block)
+    assert len(decoded) == n
+    for k, (step, s) in enumerate(zip(decoded, trial["steps"], strict=True)):
+        out: FakeOutput = s["out"]
+        assert step["t"] == s["t"] and step["step"] == k
         expect = {
             "q": s["q"],
             "v": s["v"],
@@ -254,15 +284,19 @@ def test_standard_decoders_read_every_field_and_value(log_path: Path, trial: dic
             "cp_rows_slack": out.cp_rows_u - out.cp_rows_A @ out.dv,
         }
         for name, val in expect.items():
-            np.testing.assert_array_equal(np.array(getattr(step, name)), f32(np.ravel(val)), err_msg=name)
-        assert step.HasField("qp_status") == (out.qp_status is not None)
+            np.testing.assert_array_equal(np.array(step.get(name, [])), f32(np.ravel(val)), err_msg=name)
+        assert ("qp_status" in step) == (out.qp_status is not None)
         if out.qp_status is not None:
-            assert step.qp_status == out.qp_status
-        assert step.qp_iterations == out.qp_iterations and step.HasField("slack")
-        assert step.qp_solve_time == pytest.approx(out.qp_solve_time, rel=1e-7)  # float
-        assert step.slack == f32(out.slack)
-    # the file's own schema has every documented field, in the table's order
-    assert [fd.name for fd in msgs[0][1].DESCRIPTOR.fields] == [f.name for f in STEP_FIELDS]
+            assert step["qp_status"] == out.qp_status
+        assert step["qp_iterations"] == out.qp_iterations and "slack" in step
+        assert step["qp_solve_time"] == pytest.approx(out.qp_solve_time, rel=1e-7)  # float
+        assert step["slack"] == f32(out.slack)
+    # the file's own schema: every documented field in the table's order, then the controller fields' counts
+    fields = msgs[0][1].DESCRIPTOR.fields
+    counts = [f for f in STEP_FIELDS if f.optional]
+    assert [fd.name for fd in fields] == [f.name for f in STEP_FIELDS] + [f"{f.name}_count" for f in counts]
+    numbers = [f.number for f in STEP_FIELDS] + [COUNT_OFFSET + f.number for f in counts]
+    assert [fd.number for fd in fields] == numbers
 
     tmd = md[MD_TRIAL]
     for key in TRIAL_KEYS:
@@ -270,7 +304,7 @@ def test_standard_decoders_read_every_field_and_value(log_path: Path, trial: dic
     assert set(md[MD_VERSIONS]) >= {"mujoco", "pin", "proxsuite", "numpy", "rerun-sdk", "mcap"}
     assert md[MD_VERSIONS]["mujoco"] == mujoco.__version__
     lay = md[MD_LAYOUT]
-    assert lay["format"] == FORMAT == "balance-harness-trial/2"
+    assert lay["format"] == FORMAT == "balance-harness-trial/3"
     nom = nominal("talos")
     assert (int(lay["nq"]), int(lay["nv"]), int(lay["na"]), int(lay["nc"])) == (nom.nq, nom.nv, nom.na, 8)
     assert int(lay["nd"]) == 1
@@ -332,8 +366,37 @@ def test_read_trial_returns_the_recorded_arrays(log_path: Path, trial: dict[str,
     assert log.joint_names == list(nominal("talos").actuated_joints)
     md, truncated = read_metadata(log_path)
     assert not truncated and md[MD_TRIAL]["trial"] == "7"
-    raw = read_raw_steps(log_path)
-    assert raw.schema is not None and raw.schema.name == "balance_harness.Step" and len(raw.messages) == n
+
+
+def test_step_messages_are_the_second_formats_and_read_back_the_same(log_path: Path, tmp_path: Path) -> None:
+    """``step_messages`` (the export's ``/step``): a ``Step`` a step; a format-2 log of it reads the same."""
+    log = read_trial(log_path)
+    msgs = list(step_messages(log))
+    assert [seq for _, seq, _ in msgs] == list(range(log.n_steps))
+    assert [lt for lt, _, _ in msgs] == [round(t * 1e9) for t in log.t]
+    step4 = Step.FromString(msgs[4][2])  # step 4 has no estimated capture point: absent, not zeros
+    assert len(step4.cp_est) == 0 and len(step4.cp_rows_slack) == 4 and step4.HasField("qp_status")
+    assert not Step.FromString(msgs[5][2]).HasField("qp_status")  # every 13th from 5: no QP status
+    p = tmp_path / "v2.mcap"
+    with open(p, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD)
+        w.start(library="balance-harness/0.2.0 (v2)")
+        for name in (MD_TRIAL, MD_VERSIONS):
+            w.add_metadata(name, log.metadata[name])
+        w.add_metadata(MD_LAYOUT, dict(log.layout, format=FORMAT_V2))
+        sid = w.register_schema(
+            "balance_harness.Step", "protobuf", build_file_descriptor_set(Step).SerializeToString()
+        )
+        ch = w.register_channel(TOPIC_STEP, "protobuf", sid)
+        for lt, seq, data in msgs:
+            w.add_message(ch, lt, data, lt, sequence=seq)
+        w.finish()
+    v2 = read_trial(p)
+    assert v2.format == FORMAT_V2 and v2.n_steps == log.n_steps
+    assert set(v2.steps) == set(log.steps)
+    for name, arr in log.steps.items():
+        np.testing.assert_array_equal(v2.steps[name], arr, err_msg=name)
+    np.testing.assert_array_equal(v2.counts["cp_rows_slack"], log.counts["cp_rows_slack"])
 
 
 def test_a_controller_without_diagnostics_logs_the_harness_fields(tmp_path: Path) -> None:
@@ -345,8 +408,9 @@ def test_a_controller_without_diagnostics_logs_the_harness_fields(tmp_path: Path
     assert set(log.steps) == harness
     np.testing.assert_array_equal(log.steps["tau"], f32([s["out"].tau for s in trial["steps"]]))
     _, msgs, _, _ = _plain_read(p)
-    step = msgs[3][1]
-    assert not step.HasField("qp_status") and not step.HasField("slack") and len(step.contact_forces) == 0
+    block = msgs[0][1]
+    assert len(block.t) == 10 and len(block.qp_status) == 0 and list(block.qp_status_count) == [0] * 10
+    assert len(block.contact_forces) == 0 and len(block.tau) == 10 * len(trial["steps"][0]["out"].tau)
     assert read_trial(p).layout["nc"] == "0"
 
 
@@ -375,7 +439,6 @@ def test_truncated_file_reads_the_steps_before_the_cut(
             assert log.trial == full.trial
             md, truncated = read_metadata(cut)
             assert truncated and md[MD_TRIAL] == full.trial
-            assert len(read_raw_steps(cut).messages) == expect_steps
     # cut inside the summary section (after the data end): every step is there, but no footer
     cut = tmp_path / "cut-summary.mcap"
     cut.write_bytes(data[:-60])
@@ -463,12 +526,13 @@ def test_a_later_format_is_refused_naming_the_formats_read(tmp_path: Path, trial
         w.start(library="balance-harness/9.0.0")
         w.add_metadata(MD_TRIAL, {"controller": "robust"})
         w.add_metadata(MD_VERSIONS, {"balance-harness": "9.0.0"})
-        w.add_metadata(MD_LAYOUT, {"format": "balance-harness-trial/3"})
+        w.add_metadata(MD_LAYOUT, {"format": "balance-harness-trial/4"})
         w.finish()
     with pytest.raises(LogError) as exc:
         read_trial(p)
     msg = str(exc.value)
-    assert "balance-harness-trial/3" in msg and FORMAT_V1 in msg and FORMAT in msg and "9.0.0" in msg
+    assert "balance-harness-trial/4" in msg and "9.0.0" in msg
+    assert all(f in msg for f in (FORMAT_V1, FORMAT_V2, FORMAT))
 
 
 def test_corrupt_chunk_after_steps_is_reported(log_path: Path, tmp_path: Path) -> None:
@@ -484,6 +548,32 @@ def test_corrupt_chunk_after_steps_is_reported(log_path: Path, tmp_path: Path) -
         assert "corrupt" in str(exc)
     else:
         assert log.truncated or log.n_steps == 120
+
+
+def test_a_block_whose_values_do_not_match_its_counts_is_refused(log_path: Path, tmp_path: Path) -> None:
+    from harness.proto.step import StepBlock
+
+    log = read_trial(log_path)
+    p = tmp_path / "bad-counts.mcap"
+    with open(p, "wb") as fh:
+        w = Writer(fh)
+        w.start(library="balance-harness/test")
+        for name in (MD_TRIAL, MD_LAYOUT):
+            w.add_metadata(name, log.metadata[name])
+        sid = w.register_schema(
+            "balance_harness.StepBlock", "protobuf", build_file_descriptor_set(StepBlock).SerializeToString()
+        )
+        ch = w.register_channel(TOPIC_STEPS, "protobuf", sid)
+        block = StepBlock(t=log.t[:2].tolist(), step=[0, 1])
+        for f in STEP_FIELDS:
+            if f.group == "harness" and f.kind == "floats":
+                getattr(block, f.name).extend(log.steps[f.name][:2].ravel().tolist())
+        block.cp_est.extend([0.1, 0.2, 0.3])  # three values
+        block.cp_est_count.extend([2, 2])  # for two steps of two
+        w.add_message(ch, 0, block.SerializeToString(), 0)
+        w.finish()
+    with pytest.raises(LogError, match="cp_est has 3 values, its counts 4"):
+        read_trial(p)
 
 
 def test_record_rejects_changed_sizes(tmp_path: Path, trial: dict[str, Any]) -> None:
@@ -539,6 +629,7 @@ def test_docs_name_every_field_and_metadata_key() -> None:
         assert f"`{f.name}`" in text, f.name
     for word in (
         TOPIC_STEP,
+        TOPIC_STEPS,
         MD_TRIAL,
         MD_VERSIONS,
         MD_LAYOUT,
@@ -546,6 +637,7 @@ def test_docs_name_every_field_and_metadata_key() -> None:
         MD_RECORDER,
         FORMAT,
         FORMAT_V1,
+        FORMAT_V2,
         *TRIAL_KEYS,
     ):
         assert f"`{word}`" in text, word

@@ -5,8 +5,19 @@ from harness.proto.step import (
     QP_STATUS_NAMES,
     STEP_FIELDS,
     Step,
+    StepBlock,
     StepField,
+    block_file_descriptor,
     step_file_descriptor,
 )
 
-__all__ = ["FIELDS_BY_NAME", "QP_STATUS_NAMES", "STEP_FIELDS", "Step", "StepField", "step_file_descriptor"]
+__all__ = [
+    "FIELDS_BY_NAME",
+    "QP_STATUS_NAMES",
+    "STEP_FIELDS",
+    "Step",
+    "StepBlock",
+    "StepField",
+    "block_file_descriptor",
+    "step_file_descriptor",
+]

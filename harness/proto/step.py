@@ -1,6 +1,8 @@
-"""The ``balance_harness.Step`` protobuf message: what one control step computed and measured.
+"""The ``balance_harness.Step`` and ``StepBlock`` protobuf messages: what control steps computed and measured.
 
-One table, :data:`STEP_FIELDS`, defines the message: the descriptor is built from it at import time with
+``Step`` is one control step (the logs of format 2, the Foxglove export's ``/step``); ``StepBlock`` the
+steps of one flush, field by field (the logs of format 3, :func:`block_file_descriptor`). One table,
+:data:`STEP_FIELDS`, defines both: the descriptor is built from it at import time with
 ``descriptor_pb2.FileDescriptorProto`` (no ``protoc``; the class comes from ``message_factory``, the
 protobuf runtime's generated class), the recorder fills the fields it lists, the reader turns them back
 into arrays of their logical shapes, and ``docs/log-format.md`` documents each of them (a test checks
@@ -48,6 +50,10 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 PACKAGE = "balance_harness"
 #: the descriptor's file name (``/2``: the second log format; the first was ``balance_harness/step.proto``)
 FILE_NAME = "balance_harness/step_v2.proto"
+#: the file of ``StepBlock``, the message of the third log format (it imports :data:`FILE_NAME`'s enum)
+BLOCK_FILE_NAME = "balance_harness/step_block_v3.proto"
+#: ``StepBlock``'s ``<name>_count`` fields are numbered this plus their field's number
+COUNT_OFFSET = 100
 
 #: names of the ``Step.QPStatus`` enum values, indexed by value (same as ``controllers.base.QPStatus``)
 QP_STATUS_NAMES = ("SOLVED", "RELAXED", "HELD")
@@ -232,14 +238,45 @@ def step_file_descriptor() -> descriptor_pb2.FileDescriptorProto:
     return fdp
 
 
-def _build_class() -> Any:
+def count_number(f: StepField) -> int:
+    """Field number of ``<name>_count`` in ``StepBlock`` (controller fields only)."""
+    return COUNT_OFFSET + f.number
+
+
+def block_file_descriptor() -> descriptor_pb2.FileDescriptorProto:
+    """The ``FileDescriptorProto`` of :data:`BLOCK_FILE_NAME`, built from :data:`STEP_FIELDS`.
+
+    ``StepBlock`` holds the steps of one flush, field by field: for each field of ``Step`` a repeated
+    field of the same name, number and type with the values of every step laid end to end (a step's
+    values in ``Step``'s order, matrices row-major); for each controller field also ``<name>_count``
+    (number :data:`COUNT_OFFSET` + its number): how many of the values belong to each step, 0 where the
+    field is absent (1 for a present scalar). A harness field has its fixed width at every step.
+    """
+    fdp = descriptor_pb2.FileDescriptorProto(name=BLOCK_FILE_NAME, package=PACKAGE, syntax="proto3")
+    fdp.dependency.append(FILE_NAME)  # for Step.QPStatus
+    msg = fdp.message_type.add(name="StepBlock")
+    label = descriptor_pb2.FieldDescriptorProto
+    for f in STEP_FIELDS:
+        fp = msg.field.add(name=f.name, number=f.number, type=_TYPES[f.kind], label=label.LABEL_REPEATED)
+        if f.kind == "enum":
+            fp.type_name = f".{PACKAGE}.Step.QPStatus"
+    for f in STEP_FIELDS:
+        if f.optional:
+            count = msg.field.add(name=f"{f.name}_count", number=count_number(f), type=_TYPES["uint32"])
+            count.label = label.LABEL_REPEATED
+    return fdp
+
+
+def _build_class(file_name: str, build: Callable[[], descriptor_pb2.FileDescriptorProto], name: str) -> Any:
     pool = descriptor_pool.Default()
     try:
-        fd = pool.FindFileByName(FILE_NAME)
+        fd = pool.FindFileByName(file_name)
     except KeyError:
-        fd = pool.AddSerializedFile(step_file_descriptor().SerializeToString())
-    return message_factory.GetMessageClass(fd.message_types_by_name["Step"])
+        fd = pool.AddSerializedFile(build().SerializeToString())
+    return message_factory.GetMessageClass(fd.message_types_by_name[name])
 
 
-#: the generated message class ``balance_harness.Step``
-Step: Any = _build_class()
+#: the generated message class ``balance_harness.Step`` (one control step)
+Step: Any = _build_class(FILE_NAME, step_file_descriptor, "Step")
+#: the generated message class ``balance_harness.StepBlock`` (the steps of one flush, field by field)
+StepBlock: Any = _build_class(BLOCK_FILE_NAME, block_file_descriptor, "StepBlock")
