@@ -194,7 +194,9 @@ class DaqpSolver:
 
     The equalities and inequalities are stacked (``[A; C]``, the equalities flagged immutable; the QP's
     own ``AC`` when it has one, else a copy); the workspace, and with it the active set, is kept between
-    ticks. Under a budget the iteration limit is ``max_iter_failing``.
+    ticks. Under a budget the iteration limit is ``max_iter_failing``. A cold start (after
+    :meth:`reset`, a failed solve or refused data) keeps the workspace and only clears its working set:
+    the same iterates as a new workspace's, bit for bit, without allocating one (``docs/performance.md``).
 
     Args:
         n: variables.
@@ -211,6 +213,7 @@ class DaqpSolver:
         self.settings = settings
         self._daqp = daqp
         self._model: Any = None
+        self._cold = True  # the next solve starts from an empty working set
         self._iter_limit = -1  # the model's iteration limit (-1: not set on this model)
         self.n_eq = n_eq
         self._ac = np.zeros((n_eq + n_in, n))
@@ -223,9 +226,8 @@ class DaqpSolver:
         self._lam = np.zeros(n_eq + n_in)
 
     def reset(self) -> None:
-        """The next solve sets the workspace up anew."""
-        self._model = None
-        self._iter_limit = -1
+        """The next solve starts cold, from an empty working set (the equalities only)."""
+        self._cold = True
 
     def duals(self) -> tuple[np.ndarray, np.ndarray]:
         """The last multipliers ``(y, z)`` (equalities, inequalities)."""
@@ -258,12 +260,16 @@ class DaqpSolver:
             self._model = self._daqp.Model()
             self._iter_limit = -1
             flag = self._model.setup(qp.H, qp.g, ac, self._up, self._lo, self._sense)[0]
-        else:
-            flag = self._model.update(H=qp.H, f=qp.g, A=ac, bupper=self._up, blower=self._lo)
+            if flag < 0:  # no workspace to keep: the next solve sets one up anew
+                self._model = None
+        else:  # warm: the last solve's working set; cold: the sense flags' (the equalities)
+            sense = self._sense if self._cold else None
+            flag = self._model.update(H=qp.H, f=qp.g, A=ac, bupper=self._up, blower=self._lo, sense=sense)
         if flag < 0:  # e.g. lower bounds above upper ones, or H not positive definite
             self.reset()
             self.iterations = 0
             return False
+        self._cold = False
         st = self.settings
         self._limits(st.max_iter_failing if budget else 10 * st.max_iter)
         x, _, flag, info = self._model.solve()

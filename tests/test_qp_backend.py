@@ -131,3 +131,44 @@ def test_daqp_reads_stacked_rows_in_place_and_the_same_as_a_copy(recorded_qps):
     assert not together._ac.any()  # never needed
     stacked.C = stacked.C.copy()
     assert stacked.stacked_rows() is None
+
+
+def test_daqp_cold_start_keeps_its_workspace_and_matches_a_new_one(nom, recorded_qps):
+    """A cold start (after ``reset``, a failed solve or refused data: the failure path of every relaxed
+    step) clears the working set of the kept workspace: the same iterates as a new solver's, bit for bit,
+    and no new DAQP workspace is allocated."""
+    qp0 = recorded_qps[0]
+    n, n_eq, n_in = qp0.n, qp0.A.shape[0], qp0.C.shape[0]
+    settings = SolverSettings(max_iter_failing=1)  # a budget of one iteration: fails when more are needed
+    kept = DaqpSolver(n, n_eq, n_in, settings)
+    assert kept.solve(qp0)
+    workspace = kept._model
+    cold_next, colds, failures = False, 0, 0
+    for k, qp in enumerate(recorded_qps[1:]):
+        if k % 6 == 2:
+            kept.reset()
+            cold_next = True
+        elif k % 6 == 4:
+            ok = kept.solve(qp, budget=True)
+            failures += not ok
+            cold_next = not ok
+            continue
+        if cold_next:
+            colds += 1
+            fresh = DaqpSolver(n, n_eq, n_in, settings)
+            assert fresh.solve(qp) and kept.solve(qp)
+            np.testing.assert_array_equal(kept.x, fresh.x)
+            assert kept.iterations == fresh.iterations
+            np.testing.assert_array_equal(kept.duals()[1], fresh.duals()[1])
+        else:
+            assert kept.solve(qp)
+        cold_next = False
+    assert failures >= 3 and colds >= 10 + failures
+    bad = copy.deepcopy(qp0)
+    bad.lo[0] = bad.up[0] + 1.0  # a row's lower bound above its upper one: refused, the next start cold
+    assert not kept.solve(bad) and kept.iterations == 0
+    fresh = DaqpSolver(n, n_eq, n_in, settings)
+    assert not fresh.solve(bad) and fresh._model is None  # refused at its set-up: no workspace kept
+    assert kept.solve(qp0) and fresh.solve(qp0)
+    np.testing.assert_array_equal(kept.x, fresh.x)
+    assert kept.iterations == fresh.iterations and kept._model is workspace
