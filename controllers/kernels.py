@@ -273,7 +273,8 @@ def joint_acceleration_bounds(q, dq, q_min, q_max, v_max, a_max, dt, lo, up):  #
     ``(−(2 q̇ + a_max Δt) + sqrt(a_max² Δt² + 4 a_max Δt q̇ + 8 a_max (q_max − q − Δt q̇))) / (2 Δt)``
     (``−a_max`` when the root is not real). The lower bound is the mirrored joint's upper bound, negated.
     Where the two conflict (a state already beyond a limit) the lower bound is lowered to the upper one,
-    so the QP stays feasible.
+    so that the bounds never cross. The row then fixes that joint's acceleration; with many such rows a
+    hard QP can still be infeasible (docs/performance.md, 2026-12-22).
     """
     for j in range(q.shape[0]):
         u = _upper_bound(q[j], dq[j], q_max[j], v_max[j], a_max, dt)
