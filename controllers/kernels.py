@@ -275,6 +275,12 @@ def joint_acceleration_bounds(q, dq, q_min, q_max, v_max, a_max, dt, lo, up):  #
     Where the two conflict (a state already beyond a limit) the lower bound is lowered to the upper one,
     so that the bounds never cross. The row then fixes that joint's acceleration; with many such rows a
     hard QP can still be infeasible (docs/performance.md, 2026-12-22).
+
+    Known asymmetry, left for the next change of numerics: a joint that can no longer stop before its
+    upper limit gets both bounds at the deceleration it would need, which can lie far below ``−a_max``;
+    its mirror image, one that can no longer stop before its lower limit, gets both at ``+a_max`` (or
+    the velocity or position bound, when less). A symmetric rule would change the failure path's
+    numbers, and with them the study's (docs/performance.md, 2026-12-22).
     """
     for j in range(q.shape[0]):
         u = _upper_bound(q[j], dq[j], q_max[j], v_max[j], a_max, dt)
