@@ -255,11 +255,7 @@ def torque_rows(m, h, jc, s, ia, tau_max, c_rows, lo, up):  # type: ignore[no-un
 def joint_acceleration_rows(q, v, iq, ia, q_min, q_max, v_max, a_max, dt, lo, up):  # type: ignore[no-untyped-def]
     """:func:`joint_acceleration_bounds` of the actuated joints of ``(q, v)`` (indices ``iq``, ``ia``)."""
     for j in range(iq.shape[0]):
-        qj, dqj = q[iq[j]], v[ia[j]]
-        u = _upper_bound(qj, dqj, q_max[j], v_max[j], a_max, dt)
-        low = -_upper_bound(-qj, -dqj, -q_min[j], v_max[j], a_max, dt)
-        up[j] = u
-        lo[j] = min(low, u)
+        lo[j], up[j] = _joint_bounds(q[iq[j]], v[ia[j]], q_min[j], q_max[j], v_max[j], a_max, dt)
 
 
 @njit(cache=True)
@@ -272,21 +268,42 @@ def joint_acceleration_bounds(q, dq, q_min, q_max, v_max, a_max, dt, lo, up):  #
     ``(q̇ + Δt q̈)² ≤ 2 a_max (q_max − q − Δt q̇ − Δt² q̈/2)``, whose larger root in ``q̈`` is
     ``(−(2 q̇ + a_max Δt) + sqrt(a_max² Δt² + 4 a_max Δt q̇ + 8 a_max (q_max − q − Δt q̇))) / (2 Δt)``
     (``−a_max`` when the root is not real). The lower bound is the mirrored joint's upper bound, negated.
-    Where the two conflict (a state already beyond a limit) the lower bound is lowered to the upper one,
-    so that the bounds never cross. The row then fixes that joint's acceleration; with many such rows a
-    hard QP can still be infeasible (docs/performance.md, 2026-12-22).
 
-    Known asymmetry, left for the next change of numerics: a joint that can no longer stop before its
-    upper limit gets both bounds at the deceleration it would need, which can lie far below ``−a_max``;
-    its mirror image, one that can no longer stop before its lower limit, gets both at ``+a_max`` (or
-    the velocity or position bound, when less). A symmetric rule would change the failure path's
-    numbers, and with them the study's (docs/performance.md, 2026-12-22).
+    Where the two conflict (a joint that can no longer stop inside a limit braking at ``a_max``, or is
+    already past one), both are set to the one of larger magnitude, so that they never cross: such a
+    joint is braked as hard as its limit needs, which can exceed ``a_max`` (``a_max`` is the
+    controller's setting; the position limit is the robot's, and its torque limits say what it can do).
+    This treats the two limits alike: mirroring a joint (``q → −q``) mirrors its bounds. (Until
+    2026-12-22 the lower bound was always lowered to the upper one, so a joint heading for its lower
+    limit got ``+a_max`` where its mirror image got the deceleration it needed, docs/performance.md.) A
+    row with equal bounds fixes that joint's acceleration; with many such rows a hard QP can still be
+    infeasible.
+
+    Args:
+        q: joint positions [rad].  # (n,)
+        dq: joint velocities [rad/s].  # (n,)
+        q_min: lower position limits [rad].  # (n,)
+        q_max: upper position limits [rad].  # (n,)
+        v_max: velocity limits [rad/s].  # (n,)
+        a_max: acceleration limit [rad/s²].
+        dt: control period [s].
+        lo: filled with the lower bounds [rad/s²].  # (n,)
+        up: filled with the upper bounds [rad/s²].  # (n,)
     """
     for j in range(q.shape[0]):
-        u = _upper_bound(q[j], dq[j], q_max[j], v_max[j], a_max, dt)
-        low = -_upper_bound(-q[j], -dq[j], -q_min[j], v_max[j], a_max, dt)
-        up[j] = u
-        lo[j] = min(low, u)
+        lo[j], up[j] = _joint_bounds(q[j], dq[j], q_min[j], q_max[j], v_max[j], a_max, dt)
+
+
+@njit(cache=True)
+def _joint_bounds(q, dq, q_min, q_max, v_max, a_max, dt):  # type: ignore[no-untyped-def]
+    """One joint's ``(lower, upper)`` bounds of :func:`joint_acceleration_bounds` [rad/s²]."""
+    up = _upper_bound(q, dq, q_max, v_max, a_max, dt)
+    lo = -_upper_bound(-q, -dq, -q_min, v_max, a_max, dt)
+    if lo > up:  # the limits conflict: keep the bound farther from zero (0 at a tie)
+        s = lo + up
+        fixed = up if s < 0.0 else (lo if s > 0.0 else 0.0)
+        return fixed, fixed
+    return lo, up
 
 
 @njit(cache=True)

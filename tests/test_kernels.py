@@ -1,5 +1,5 @@
 """Compiled kernels against plain formulations: the SO(3) logarithm, the wrench Jacobians, the torques,
-and the controller's per-tick terms against Pinocchio's own functions."""
+the controller's per-tick terms against Pinocchio's own functions, and eq. (1b)'s joint bounds."""
 
 import numpy as np
 import pinocchio as pin
@@ -120,3 +120,70 @@ def test_tick_terms_are_pinocchios_quantities(nom):
             want_point = com[:2] + (dt + 1 / omega) * d.vcom[0][:2] + gamma * d.acom[0][:2]
             np.testing.assert_allclose(t.rhs_point, want_point, rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(ctrl._xi, com[:2] + d.vcom[0][:2] / omega, rtol=1e-12, atol=1e-12)
+
+
+def joint_acceleration_bounds(q, dq, q_min, q_max, v_max, a_max, dt):
+    lo, up = np.empty(len(q)), np.empty(len(q))
+    K.joint_acceleration_bounds(q, dq, q_min, q_max, v_max, a_max, dt, lo, up)
+    return lo, up
+
+
+def test_joint_acceleration_bounds_keep_joints_viable():
+    rng = np.random.default_rng(0)
+    n, dt, a_max = 200, 0.002, 10.0
+    q_min, q_max, v_max = -np.ones(n), np.ones(n), np.full(n, 2.0)
+    q = rng.uniform(-0.9, 0.9, n)
+    dq = rng.uniform(-1.0, 1.0, n)
+    for step in range(3000):
+        lb, ub = joint_acceleration_bounds(q, dq, q_min, q_max, v_max, a_max, dt)
+        assert np.all(lb <= ub + 1e-12)
+        ddq = ub if step % 1000 < 500 else lb  # push against the bounds, both ways
+        dq = dq + dt * ddq
+        q = q + dt * dq - 0.5 * dt * dt * ddq  # q_{k+1} = q + Δt q̇ + Δt²/2 q̈
+        assert np.all(q <= q_max + 1e-9) and np.all(q >= q_min - 1e-9)
+        assert np.all(np.abs(dq) <= v_max + 1e-9)
+
+
+def test_joint_acceleration_bounds_treat_both_limits_alike():
+    """Mirroring a joint (q → −q, limits swapped) mirrors its bounds, inside and past the limits; where the
+    limits conflict, the bound asking for the larger acceleration is kept, beyond ``a_max`` if need be."""
+    rng = np.random.default_rng(1)
+    n, dt, a_max = 20000, 0.002, 10.0
+    q_min, q_max = rng.uniform(-2.0, -0.2, n), rng.uniform(0.2, 2.0, n)
+    v_max = rng.uniform(0.5, 4.0, n)
+    q = rng.uniform(1.3 * q_min, 1.3 * q_max)  # some past a limit
+    dq = rng.uniform(-1.2 * v_max, 1.2 * v_max)  # some past the velocity limit
+    lo, up = joint_acceleration_bounds(q, dq, q_min, q_max, v_max, a_max, dt)
+    lo_m, up_m = joint_acceleration_bounds(-q, -dq, -q_max, -q_min, v_max, a_max, dt)
+    np.testing.assert_array_equal(lo, -up_m)
+    np.testing.assert_array_equal(up, -lo_m)
+    assert np.all(lo <= up)
+    fixed = lo == up
+    assert 0 < fixed.sum() < n  # the sample reaches the states that fix a joint's acceleration
+    assert np.any(up[fixed] < -a_max) and np.any(lo[fixed] > a_max)  # braked beyond a_max, both ways
+    # A mirror pair that can no longer stop (±0.99 of a ±1 rad range, 2 rad/s outwards): the viability
+    # root, −804.9 rad/s², and its mirror image.
+    lo, up = joint_acceleration_bounds(
+        np.array([0.99, -0.99]), np.array([2.0, -2.0]), -np.ones(2), np.ones(2), np.full(2, 2.0), a_max, dt
+    )
+    room = 1.0 - 0.99 - dt * 2.0
+    root = (-(2 * 2.0 + a_max * dt) + np.sqrt(a_max**2 * dt**2 + 4 * a_max * dt * 2.0 + 8 * a_max * room)) / (
+        2 * dt
+    )
+    np.testing.assert_allclose(lo, [root, -root], rtol=1e-12)
+    np.testing.assert_array_equal(lo, up)
+    assert root < -800.0
+
+
+def test_joint_acceleration_rows_gather_the_bounds():
+    rng = np.random.default_rng(2)
+    nq, nv, na, dt, a_max = 12, 11, 6, 0.002, 10.0
+    iq, ia = rng.choice(nq, na, replace=False), rng.choice(nv, na, replace=False)
+    q_min, q_max, v_max = -np.ones(na), np.ones(na), np.full(na, 2.0)
+    for _ in range(50):
+        q, v = rng.uniform(-1.3, 1.3, nq), rng.uniform(-2.5, 2.5, nv)
+        lo, up = np.empty(na), np.empty(na)
+        K.joint_acceleration_rows(q, v, iq, ia, q_min, q_max, v_max, a_max, dt, lo, up)
+        lo_b, up_b = joint_acceleration_bounds(q[iq], v[ia], q_min, q_max, v_max, a_max, dt)
+        np.testing.assert_array_equal(lo, lo_b)
+        np.testing.assert_array_equal(up, up_b)

@@ -5,7 +5,6 @@ import pinocchio as pin
 import pytest
 
 from controllers.base import QPStatus, RobotState
-from controllers.kernels import joint_acceleration_bounds as _bounds
 from controllers.tsid import TSIDConfig, TSIDController
 from harness.loop import reach_task, run_trial
 from harness.scenario import load
@@ -78,28 +77,6 @@ def test_qp_solution_satisfies_constraints(nom):
         out = c.compute(0.0, RobotState(q, v))
         assert out.diagnostics.qp_status == QPStatus.SOLVED
         _check_solution(c, q, v, out)
-
-
-def joint_acceleration_bounds(q, dq, q_min, q_max, v_max, a_max, dt):
-    lo, up = np.empty(len(q)), np.empty(len(q))
-    _bounds(q, dq, q_min, q_max, v_max, a_max, dt, lo, up)
-    return lo, up
-
-
-def test_joint_acceleration_bounds_keep_joints_viable():
-    rng = np.random.default_rng(0)
-    n, dt, a_max = 200, 0.002, 10.0
-    q_min, q_max, v_max = -np.ones(n), np.ones(n), np.full(n, 2.0)
-    q = rng.uniform(-0.9, 0.9, n)
-    dq = rng.uniform(-1.0, 1.0, n)
-    for step in range(3000):
-        lb, ub = joint_acceleration_bounds(q, dq, q_min, q_max, v_max, a_max, dt)
-        assert np.all(lb <= ub + 1e-12)
-        ddq = ub if step % 1000 < 500 else lb  # push against the bounds, both ways
-        dq = dq + dt * ddq
-        q = q + dt * dq - 0.5 * dt * dt * ddq  # q_{k+1} = q + Δt q̇ + Δt²/2 q̈
-        assert np.all(q <= q_max + 1e-9) and np.all(q >= q_min - 1e-9)
-        assert np.all(np.abs(dq) <= v_max + 1e-9)
 
 
 @pytest.fixture(scope="module")
