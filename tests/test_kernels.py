@@ -128,6 +128,14 @@ def joint_acceleration_bounds(q, dq, q_min, q_max, v_max, a_max, dt):
     return lo, up
 
 
+def _plain_upper_bound(q, dq, q_max, v_max, a_max, dt):
+    """Eq. (1b)'s upper bound, vectorized: a_max, velocity, position and viability (the docstring's root)."""
+    room = q_max - q - dt * dq
+    disc = a_max**2 * dt**2 + 4 * a_max * dt * dq + 8 * a_max * room
+    viable = np.where(disc >= 0, (-(2 * dq + a_max * dt) + np.sqrt(np.maximum(disc, 0.0))) / (2 * dt), -a_max)
+    return np.minimum.reduce([np.full_like(q, a_max), (v_max - dq) / dt, 2 * room / dt**2, viable])
+
+
 def test_joint_acceleration_bounds_keep_joints_viable():
     rng = np.random.default_rng(0)
     n, dt, a_max = 200, 0.002, 10.0
@@ -161,6 +169,14 @@ def test_joint_acceleration_bounds_treat_both_limits_alike():
     fixed = lo == up
     assert 0 < fixed.sum() < n  # the sample reaches the states that fix a joint's acceleration
     assert np.any(up[fixed] < -a_max) and np.any(lo[fixed] > a_max)  # braked beyond a_max, both ways
+    # The rule written out plainly: each side's least bound, and where they cross the one farther from 0.
+    u, low = (
+        _plain_upper_bound(q, dq, q_max, v_max, a_max, dt),
+        -_plain_upper_bound(-q, -dq, -q_min, v_max, a_max, dt),
+    )
+    keep = np.where(np.abs(u) > np.abs(low), u, low)
+    np.testing.assert_allclose(lo, np.where(low > u, keep, low), rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(up, np.where(low > u, keep, u), rtol=1e-12, atol=1e-9)
     # A mirror pair that can no longer stop (±0.99 of a ±1 rad range, 2 rad/s outwards): the viability
     # root, −804.9 rad/s², and its mirror image.
     lo, up = joint_acceleration_bounds(
