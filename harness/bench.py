@@ -58,8 +58,9 @@ Falling trials (:func:`fall_bench`, on the timed scenario): the classic controll
 ``FALL_TRIALS`` trials of the grid's cell with the largest errors (the seeds a batch gives them), each
 run once without a log. ``fall_cost["step_ratio"]`` is the median wall time per control step
 (``wall_time_s / steps``, the trial's set-up included, as a batch pays it) of those that fell over that
-of those that stood (neither fell nor held a step), ``fall_cost["trial_ratio"]`` the same per trial (a
-falling trial ends at its fall); ``falling_step_cost_ratio`` is the first, when both kinds occurred.
+of those that stood (neither fell, held a step nor relaxed one), ``fall_cost["trial_ratio"]`` the same
+per trial (a falling trial ends at its fall); ``falling_step_cost_ratio`` is the first, when both kinds
+occurred.
 Holding trials (``hold_cost``, the same measurement): the robust controller's first trials of that cell
 of the logging bench's scenario with :data:`HOLD_SETTINGS` (the nominal model without the rotors'
 inertia, the study's ablation, in which the controllers hold steps: their relaxed QP fails), those that
@@ -335,10 +336,12 @@ def fall_bench(
         trials: trials ``0 … trials − 1`` of that cell, no log.
         controller: the controller run.
         holding: compare the trials that held at least one step (``qp_failures > 0``) with those that
-            stood; False: the trials that fell. A standing trial neither fell nor held a step.
+            stood; False: the trials that fell. A standing trial neither fell, held a step nor relaxed one
+            (a trial that relaxed its QP for thousands of steps and stood is not the cheap case).
 
     Returns:
-        ``cell`` ``[%, mm]``, ``controller``, per trial ``fell``, ``held`` (held steps), ``steps`` and
+        ``cell`` ``[%, mm]``, ``controller``, per trial ``fell``, ``held`` (held steps), ``relaxed``
+        (relaxed steps), ``steps`` and
         ``wall_s`` [s], the medians ``falling_step_ms`` (or ``holding_step_ms``) and ``standing_step_ms``
         (wall time per control step [ms]) and ``step_ratio`` and ``trial_ratio`` (over standing; None
         unless both kinds occurred).
@@ -349,12 +352,13 @@ def fall_bench(
     cells = scenario.cells
     ci = max(range(len(cells)), key=lambda i: cells[i])
     mass, com = cells[ci]
-    fell, held, steps, walls = [], [], [], []
+    fell, held, relaxed, steps, walls = [], [], [], [], []
     for k in range(trials):
         seed = trial_seed(scenario.uncertainty.seed, ci, k)
         r = run_trial(TrialSpec(scenario, controller, mass, com, seed, cell=ci, trial=k))
         fell.append(bool(r["fell"]))
         held.append(int(r.get("qp_failures") or 0))
+        relaxed.append(int(r.get("qp_relaxed") or 0))
         steps.append(int(r["steps"]))
         walls.append(float(r["wall_time_s"]))
 
@@ -364,6 +368,7 @@ def fall_bench(
         "controller": controller,
         "fell": fell,
         "held": held,
+        "relaxed": relaxed,
         "steps": steps,
         "wall_s": walls,
         f"{kind}_step_ms": None,
@@ -371,9 +376,9 @@ def fall_bench(
         "step_ratio": None,
         "trial_ratio": None,
     }
-    runs = list(zip(fell, held, steps, walls, strict=True))
-    picked = [(n, w) for f, h, n, w in runs if (h > 0 if holding else f) and n]
-    standing = [(n, w) for f, h, n, w in runs if not f and not h and n]
+    runs = list(zip(fell, held, relaxed, steps, walls, strict=True))
+    picked = [(n, w) for f, h, _, n, w in runs if (h > 0 if holding else f) and n]
+    standing = [(n, w) for f, h, rl, n, w in runs if not f and not h and not rl and n]
     if picked and standing:
         p_step, s_step = (float(np.median([w / n for n, w in x])) for x in (picked, standing))
         p_trial, s_trial = (float(np.median([w for _, w in x])) for x in (picked, standing))

@@ -69,8 +69,13 @@ def test_bench_writes_every_key(tmp_path, capsys):
     fc = r["fall_cost"]
     assert fc["controller"] == "classic" and len(fc["fell"]) == len(fc["steps"]) == len(fc["wall_s"]) == 2
     assert all(n > 0 for n in fc["steps"]) and all(w > 0.0 for w in fc["wall_s"])
-    # the ratio exists exactly when the two trials are one of each kind
-    assert ("falling_step_cost_ratio" in r) == (len(set(fc["fell"])) == 2) == (fc["step_ratio"] is not None)
+    # the ratio exists exactly when one trial fell and the other stood without a held or relaxed step
+    stood = [
+        not f and not h and not rl for f, h, rl in zip(fc["fell"], fc["held"], fc["relaxed"], strict=True)
+    ]
+    assert (
+        ("falling_step_cost_ratio" in r) == (any(fc["fell"]) and any(stood)) == (fc["step_ratio"] is not None)
+    )
     hc = r["hold_cost"]
     assert hc["controller"] == bench.HOLD_CONTROLLER and hc["set"] == list(bench.HOLD_SETTINGS)
     assert len(hc["held"]) == len(hc["steps"]) == 2 and all(h >= 0 for h in hc["held"])
@@ -115,12 +120,16 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     # (fell, steps, wall [s]) of four trials: per step 0.5, 0.4 ms falling and 0.3, 0.32 ms standing
     rows = [(True, 1000, 0.5), (False, 2500, 0.75), (True, 1500, 0.6), (False, 2500, 0.8)]
     held = [0, 0, 0, 0]
+    relaxed = [0, 0, 0, 0]
     seen = []
 
     def fake_trial(s):
         seen.append((s.controller, s.mass_error_pct, s.com_error_mm, s.cell, s.trial, s.seed))
         fell, steps, wall = rows[s.trial]
-        return {"fell": fell, "steps": steps, "wall_time_s": wall, "qp_failures": held[s.trial]}
+        return {
+            "fell": fell, "steps": steps, "wall_time_s": wall, "qp_failures": held[s.trial],
+            "qp_relaxed": relaxed[s.trial],
+        }  # fmt: skip
 
     monkeypatch.setattr(loop, "run_trial", fake_trial)
     fc = bench.fall_bench(sc, trials=4)
@@ -140,6 +149,11 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     assert hc["step_ratio"] == pytest.approx(0.41 / 0.3) and hc["trial_ratio"] == pytest.approx(0.65 / 0.75)
     # a trial that stood but held a step is not a standing one
     assert bench.fall_bench(sc, trials=4)["standing_step_ms"] == pytest.approx(0.3)
+    # nor one that stood but relaxed steps
+    held[:] = [0, 0, 0, 0]
+    relaxed[:] = [0, 0, 0, 400]
+    fc = bench.fall_bench(sc, trials=4)
+    assert fc["relaxed"] == relaxed and fc["standing_step_ms"] == pytest.approx(0.3)
     rows[:] = [(False, 2500, 0.75)] * 4  # nothing fell: no ratio
     assert bench.fall_bench(sc, trials=4)["step_ratio"] is None
 
