@@ -182,10 +182,7 @@ def test_joint_acceleration_bounds_treat_both_limits_alike():
     lo, up = joint_acceleration_bounds(
         np.array([0.99, -0.99]), np.array([2.0, -2.0]), -np.ones(2), np.ones(2), np.full(2, 2.0), a_max, dt
     )
-    room = 1.0 - 0.99 - dt * 2.0
-    root = (-(2 * 2.0 + a_max * dt) + np.sqrt(a_max**2 * dt**2 + 4 * a_max * dt * 2.0 + 8 * a_max * room)) / (
-        2 * dt
-    )
+    root = _plain_upper_bound(np.array(0.99), np.array(2.0), 1.0, 2.0, a_max, dt)  # the viability term binds
     np.testing.assert_allclose(lo, [root, -root], rtol=1e-12)
     np.testing.assert_array_equal(lo, up)
     assert root < -800.0
