@@ -341,10 +341,9 @@ def fall_bench(
 
     Returns:
         ``cell`` ``[%, mm]``, ``controller``, per trial ``fell``, ``held`` (held steps), ``relaxed``
-        (relaxed steps), ``steps`` and
-        ``wall_s`` [s], the medians ``falling_step_ms`` (or ``holding_step_ms``) and ``standing_step_ms``
-        (wall time per control step [ms]) and ``step_ratio`` and ``trial_ratio`` (over standing; None
-        unless both kinds occurred).
+        (relaxed steps), ``steps`` and ``wall_s`` [s], the medians ``falling_step_ms`` (or
+        ``holding_step_ms``) and ``standing_step_ms`` (wall time per control step [ms]) and ``step_ratio``
+        and ``trial_ratio`` (over standing; None unless both kinds occurred).
     """
     from harness.loop import run_trial
     from harness.trial import TrialSpec, trial_seed
