@@ -60,7 +60,9 @@ run once without a log. ``fall_cost["step_ratio"]`` is the median wall time per 
 (``wall_time_s / steps``, the trial's set-up included, as a batch pays it) of those that fell over that
 of those that stood (neither fell, held a step nor relaxed one), ``fall_cost["trial_ratio"]`` the same
 per trial (a falling trial ends at its fall); ``falling_step_cost_ratio`` is the first, when both kinds
-occurred.
+occurred. ``controller_step_ratio`` and ``rest_step_ratio`` split the step's ratio in two: the controller's
+steps (``control_time_s``) and the rest of the wall time (MuJoCo, the harness, the trial's set-up), each per
+control step, falling over standing. The rest is what no controller can make cheaper.
 Holding trials (``hold_cost``, the same measurement): the robust controller's first trials of that cell
 of the logging bench's scenario with :data:`HOLD_SETTINGS` (the nominal model without the rotors'
 inertia, the study's ablation, in which the controllers hold steps: their relaxed QP fails), those that
@@ -341,9 +343,11 @@ def fall_bench(
 
     Returns:
         ``cell`` ``[%, mm]``, ``controller``, per trial ``fell``, ``held`` (held steps), ``relaxed``
-        (relaxed steps), ``steps`` and ``wall_s`` [s], the medians ``falling_step_ms`` (or
-        ``holding_step_ms``) and ``standing_step_ms`` (wall time per control step [ms]) and ``step_ratio``
-        and ``trial_ratio`` (over standing; None unless both kinds occurred).
+        (relaxed steps), ``steps``, ``wall_s`` [s] and ``control_s`` (its controller's steps [s]), the
+        medians ``falling_step_ms`` (or ``holding_step_ms``) and ``standing_step_ms`` (wall time per
+        control step [ms]), ``step_ratio`` and ``trial_ratio`` (over standing), and the step's ratio split
+        into ``controller_step_ratio`` and ``rest_step_ratio`` (the wall time but the controller's); the
+        ratios are None unless both kinds occurred.
     """
     from harness.loop import run_trial
     from harness.trial import TrialSpec, trial_seed
@@ -351,7 +355,7 @@ def fall_bench(
     cells = scenario.cells
     ci = max(range(len(cells)), key=lambda i: cells[i])
     mass, com = cells[ci]
-    fell, held, relaxed, steps, walls = [], [], [], [], []
+    fell, held, relaxed, steps, walls, controls = [], [], [], [], [], []
     for k in range(trials):
         seed = trial_seed(scenario.uncertainty.seed, ci, k)
         r = run_trial(TrialSpec(scenario, controller, mass, com, seed, cell=ci, trial=k))
@@ -360,6 +364,7 @@ def fall_bench(
         relaxed.append(int(r.get("qp_relaxed") or 0))
         steps.append(int(r["steps"]))
         walls.append(float(r["wall_time_s"]))
+        controls.append(float(r["control_time_s"]))
 
     kind = "holding" if holding else "falling"
     out: dict[str, Any] = {
@@ -370,23 +375,33 @@ def fall_bench(
         "relaxed": relaxed,
         "steps": steps,
         "wall_s": walls,
+        "control_s": controls,
         f"{kind}_step_ms": None,
         "standing_step_ms": None,
         "step_ratio": None,
         "trial_ratio": None,
+        "controller_step_ratio": None,
+        "rest_step_ratio": None,
     }
-    runs = list(zip(fell, held, relaxed, steps, walls, strict=True))
-    picked = [(n, w) for f, h, _, n, w in runs if (h > 0 if holding else f) and n]
-    standing = [(n, w) for f, h, rl, n, w in runs if not f and not h and not rl and n]
+    runs = list(zip(fell, held, relaxed, steps, walls, controls, strict=True))
+    picked = [(n, w, c) for f, h, _, n, w, c in runs if (h > 0 if holding else f) and n]
+    standing = [(n, w, c) for f, h, rl, n, w, c in runs if not f and not h and not rl and n]
     if picked and standing:
-        p_step, s_step = (float(np.median([w / n for n, w in x])) for x in (picked, standing))
-        p_trial, s_trial = (float(np.median([w for _, w in x])) for x in (picked, standing))
+
+        def ratio(per_trial: Any) -> float:
+            """The picked trials' median of ``per_trial(steps, wall, control)`` over the standing ones'."""
+            p, s = (float(np.median([per_trial(*r) for r in x])) for x in (picked, standing))
+            return p / s
+
+        p_step, s_step = (float(np.median([w / n for n, w, _ in x])) for x in (picked, standing))
         out.update(
             {
                 f"{kind}_step_ms": p_step * 1e3,
                 "standing_step_ms": s_step * 1e3,
                 "step_ratio": p_step / s_step,
-                "trial_ratio": p_trial / s_trial,
+                "trial_ratio": ratio(lambda n, w, c: w),
+                "controller_step_ratio": ratio(lambda n, w, c: c / n),
+                "rest_step_ratio": ratio(lambda n, w, c: (w - c) / n),
             }
         )
     return out
@@ -770,7 +785,8 @@ def format_table(r: dict[str, Any]) -> str:
         else:
             lines.append(
                 f"{kind} trials: {what}; wall time per control step {fc[f'{kind}_step_ms']:.3f} ms "
-                f"against {fc['standing_step_ms']:.3f} ms standing ({fc['step_ratio']:.2f}×), per trial "
+                f"against {fc['standing_step_ms']:.3f} ms standing ({fc['step_ratio']:.2f}×: the controller "
+                f"{fc['controller_step_ratio']:.2f}×, the rest {fc['rest_step_ratio']:.2f}×), per trial "
                 f"{fc['trial_ratio']:.2f}× (medians)"
             )
     lines.append("targets (2-core reference machine):")

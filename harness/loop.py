@@ -401,7 +401,8 @@ def run_trial(
 
     Returns:
         The result row (:data:`harness.trial.RESULT_FIELDS` plus ``fall_reason``, ``max_base_tilt_deg``,
-        ``control_step_median_us``, ``cell``, ``trial``).
+        ``control_step_median_us``, ``control_time_s`` (the controller's steps summed [s]; the rest of
+        ``wall_time_s`` is the simulation, the harness and the set-up), ``cell``, ``trial``).
 
     Raises:
         controllers.base.ControllerError: the controller cannot be built, or returned bad torques.
@@ -512,6 +513,7 @@ def run_trial(
         "qp_relaxed": qp_relaxed,
         "steps": steps,
         "control_step_median_us": float(np.median(step_times[:steps]) * 1e6) if steps else None,
+        "control_time_s": float(step_times[:steps].sum()),
         "wall_time_s": 0.0,
         "errors_hash": errors.digest(),
         "cell": spec.cell,

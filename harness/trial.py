@@ -34,6 +34,10 @@ RESULT_FIELDS = (
     "errors_hash",
 )
 
+#: fields of a result row that measure the machine, not the trial: they differ between any two runs of the
+#: same spec (``control_time_s`` is the controller's steps summed, part of ``wall_time_s``)
+TIMING_FIELDS = ("wall_time_s", "control_step_median_us", "control_time_s")
+
 
 #: environment of every trial worker: one thread for each numerical library, since the workers are the
 #: parallelism (OpenMP threads inside a 2 ms control step only contend with the other workers)

@@ -12,7 +12,7 @@ from harness import batch
 from harness.batch import cell_label, parse_cells, plan_jobs, run_batch, serial_executor
 from harness.cli import UsageError, main
 from harness.scenario import loads
-from harness.trial import RESULT_FIELDS, trial_seed
+from harness.trial import RESULT_FIELDS, TIMING_FIELDS, trial_seed
 from models.inertial import InertialErrors
 from models.nominal import nominal
 from tests.fake_trial import fake_trial, fake_trial_not_a_dict, fake_trial_wrong_hash, outcome
@@ -237,8 +237,6 @@ COMMITTED_ROWS = (
     ("reach_far", "m10_c10", 0, "robust"),
     ("reach_far", "m10_c10", 1, "robust_plus"),
 )
-#: fields that measure the machine, not the trial
-TIMING_FIELDS = {"wall_time_s", "control_step_median_us"}
 #: relative tolerance of the re-run's real-valued metrics against the committed ones [-]
 ROW_RTOL = 1e-6
 
@@ -269,8 +267,8 @@ def test_committed_study_rows_are_reproduced():
         new = batch.run_job(run_trial, batch.Job(spec, label, row["errors_hash"]))
         assert new["status"] == "ok", new["error"]
         assert not row["fell"] and row["qp_relaxed"] == 0  # a trial away from the chaotic boundary
-        assert set(new) == set(row)
-        for f in sorted(set(row) - TIMING_FIELDS):
+        assert set(new) - set(TIMING_FIELDS) == set(row) - set(TIMING_FIELDS)  # rows older than a timing
+        for f in sorted(set(row) - set(TIMING_FIELDS)):
             where = f"{test} {label} trial {k} {ctrl}: {f}"
             old, got = row[f], new[f]
             if isinstance(old, float) and not isinstance(old, bool):

@@ -69,6 +69,8 @@ def test_bench_writes_every_key(tmp_path, capsys):
     fc = r["fall_cost"]
     assert fc["controller"] == "classic" and len(fc["fell"]) == len(fc["steps"]) == len(fc["wall_s"]) == 2
     assert all(n > 0 for n in fc["steps"]) and all(w > 0.0 for w in fc["wall_s"])
+    # the controller's steps are a part of the trial's wall time
+    assert all(0.0 < c < w for c, w in zip(fc["control_s"], fc["wall_s"], strict=True))
     # the ratio exists exactly when one trial fell and the other stood without a held or relaxed step
     stood = [
         not f and not h and not rl for f, h, rl in zip(fc["fell"], fc["held"], fc["relaxed"], strict=True)
@@ -117,18 +119,21 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     from harness.trial import trial_seed
 
     sc = load(bench.DEFAULT_SCENARIO, [])
-    # (fell, steps, wall [s]) of four trials: per step 0.5, 0.4 ms falling and 0.3, 0.32 ms standing
-    rows = [(True, 1000, 0.5), (False, 2500, 0.75), (True, 1500, 0.6), (False, 2500, 0.8)]
+    # (fell, steps, wall [s], controller [s]) of four trials: per step 0.5, 0.4 ms falling (the controller
+    # 0.2, 0.1 ms of it) and 0.3, 0.32 ms standing (the controller 0.1, 0.08 ms)
+    rows = [
+        (True, 1000, 0.5, 0.2), (False, 2500, 0.75, 0.25), (True, 1500, 0.6, 0.15), (False, 2500, 0.8, 0.2)
+    ]  # fmt: skip
     held = [0, 0, 0, 0]
     relaxed = [0, 0, 0, 0]
     seen = []
 
     def fake_trial(s):
         seen.append((s.controller, s.mass_error_pct, s.com_error_mm, s.cell, s.trial, s.seed))
-        fell, steps, wall = rows[s.trial]
+        fell, steps, wall, control = rows[s.trial]
         return {
-            "fell": fell, "steps": steps, "wall_time_s": wall, "qp_failures": held[s.trial],
-            "qp_relaxed": relaxed[s.trial],
+            "fell": fell, "steps": steps, "wall_time_s": wall, "control_time_s": control,
+            "qp_failures": held[s.trial], "qp_relaxed": relaxed[s.trial],
         }  # fmt: skip
 
     monkeypatch.setattr(loop, "run_trial", fake_trial)
@@ -141,6 +146,9 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     assert fc["falling_step_ms"] == pytest.approx(0.45) and fc["standing_step_ms"] == pytest.approx(0.31)
     assert fc["step_ratio"] == pytest.approx(0.45 / 0.31)
     assert fc["trial_ratio"] == pytest.approx(0.55 / 0.775)
+    # the step split: the controller's time per step, and the rest (0.3, 0.3 ms against 0.2, 0.24 ms)
+    assert fc["controller_step_ratio"] == pytest.approx(0.15 / 0.09)
+    assert fc["rest_step_ratio"] == pytest.approx(0.3 / 0.22)
     # holding trials: those that held a step (fallen or not) against those that neither fell nor held
     held[:] = [30, 0, 0, 5]
     hc = bench.fall_bench(sc, trials=4, controller="robust", holding=True)
@@ -154,8 +162,9 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     relaxed[:] = [0, 0, 0, 400]
     fc = bench.fall_bench(sc, trials=4)
     assert fc["relaxed"] == relaxed and fc["standing_step_ms"] == pytest.approx(0.3)
-    rows[:] = [(False, 2500, 0.75)] * 4  # nothing fell: no ratio
-    assert bench.fall_bench(sc, trials=4)["step_ratio"] is None
+    rows[:] = [(False, 2500, 0.75, 0.25)] * 4  # nothing fell: no ratio
+    fc = bench.fall_bench(sc, trials=4)
+    assert fc["step_ratio"] is None and fc["controller_step_ratio"] is None and fc["rest_step_ratio"] is None
 
 
 def test_bench_rejects_bad_ticks(capsys):
@@ -173,11 +182,11 @@ sys.modules["proxsuite.instructionset"] = fake
 import proxsuite
 from harness.loop import run_trial
 from harness.scenario import load
-from harness.trial import TrialSpec
+from harness.trial import TIMING_FIELDS, TrialSpec
 sc = load("scenarios/reach_fast.toml", ["duration=0.05"])
 rows = [run_trial(TrialSpec(sc, c, 10.0, 20.0, seed=s)) for c, s in
         (("robust", 5), ("classic", 6), ("robust", 5), ("robust", 6), ("classic", 5), ("robust", 5))]
-drop = ("wall_time_s", "control_step_median_us")
+drop = TIMING_FIELDS
 print(json.dumps({"module": proxsuite._submodule.__name__,
                   "rows": [{k: v for k, v in r.items() if k not in drop} for r in rows]}))
 """
@@ -203,7 +212,7 @@ _CHAOTIC_BACK_TO_BACK = r"""
 import json, sys
 from harness.loop import run_trial
 from harness.scenario import load
-from harness.trial import TrialSpec
+from harness.trial import TIMING_FIELDS, TrialSpec
 from models.inertial import InertialErrors, LinkError
 sc = load("scenarios/reach_fast.toml", ["duration=0.5", "balance.qp_solver=" + sys.argv[1]])
 gross = InertialErrors({"torso_2_link": LinkError(1.9, (0.25, 0.0, 0.0))})
@@ -211,7 +220,7 @@ specs = [TrialSpec(sc, "classic", 0.0, 0.0, errors=gross), TrialSpec(sc, "robust
          TrialSpec(sc, "classic", 0.0, 0.0, errors=gross), TrialSpec(sc, "robust_plus", 20.0, 40.0, seed=7),
          TrialSpec(sc, "classic", 0.0, 0.0, errors=gross)]
 rows = [run_trial(s) for s in specs]
-drop = ("wall_time_s", "control_step_median_us")
+drop = TIMING_FIELDS
 print(json.dumps([{k: v for k, v in r.items() if k not in drop} for r in rows]))
 """
 

@@ -1,7 +1,7 @@
 import json
 
 from harness.cli import main
-from harness.trial import RESULT_FIELDS
+from harness.trial import RESULT_FIELDS, TIMING_FIELDS
 
 
 def test_run_json_fields(capsys):
@@ -73,7 +73,7 @@ def test_run_from_log_reproduces_the_result_line(tmp_path, capsys):
     assert main(["run", "--from-log", str(log), "--json"]) == 0
     again = json.loads(capsys.readouterr().out)
     assert first["qp_relaxed"] + first["qp_failures"] > 0
-    skip = ("wall_time_s", "control_step_median_us")
+    skip = TIMING_FIELDS
     assert {k: v for k, v in first.items() if k not in skip} == {
         k: v for k, v in again.items() if k not in skip
     }

@@ -15,6 +15,8 @@ def test_result_row_and_reproducibility():
     assert a["steps"] == 100
     for k in ("fell", "task_error_mm", "max_cp_violation_real_mm", "errors_hash", "qp_relaxed"):
         assert a[k] == b[k], k
+    # the controller's steps summed: at least the median step's share, and a part of the trial's wall time
+    assert a["steps"] * a["control_step_median_us"] * 1e-6 * 0.5 < a["control_time_s"] < a["wall_time_s"]
 
 
 def test_true_quantities_capture_point(nom, true_zero):

@@ -40,6 +40,7 @@ from harness.mcap_log import (
 )
 from harness.proto.step import COUNT_OFFSET, STEP_FIELDS, Step
 from harness.scenario import Scenario
+from harness.trial import TIMING_FIELDS
 from models.inertial import InertialErrors
 from models.mjcf import build_true_model
 from models.nominal import nominal
@@ -784,7 +785,7 @@ def test_logging_does_not_change_the_trial(tmp_path: Path) -> None:
     spec = TrialSpec(sc, "robust", 20.0, 40.0, seed=7)
     plain = run_trial(spec)
     logged = run_trial(TrialSpec(sc, "robust", 20.0, 40.0, seed=7, log_path=tmp_path / "r.mcap"))
-    skip = ("wall_time_s", "control_step_median_us")
+    skip = TIMING_FIELDS
     assert {k: v for k, v in plain.items() if k not in skip} == {
         k: v for k, v in logged.items() if k not in skip
     }

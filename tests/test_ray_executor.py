@@ -17,14 +17,14 @@ from harness.batch import BatchError, run_batch
 from harness.cli import UsageError, main
 from harness.ray_executor import RAY_MISSING, RayExecutor
 from harness.scenario import loads
-from harness.trial import trial_seed
+from harness.trial import TIMING_FIELDS, trial_seed
 from models.inertial import InertialErrors
 from models.nominal import nominal
 from tests.fake_trial import fake_trial
 
 REPO = Path(__file__).resolve().parents[1]
 #: fields of a row that measure the wall clock, not the trial (they differ between any two runs)
-WALL_FIELDS = {"wall_time_s", "control_step_median_us"}
+WALL_FIELDS = set(TIMING_FIELDS)
 # Every other field must be bit-identical across executors and worker counts: proxsuite is pinned to its
 # deterministic SSE build (controllers/qp_backend.py), which removed the 1e-8..1e-6 differences once seen.
 
