@@ -56,13 +56,15 @@ the same minus the recorder's own time in that run (the log's ``recorder`` recor
 
 Falling trials (:func:`fall_bench`, on the timed scenario): the classic controller's first
 ``FALL_TRIALS`` trials of the grid's cell with the largest errors (the seeds a batch gives them), each
-run once without a log. ``fall_cost["step_ratio"]`` is the median wall time per control step
-(``wall_time_s / steps``, the trial's set-up included, as a batch pays it) of those that fell over that
-of those that stood (neither fell, held a step nor relaxed one), ``fall_cost["trial_ratio"]`` the same
-per trial (a falling trial ends at its fall); ``falling_step_cost_ratio`` is the first, when both kinds
-occurred. ``controller_step_ratio`` and ``rest_step_ratio`` split the step's ratio in two: the controller's
-steps (``control_time_s``) and the rest of the wall time (MuJoCo, the harness, the trial's set-up), each per
-control step, falling over standing. The rest is what no controller can make cheaper.
+run ``FALL_REPEATS`` times without a log, round-robin over the trials so that a slow spell of the
+machine falls on every kind; each trial's run with the least wall time is kept.
+``fall_cost["step_ratio"]`` is the median wall time per control step (``wall_time_s / steps``, the
+trial's set-up included, as a batch pays it) of those that fell over that of those that stood (neither
+fell, held a step nor relaxed one), ``fall_cost["trial_ratio"]`` the same per trial (a falling trial ends
+at its fall); ``falling_step_cost_ratio`` is the first, when both kinds occurred.
+``controller_step_ratio`` and ``rest_step_ratio`` split the step's ratio in two, each per control step,
+falling over standing: the controller's steps (``control_time_s``) and the rest of the wall time
+(MuJoCo's step of a robot that may be falling, the harness, the trial's set-up spread over its steps).
 Holding trials (``hold_cost``, the same measurement): the robust controller's first trials of that cell
 of the logging bench's scenario with :data:`HOLD_SETTINGS` (the nominal model without the rotors'
 inertia, the study's ablation, in which the controllers hold steps: their relaxed QP fails), those that
@@ -119,6 +121,8 @@ LOG_REPEATS = 3
 TRIAL_REPEATS = 3
 #: trials of the falling-trial bench (:func:`fall_bench`): the first of its cell, classic controller
 FALL_TRIALS = 8
+#: runs of each of those trials, round-robin over the trials; the run with the least wall time is kept
+FALL_REPEATS = 3
 #: the holding-trial bench: the controller, and the settings of the logging bench's scenario under which
 #: it holds steps (the study's rotor-inertia ablation: the nominal model without the rotors' inertia)
 HOLD_CONTROLLER = "robust"
@@ -328,8 +332,16 @@ def _trial_rtf(scenario: Any, duration: float, logged: bool) -> float:
     return simulated / wall
 
 
+class NondeterministicTrialError(RuntimeError):
+    """Two runs of the same trial in the bench had different outcomes (a trial must be deterministic)."""
+
+
 def fall_bench(
-    scenario: Any, trials: int = FALL_TRIALS, controller: str = "classic", holding: bool = False
+    scenario: Any,
+    trials: int = FALL_TRIALS,
+    controller: str = "classic",
+    holding: bool = False,
+    repeats: int = FALL_REPEATS,
 ) -> dict[str, Any]:
     """Cost of the trials that fall, or that hold steps, against the trials that stand (module docstring).
 
@@ -340,6 +352,7 @@ def fall_bench(
         holding: compare the trials that held at least one step (``qp_failures > 0``) with those that
             stood; False: the trials that fell. A standing trial neither fell, held a step nor relaxed one
             (a trial that relaxed its QP for thousands of steps and stood is not the cheap case).
+        repeats: runs of each trial, ``≥ 1``, round-robin; the run with the least wall time is kept.
 
     Returns:
         ``cell`` ``[%, mm]``, ``controller``, per trial ``fell``, ``held`` (held steps), ``relaxed``
@@ -348,28 +361,56 @@ def fall_bench(
         control step [ms]), ``step_ratio`` and ``trial_ratio`` (over standing), and the step's ratio split
         into ``controller_step_ratio`` and ``rest_step_ratio`` (the wall time but the controller's); the
         ratios are None unless both kinds occurred.
+
+    Raises:
+        NondeterministicTrialError: two runs of a trial differ in their steps, fall, held or relaxed steps.
+        ValueError: ``repeats < 1``.
     """
     from harness.loop import run_trial
     from harness.trial import TrialSpec, trial_seed
 
+    if repeats < 1:
+        raise ValueError(f"repeats = {repeats}: must be ≥ 1")
     cells = scenario.cells
     ci = max(range(len(cells)), key=lambda i: cells[i])
     mass, com = cells[ci]
-    fell, held, relaxed, steps, walls, controls = [], [], [], [], [], []
-    for k in range(trials):
-        seed = trial_seed(scenario.uncertainty.seed, ci, k)
-        r = run_trial(TrialSpec(scenario, controller, mass, com, seed, cell=ci, trial=k))
-        fell.append(bool(r["fell"]))
-        held.append(int(r.get("qp_failures") or 0))
-        relaxed.append(int(r.get("qp_relaxed") or 0))
-        steps.append(int(r["steps"]))
-        walls.append(float(r["wall_time_s"]))
-        controls.append(float(r["control_time_s"]))
+    specs = [
+        TrialSpec(
+            scenario, controller, mass, com, trial_seed(scenario.uncertainty.seed, ci, k), cell=ci, trial=k
+        )
+        for k in range(trials)
+    ]
+    outcome: list[tuple[bool, int, int, int]] = []  # each trial's (fell, held, relaxed, steps)
+    best: list[tuple[float, float]] = []  # each trial's least wall time [s], with its controller time [s]
+    for rep in range(repeats):
+        for k, spec in enumerate(specs):
+            r = run_trial(spec)
+            o = (
+                bool(r["fell"]),
+                int(r.get("qp_failures") or 0),
+                int(r.get("qp_relaxed") or 0),
+                int(r["steps"]),
+            )
+            w = (float(r["wall_time_s"]), float(r["control_time_s"]))
+            if rep == 0:
+                outcome.append(o)
+                best.append(w)
+                continue
+            if o != outcome[k]:
+                raise NondeterministicTrialError(
+                    f"trial {k} of cell {mass:g} %/{com:g} mm ({controller}): (fell, held, relaxed, steps) "
+                    f"{outcome[k]} in its first run, {o} in run {rep + 1}"
+                )
+            best[k] = min(best[k], w)
+    fell, held, relaxed, steps = ([o[i] for o in outcome] for i in range(4))
+    walls = [w for w, _ in best]
+    controls = [c for _, c in best]
 
     kind = "holding" if holding else "falling"
     out: dict[str, Any] = {
         "cell": [mass, com],
         "controller": controller,
+        "repeats": repeats,
         "fell": fell,
         "held": held,
         "relaxed": relaxed,
@@ -540,6 +581,7 @@ def run_bench(
     with_tsid: bool = False,
     overrides: list[str] | None = None,
     fall_trials: int = FALL_TRIALS,
+    fall_repeats: int = FALL_REPEATS,
 ) -> dict[str, Any]:
     """Measure everything (see the module docstring).
 
@@ -553,6 +595,7 @@ def run_bench(
         overrides: ``--set`` overrides of both scenarios' fields.
         fall_trials: trials of the falling-trial and of the holding-trial bench (:func:`fall_bench`; 0: not
             run).
+        fall_repeats: runs of each of those trials (:func:`fall_bench`'s ``repeats``).
 
     Returns:
         The bench report: per-tick quantities as ``{median, p90, n}`` [µs], real-time factors, machine
@@ -619,11 +662,13 @@ def run_bench(
     report["trial_realtime_factor_runs"] = runs
     report.update(log_bench(log_scenario, log_duration, overrides=overrides))
     if fall_trials > 0:
-        report["fall_cost"] = fall_bench(sc, fall_trials)
+        report["fall_cost"] = fall_bench(sc, fall_trials, repeats=fall_repeats)
         if report["fall_cost"]["step_ratio"] is not None:
             report["falling_step_cost_ratio"] = report["fall_cost"]["step_ratio"]
         hold_sc = sc_mod.load(log_scenario, [*overrides, *HOLD_SETTINGS])
-        report["hold_cost"] = fall_bench(hold_sc, fall_trials, HOLD_CONTROLLER, holding=True)
+        report["hold_cost"] = fall_bench(
+            hold_sc, fall_trials, HOLD_CONTROLLER, holding=True, repeats=fall_repeats
+        )
         report["hold_cost"]["scenario"] = str(log_scenario)
         report["hold_cost"]["set"] = list(HOLD_SETTINGS)
         if report["hold_cost"]["step_ratio"] is not None:
@@ -809,6 +854,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
             f"--fall-trials {args.fall_trials}: must be ≥ 0 (0: neither the falling- nor the holding-trial "
             "bench)"
         )
+    if args.fall_repeats < 1:
+        raise UsageError(f"--fall-repeats {args.fall_repeats}: must be ≥ 1")
     report = run_bench(
         args.scenario,
         args.ticks,
@@ -818,6 +865,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         args.tsid,
         args.set or [],
         args.fall_trials,
+        args.fall_repeats,
     )
     print(format_table(report))
     if args.json:
@@ -857,6 +905,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=FALL_TRIALS,
         help="trials of the largest-error cell timed to compare falling (classic) and holding (robust, "
         f"no rotor inertia) trials with standing ones (default {FALL_TRIALS}; 0: none)",
+    )
+    p.add_argument(
+        "--fall-repeats",
+        type=int,
+        default=FALL_REPEATS,
+        help=f"runs of each of those trials, the least wall time kept (default {FALL_REPEATS})",
     )
     p.add_argument(
         "--tsid",

@@ -33,7 +33,7 @@ KEYS = (
 def test_bench_writes_every_key(tmp_path, capsys):
     out = tmp_path / "bench.json"
     args = ["bench", "--ticks", "50", "--trial-duration", "0.2", "--log-duration", "0.2"]
-    args += ["--fall-trials", "2", "--json", str(out)]
+    args += ["--fall-trials", "2", "--fall-repeats", "2", "--json", str(out)]
     assert main(args) == 0
     r = json.loads(out.read_text())
     for k in KEYS:
@@ -68,6 +68,7 @@ def test_bench_writes_every_key(tmp_path, capsys):
     assert "tsid_ratio" not in r and "tsid_ratio" not in r["targets"]  # measured with --tsid only
     fc = r["fall_cost"]
     assert fc["controller"] == "classic" and len(fc["fell"]) == len(fc["steps"]) == len(fc["wall_s"]) == 2
+    assert fc["repeats"] == 2  # and the two runs of each real trial agreed (fall_bench raises otherwise)
     assert all(n > 0 for n in fc["steps"]) and all(w > 0.0 for w in fc["wall_s"])
     # the controller's steps are a part of the trial's wall time
     assert all(0.0 < c < w for c, w in zip(fc["control_s"], fc["wall_s"], strict=True))
@@ -131,17 +132,21 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     def fake_trial(s):
         seen.append((s.controller, s.mass_error_pct, s.com_error_mm, s.cell, s.trial, s.seed))
         fell, steps, wall, control = rows[s.trial]
+        slow = 2.0 if len(seen) <= 4 else 1.0  # the first round in a slow spell of the machine
         return {
-            "fell": fell, "steps": steps, "wall_time_s": wall, "control_time_s": control,
+            "fell": fell, "steps": steps, "wall_time_s": slow * wall, "control_time_s": slow * control,
             "qp_failures": held[s.trial], "qp_relaxed": relaxed[s.trial],
         }  # fmt: skip
 
     monkeypatch.setattr(loop, "run_trial", fake_trial)
-    fc = bench.fall_bench(sc, trials=4)
+    fc = bench.fall_bench(sc, trials=4, repeats=3)
     ci = len(sc.cells) - 1  # mass-major grid: the last cell has the largest errors of both kinds
     mass, com = sc.cells[ci]
     assert (mass, com) == (max(sc.uncertainty.mass_error_pct), max(sc.uncertainty.com_error_mm))
-    assert seen == [("classic", mass, com, ci, k, trial_seed(sc.uncertainty.seed, ci, k)) for k in range(4)]
+    # three rounds over the four trials; each trial's least wall time is kept (not the slow first round's)
+    once = [("classic", mass, com, ci, k, trial_seed(sc.uncertainty.seed, ci, k)) for k in range(4)]
+    assert seen == once * 3 and fc["repeats"] == 3
+    assert fc["wall_s"] == [w for _, _, w, _ in rows] and fc["control_s"] == [c for *_, c in rows]
     assert fc["fell"] == [True, False, True, False] and fc["cell"] == [mass, com]
     assert fc["falling_step_ms"] == pytest.approx(0.45) and fc["standing_step_ms"] == pytest.approx(0.31)
     assert fc["step_ratio"] == pytest.approx(0.45 / 0.31)
@@ -165,11 +170,28 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     rows[:] = [(False, 2500, 0.75, 0.25)] * 4  # nothing fell: no ratio
     fc = bench.fall_bench(sc, trials=4)
     assert fc["step_ratio"] is None and fc["controller_step_ratio"] is None and fc["rest_step_ratio"] is None
+    # a trial whose runs disagree is an error, not a number
+    real = fake_trial
+
+    def flaky(s):
+        r = real(s)
+        if len(seen) % 2:
+            r["qp_relaxed"] += 1
+        return r
+
+    monkeypatch.setattr(loop, "run_trial", flaky)
+    with pytest.raises(bench.NondeterministicTrialError, match=r"trial 0 of cell .*\(classic\)"):
+        bench.fall_bench(sc, trials=1, repeats=2)
+    with pytest.raises(ValueError, match="repeats = 0"):
+        bench.fall_bench(sc, trials=1, repeats=0)
 
 
 def test_bench_rejects_bad_ticks(capsys):
     assert main(["bench", "--ticks", "0"]) == 2
     assert "--ticks 0" in capsys.readouterr().err
+    for flag, value in (("--fall-trials", "-1"), ("--fall-repeats", "0")):
+        assert main(["bench", flag, value]) == 2
+        assert f"{flag} {value}: must be" in capsys.readouterr().err
 
 
 # Pins proxsuite's SSE build (its AVX2/AVX-512 builds give results that depend on the alignment of
