@@ -170,11 +170,10 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     rows[:] = [(False, 2500, 0.75, 0.25)] * 4  # nothing fell: no ratio
     fc = bench.fall_bench(sc, trials=4)
     assert fc["step_ratio"] is None and fc["controller_step_ratio"] is None and fc["rest_step_ratio"] is None
-    # a trial whose runs disagree is an error, not a number
-    real = fake_trial
 
+    # a trial whose runs disagree is an error, not a number
     def flaky(s):
-        r = real(s)
+        r = fake_trial(s)
         if len(seen) % 2:
             r["qp_relaxed"] += 1
         return r
