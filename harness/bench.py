@@ -428,24 +428,33 @@ def fall_bench(
     picked = [(n, w, c) for f, h, _, n, w, c in runs if (h > 0 if holding else f) and n]
     standing = [(n, w, c) for f, h, rl, n, w, c in runs if not f and not h and not rl and n]
     if picked and standing:
-
-        def ratio(per_trial: Any) -> float:
-            """The picked trials' median of ``per_trial(steps, wall, control)`` over the standing ones'."""
-            p, s = (float(np.median([per_trial(*r) for r in x])) for x in (picked, standing))
-            return p / s
-
-        p_step, s_step = (float(np.median([w / n for n, w, _ in x])) for x in (picked, standing))
+        p, s = _cost_medians(picked), _cost_medians(standing)
         out.update(
             {
-                f"{kind}_step_ms": p_step * 1e3,
-                "standing_step_ms": s_step * 1e3,
-                "step_ratio": p_step / s_step,
-                "trial_ratio": ratio(lambda n, w, c: w),
-                "controller_step_ratio": ratio(lambda n, w, c: c / n),
-                "rest_step_ratio": ratio(lambda n, w, c: (w - c) / n),
+                f"{kind}_step_ms": p["step"] * 1e3,
+                "standing_step_ms": s["step"] * 1e3,
+                "step_ratio": p["step"] / s["step"],
+                "trial_ratio": p["trial"] / s["trial"],
+                "controller_step_ratio": p["controller"] / s["controller"],
+                "rest_step_ratio": p["rest"] / s["rest"],
             }
         )
     return out
+
+
+def _cost_medians(trials: list[tuple[int, float, float]]) -> dict[str, float]:
+    """Medians of the wall time a step, its controller's and its rest's, and of the wall time a trial [s].
+
+    Args:
+        trials: each trial's ``(steps, wall time [s], controller's time [s])``.
+    """
+    n, w, c = np.array(trials, dtype=float).T  # (trials,) each
+    return {
+        "step": float(np.median(w / n)),
+        "controller": float(np.median(c / n)),
+        "rest": float(np.median((w - c) / n)),
+        "trial": float(np.median(w)),
+    }
 
 
 def log_bench(

@@ -23,10 +23,9 @@ from models.nominal import nominal
 from tests.fake_trial import fake_trial
 
 REPO = Path(__file__).resolve().parents[1]
-#: fields of a row that measure the wall clock, not the trial (they differ between any two runs)
-WALL_FIELDS = set(TIMING_FIELDS)
-# Every other field must be bit-identical across executors and worker counts: proxsuite is pinned to its
-# deterministic SSE build (controllers/qp_backend.py), which removed the 1e-8..1e-6 differences once seen.
+# Every field of a row but harness.trial.TIMING_FIELDS (they measure the wall clock) must be bit-identical
+# across executors and worker counts: proxsuite is pinned to its deterministic SSE build
+# (controllers/qp_backend.py), which removed the 1e-8..1e-6 differences once seen.
 
 from tests.test_batch import SCENARIO_TOML  # noqa: E402  (the same fake scenario)
 
@@ -75,7 +74,7 @@ def all_keys(s):
 
 
 def deterministic(row):
-    return {k: v for k, v in row.items() if k not in WALL_FIELDS}
+    return {k: v for k, v in row.items() if k not in TIMING_FIELDS}
 
 
 def calls_of(path):
@@ -156,7 +155,7 @@ def test_real_trial_batch_same_results_as_local_pool(tmp_path, capsys):
             assert Path(want["log_path"]).relative_to(tmp_path / "local") == Path(
                 got["log_path"]
             ).relative_to(tmp_path / name)
-            exact = set(want) - WALL_FIELDS - {"log_path"}
+            exact = set(want) - set(TIMING_FIELDS) - {"log_path"}
             diff = {f: (want[f], got[f]) for f in exact if want[f] != got[f]}
             assert not diff, f"{name} {k}: fields differing from the local pool: {diff}"
 
@@ -288,7 +287,7 @@ def test_cli_on_a_cluster_by_address_with_shared_logs(tmp_path, capsys):
         assert Path(r["log_path"]).relative_to(tmp_path / "c") == Path(local[k]["log_path"]).relative_to(
             tmp_path / "l"
         )
-        exact = set(r) - WALL_FIELDS - {"log_path"}
+        exact = set(r) - set(TIMING_FIELDS) - {"log_path"}
         assert {f: r[f] for f in exact} == {f: local[k][f] for f in exact}
     # resuming on the cluster runs nothing
     r = subprocess.run([*cmd, "--address", address], env=env, capture_output=True, text=True, timeout=120)
