@@ -69,6 +69,8 @@ Holding trials (``hold_cost``, the same measurement): the robust controller's fi
 of the logging bench's scenario with :data:`HOLD_SETTINGS` (the nominal model without the rotors'
 inertia, the study's ablation, in which the controllers hold steps: their relaxed QP fails), those that
 held at least one step against those that stood; ``holding_step_cost_ratio`` is its per-step ratio.
+``by_status`` breaks each kind's steps down by the QP status the controller reports (solved, relaxed,
+held): a step's wall time, its QP solves and the rest, from one more run of each trial with a recorder.
 
 ``targets`` compares the report with the project's speed targets (:data:`TARGETS`): it says whether each
 is met on this machine; nothing fails when one is not.
@@ -336,6 +338,80 @@ class NondeterministicTrialError(RuntimeError):
     """Two runs of the same trial in the bench had different outcomes (a trial must be deterministic)."""
 
 
+#: names of the QP statuses in :func:`fall_bench`'s breakdown (``controllers.base.QPStatus``); steps
+#: whose controller reports no status are ``"unreported"``
+_STATUS_NAMES = {0: "solved", 1: "relaxed", 2: "held", -1: "unreported"}
+
+
+class _StepCosts:
+    """A step recorder that keeps each step's time stamp and QP diagnostics (:func:`fall_bench`).
+
+    A :class:`harness.recorder.StepRecorder`: for each step, the time it was recorded at and the
+    controller's QP status, solve time and iterations. Its arrays are allocated once; nothing is formatted
+    or written during the trial.
+
+    Args:
+        n_steps: the trial's control steps (at most).
+    """
+
+    flush_every = 1 << 30  # never: there is nothing to make durable
+
+    def __init__(self, n_steps: int) -> None:
+        self.stamp = np.zeros(n_steps)  # perf_counter at each record [s]
+        self.status = np.full(n_steps, -1, dtype=np.int64)  # QPStatus, -1: not reported
+        self.solve = np.zeros(n_steps)  # the QP's wall time [s] (0 when not reported)
+        self.iterations = np.zeros(n_steps)  # the QP's iterations (0 when not reported)
+        self.k = 0
+
+    def record(self, t: float, q: np.ndarray, v: np.ndarray, out: Any, *rest: Any) -> None:
+        """Keep this step's time stamp and QP diagnostics (the other arguments are not used)."""
+        k = self.k
+        self.stamp[k] = time.perf_counter()
+        d = out.diagnostics
+        if d is not None and d.qp_status is not None:
+            self.status[k] = int(d.qp_status)
+            self.solve[k] = d.qp_solve_time or 0.0
+            self.iterations[k] = d.qp_iterations or 0
+        self.k = k + 1
+
+    def flush(self) -> None:
+        """Nothing to flush."""
+
+    def close(self, summary: Any = None) -> None:
+        """Nothing to close."""
+
+
+def _status_costs(recs: list[_StepCosts]) -> dict[str, dict[str, float]]:
+    """Medians per QP status over the steps of some trials (:func:`fall_bench`'s ``by_status``).
+
+    A step's wall time is the time between its record and the previous one (so each trial's first step
+    is left out): MuJoCo's step of the step before, then this step's sensing and controller.
+
+    Returns:
+        Per status name: ``steps``, and the medians ``step_us`` (a step's wall time), ``qp_us`` (its QP
+        solves, as the controller reports them), ``outside_qp_us`` (the step's wall time but its QP
+        solves: model terms, the QP's assembly, MuJoCo, the harness) and ``iterations`` (of its QPs).
+    """
+    parts = [
+        (np.diff(r.stamp[: r.k]), r.status[1 : r.k], r.solve[1 : r.k], r.iterations[1 : r.k]) for r in recs
+    ]
+    if not parts:
+        return {}
+    wall, status, solve, iters = (np.concatenate(x) for x in zip(*parts, strict=True))
+    out: dict[str, dict[str, float]] = {}
+    for code, name in _STATUS_NAMES.items():
+        sel = status == code
+        if sel.any():
+            out[name] = {
+                "steps": int(sel.sum()),
+                "step_us": float(np.median(wall[sel])) * 1e6,
+                "qp_us": float(np.median(solve[sel])) * 1e6,
+                "outside_qp_us": float(np.median(wall[sel] - solve[sel])) * 1e6,
+                "iterations": float(np.median(iters[sel])),
+            }
+    return out
+
+
 def fall_bench(
     scenario: Any,
     trials: int = FALL_TRIALS,
@@ -352,7 +428,8 @@ def fall_bench(
         holding: compare the trials that held at least one step (``qp_failures > 0``) with those that
             stood; False: the trials that fell. A standing trial neither fell, held a step nor relaxed one
             (a trial that relaxed its QP for thousands of steps and stood is not the cheap case).
-        repeats: runs of each trial, ``≥ 1``, round-robin; the run with the least wall time is kept.
+        repeats: runs of each trial, ``≥ 1``, round-robin; the run with the least wall time is kept (and
+            one run more for ``by_status``).
 
     Returns:
         ``cell`` ``[%, mm]``, ``controller``, per trial ``fell``, ``held`` (held steps), ``relaxed``
@@ -360,7 +437,9 @@ def fall_bench(
         medians ``falling_step_ms`` (or ``holding_step_ms``) and ``standing_step_ms`` (wall time per
         control step [ms]), ``step_ratio`` and ``trial_ratio`` (over standing), and the step's ratio split
         into ``controller_step_ratio`` and ``rest_step_ratio`` (the wall time but the controller's); the
-        ratios are None unless both kinds occurred.
+        ratios are None unless both kinds occurred. ``by_status``: for the falling (or holding) trials and
+        for the standing ones, the medians of their steps per QP status (:func:`_status_costs`), from one
+        more run of each trial with a recorder of its steps.
 
     Raises:
         NondeterministicTrialError: two runs of a trial differ in their steps, fall, held or relaxed steps.
@@ -402,6 +481,20 @@ def fall_bench(
                     f"{outcome[k]} in its first run, {o} in run {rep + 1}"
                 )
             best[k] = min(best[k], w)
+    # one more run of each trial, recording its steps, for the breakdown by QP status (apart from the
+    # timed runs: the recorder's call is the harness's, not the trial's)
+    n_steps = int(round(scenario.duration / scenario.control_period))
+    recs: list[_StepCosts] = []
+    for k, spec in enumerate(specs):
+        rec = _StepCosts(n_steps)
+        r = run_trial(spec, recorder=rec)
+        o = (bool(r["fell"]), int(r.get("qp_failures") or 0), int(r.get("qp_relaxed") or 0), int(r["steps"]))
+        if o != outcome[k]:
+            raise NondeterministicTrialError(
+                f"trial {k} of cell {mass:g} %/{com:g} mm ({controller}): (fell, held, relaxed, steps) "
+                f"{outcome[k]} in its first run, {o} in its recorded run"
+            )
+        recs.append(rec)
     fell, held, relaxed, steps = ([o[i] for o in outcome] for i in range(4))
     walls = [w for w, _ in best]
     controls = [c for _, c in best]
@@ -425,8 +518,14 @@ def fall_bench(
         "rest_step_ratio": None,
     }
     runs = list(zip(fell, held, relaxed, steps, walls, controls, strict=True))
-    picked = [(n, w, c) for f, h, _, n, w, c in runs if (h > 0 if holding else f) and n]
-    standing = [(n, w, c) for f, h, rl, n, w, c in runs if not f and not h and not rl and n]
+    is_picked = [(h > 0 if holding else f) and n > 0 for f, h, _, n, _, _ in runs]
+    is_standing = [not f and not h and not rl and n > 0 for f, h, rl, n, _, _ in runs]
+    picked = [(n, w, c) for (_, _, _, n, w, c), p in zip(runs, is_picked, strict=True) if p]
+    standing = [(n, w, c) for (_, _, _, n, w, c), s in zip(runs, is_standing, strict=True) if s]
+    out["by_status"] = {
+        kind: _status_costs([r for r, p in zip(recs, is_picked, strict=True) if p]),
+        "standing": _status_costs([r for r, s in zip(recs, is_standing, strict=True) if s]),
+    }
     if picked and standing:
         p, s = _cost_medians(picked), _cost_medians(standing)
         out.update(
@@ -843,11 +942,23 @@ def format_table(r: dict[str, Any]) -> str:
                 f"{fc['controller_step_ratio']:.2f}×, the rest {fc['rest_step_ratio']:.2f}×), per trial "
                 f"{fc['trial_ratio']:.2f}× (medians)"
             )
+        for who, costs in fc.get("by_status", {}).items():
+            if costs:
+                lines.append(f"  {who} trials' steps by QP status (medians): " + _status_line(costs))
     lines.append("targets (2-core reference machine):")
     for key, t in r["targets"].items():
         op = "≤" if t["bound"] == "max" else "≥"
         lines.append(f"  {key} {op} {t['target']:g}: {t['value']:.2f} ({'met' if t['met'] else 'NOT met'})")
     return "\n".join(lines)
+
+
+def _status_line(costs: dict[str, dict[str, float]]) -> str:
+    """``solved ×2499: 700 µs (its QP 140 µs in 1 iteration; outside it 560 µs); relaxed …``."""
+    return "; ".join(
+        f"{name} ×{c['steps']}: {c['step_us']:.0f} µs (its QP {c['qp_us']:.0f} µs in {c['iterations']:g} "
+        f"iteration{'' if c['iterations'] == 1 else 's'}; outside it {c['outside_qp_us']:.0f} µs)"
+        for name, c in costs.items()
+    )
 
 
 def cmd_bench(args: argparse.Namespace) -> int:

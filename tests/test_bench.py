@@ -2,10 +2,12 @@
 
 import json
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from controllers.base import ControlOutput, Diagnostics, QPStatus
 from harness import bench
 from harness.cli import main
 
@@ -28,6 +30,14 @@ KEYS = (
     "mj_substep_us",
     "reference_us",
 )
+
+
+def stood_of(cost):
+    """Which trials of a ``fall_cost`` or ``hold_cost`` stood: neither fell, held nor relaxed a step."""
+    return [
+        not f and not h and not rl
+        for f, h, rl in zip(cost["fell"], cost["held"], cost["relaxed"], strict=True)
+    ]
 
 
 def test_bench_writes_every_key(tmp_path, capsys):
@@ -73,9 +83,7 @@ def test_bench_writes_every_key(tmp_path, capsys):
     # the controller's steps are a part of the trial's wall time
     assert all(0.0 < c < w for c, w in zip(fc["control_s"], fc["wall_s"], strict=True))
     # the ratio exists exactly when one trial fell and the other stood without a held or relaxed step
-    stood = [
-        not f and not h and not rl for f, h, rl in zip(fc["fell"], fc["held"], fc["relaxed"], strict=True)
-    ]
+    stood = stood_of(fc)
     assert (
         ("falling_step_cost_ratio" in r) == (any(fc["fell"]) and any(stood)) == (fc["step_ratio"] is not None)
     )
@@ -83,6 +91,15 @@ def test_bench_writes_every_key(tmp_path, capsys):
     assert hc["controller"] == bench.HOLD_CONTROLLER and hc["set"] == list(bench.HOLD_SETTINGS)
     assert len(hc["held"]) == len(hc["steps"]) == 2 and all(h >= 0 for h in hc["held"])
     assert ("holding_step_cost_ratio" in r) == (hc["step_ratio"] is not None)
+    # the breakdown by QP status of the standing trials' steps: every step but each trial's first, each
+    # with the status the TSID controllers report; a step's QP is a part of it, so is each median
+    for c in (fc, hc):
+        standing = [n for n, ok in zip(c["steps"], stood_of(c), strict=True) if ok]
+        costs = c["by_status"]["standing"]
+        assert sum(x["steps"] for x in costs.values()) == sum(n - 1 for n in standing)
+        assert set(costs) <= {"solved", "relaxed", "held"}
+        for x in costs.values():
+            assert 0.0 < x["qp_us"] < x["step_us"] and 0.0 < x["outside_qp_us"] < x["step_us"]
     for key, bound, target in bench.TARGETS:
         if key == "tsid_ratio" or (key.endswith("_step_cost_ratio") and key not in r):
             continue
@@ -128,11 +145,22 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     held = [0, 0, 0, 0]
     relaxed = [0, 0, 0, 0]
     seen = []
+    # the recorded run's steps: a falling trial solves its first 400 QPs, relaxes 50, holds the rest; a
+    # step's wall time [µs], its QP's [µs] and iterations by status (solved, relaxed, held)
+    cost = {QPStatus.SOLVED: (300, 100, 1), QPStatus.RELAXED: (900, 600, 20), QPStatus.HELD: (1200, 800, 40)}
+    clock = [0.0]
+    monkeypatch.setattr(bench, "time", SimpleNamespace(perf_counter=lambda: clock[0]))
 
-    def fake_trial(s):
+    def fake_trial(s, recorder=None):
         seen.append((s.controller, s.mass_error_pct, s.com_error_mm, s.cell, s.trial, s.seed))
         fell, steps, wall, control = rows[s.trial]
         slow = 2.0 if len(seen) <= 4 else 1.0  # the first round in a slow spell of the machine
+        for k in range(steps if recorder is not None else 0):
+            st = QPStatus.SOLVED if not fell or k < 400 else QPStatus.RELAXED if k < 450 else QPStatus.HELD
+            step_us, qp_us, iters = cost[st]
+            clock[0] += step_us * 1e-6
+            diag = Diagnostics(qp_status=st, qp_solve_time=qp_us * 1e-6, qp_iterations=iters)
+            recorder.record(k * 0.002, None, None, ControlOutput(np.zeros(1), diag))
         return {
             "fell": fell, "steps": steps, "wall_time_s": slow * wall, "control_time_s": slow * control,
             "qp_failures": held[s.trial], "qp_relaxed": relaxed[s.trial],
@@ -143,9 +171,21 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     ci = len(sc.cells) - 1  # mass-major grid: the last cell has the largest errors of both kinds
     mass, com = sc.cells[ci]
     assert (mass, com) == (max(sc.uncertainty.mass_error_pct), max(sc.uncertainty.com_error_mm))
-    # three rounds over the four trials; each trial's least wall time is kept (not the slow first round's)
+    # three rounds over the four trials; each trial's least wall time is kept (not the slow first round's);
+    # then a fourth, recorded, for the breakdown by QP status
     once = [("classic", mass, com, ci, k, trial_seed(sc.uncertainty.seed, ci, k)) for k in range(4)]
-    assert seen == once * 3 and fc["repeats"] == 3
+    assert seen == once * 4 and fc["repeats"] == 3
+    falling, standing = fc["by_status"]["falling"], fc["by_status"]["standing"]
+    assert list(falling) == ["solved", "relaxed", "held"] and list(standing) == ["solved"]
+    # each trial's first step has no step before it: left out
+    assert [falling[k]["steps"] for k in falling] == [2 * 399, 2 * 50, (1000 - 450) + (1500 - 450)]
+    assert standing["solved"]["steps"] == 2 * 2499
+    for name, st in (("solved", QPStatus.SOLVED), ("relaxed", QPStatus.RELAXED), ("held", QPStatus.HELD)):
+        step_us, qp_us, iters = cost[st]
+        c = falling[name]
+        assert c["step_us"] == pytest.approx(step_us) and c["qp_us"] == pytest.approx(qp_us)
+        assert c["outside_qp_us"] == pytest.approx(step_us - qp_us) and c["iterations"] == iters
+    assert standing["solved"]["step_us"] == pytest.approx(300)
     assert fc["wall_s"] == [w for _, _, w, _ in rows] and fc["control_s"] == [c for *_, c in rows]
     assert fc["fell"] == [True, False, True, False] and fc["cell"] == [mass, com]
     assert fc["falling_step_ms"] == pytest.approx(0.45) and fc["standing_step_ms"] == pytest.approx(0.31)
@@ -172,8 +212,8 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     assert fc["step_ratio"] is None and fc["controller_step_ratio"] is None and fc["rest_step_ratio"] is None
 
     # a trial whose runs disagree is an error, not a number
-    def flaky(s):
-        r = fake_trial(s)
+    def flaky(s, recorder=None):
+        r = fake_trial(s, recorder)
         if len(seen) % 2:
             r["qp_relaxed"] += 1
         return r
@@ -181,6 +221,15 @@ def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypa
     monkeypatch.setattr(loop, "run_trial", flaky)
     with pytest.raises(bench.NondeterministicTrialError, match=r"trial 0 of cell .*\(classic\)"):
         bench.fall_bench(sc, trials=1, repeats=2)
+
+    def flaky_when_recorded(s, recorder=None):
+        r = fake_trial(s, recorder)
+        r["fell"] = recorder is not None
+        return r
+
+    monkeypatch.setattr(loop, "run_trial", flaky_when_recorded)
+    with pytest.raises(bench.NondeterministicTrialError, match="in its recorded run"):
+        bench.fall_bench(sc, trials=1, repeats=1)
     with pytest.raises(ValueError, match="repeats = 0"):
         bench.fall_bench(sc, trials=1, repeats=0)
 
