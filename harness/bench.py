@@ -461,9 +461,14 @@ def fall_bench(
     ]
     outcome: list[tuple[bool, int, int, int]] = []  # each trial's (fell, held, relaxed, steps)
     best: list[tuple[float, float]] = []  # each trial's least wall time [s], with its controller time [s]
-    for rep in range(repeats):
+    recs: list[_StepCosts] = []  # each trial's recorded run
+    n_steps = int(round(scenario.duration / scenario.control_period))
+    # ``repeats`` timed runs, then one more of each trial recording its steps for the breakdown by QP
+    # status (apart from the timed runs: the recorder's calls are the harness's, not the trial's)
+    for rep in range(repeats + 1):
         for k, spec in enumerate(specs):
-            r = run_trial(spec)
+            rec = _StepCosts(n_steps) if rep == repeats else None
+            r = run_trial(spec, recorder=rec)
             o = (
                 bool(r["fell"]),
                 int(r.get("qp_failures") or 0),
@@ -476,25 +481,15 @@ def fall_bench(
                 best.append(w)
                 continue
             if o != outcome[k]:
+                which = "its recorded run" if rec is not None else f"run {rep + 1}"
                 raise NondeterministicTrialError(
                     f"trial {k} of cell {mass:g} %/{com:g} mm ({controller}): (fell, held, relaxed, steps) "
-                    f"{outcome[k]} in its first run, {o} in run {rep + 1}"
+                    f"{outcome[k]} in its first run, {o} in {which}"
                 )
-            best[k] = min(best[k], w)
-    # one more run of each trial, recording its steps, for the breakdown by QP status (apart from the
-    # timed runs: the recorder's call is the harness's, not the trial's)
-    n_steps = int(round(scenario.duration / scenario.control_period))
-    recs: list[_StepCosts] = []
-    for k, spec in enumerate(specs):
-        rec = _StepCosts(n_steps)
-        r = run_trial(spec, recorder=rec)
-        o = (bool(r["fell"]), int(r.get("qp_failures") or 0), int(r.get("qp_relaxed") or 0), int(r["steps"]))
-        if o != outcome[k]:
-            raise NondeterministicTrialError(
-                f"trial {k} of cell {mass:g} %/{com:g} mm ({controller}): (fell, held, relaxed, steps) "
-                f"{outcome[k]} in its first run, {o} in its recorded run"
-            )
-        recs.append(rec)
+            if rec is None:
+                best[k] = min(best[k], w)
+            else:
+                recs.append(rec)
     fell, held, relaxed, steps = ([o[i] for o in outcome] for i in range(4))
     walls = [w for w, _ in best]
     controls = [c for _, c in best]
