@@ -424,7 +424,7 @@ def run_trial(
     ctrl = make_controller(spec.controller, nom, sc, spec.mass_error_pct, spec.com_error_mm, task)
     ctrl.reset(state, task)
     target = np.array(task.target)
-    n_steps = int(round(sc.duration / sc.control_period))
+    n_steps = sc.control_steps
     substeps = sc.substeps
     if recorder is None and spec.log_path is not None:
         recorder = _make_recorder(spec, sim, nom, errors, n_steps)

@@ -174,6 +174,11 @@ class Scenario:
         return round(self.control_period / self.sim.timestep)
 
     @property
+    def control_steps(self) -> int:
+        """Control steps of a trial that runs its whole ``duration``."""
+        return int(round(self.duration / self.control_period))
+
+    @property
     def cells(self) -> list[tuple[float, float]]:
         """Grid cells ``(mass_error_pct, com_error_mm)``, mass-major as in the paper's tables."""
         return [(m, c) for m in self.uncertainty.mass_error_pct for c in self.uncertainty.com_error_mm]

@@ -16,6 +16,12 @@ def test_shipped_scenarios_load_and_round_trip(name):
     assert all(s.params_of(c) for c in s.controllers if c in ("classic", "robust", "robust_plus"))
 
 
+def test_control_steps_rounds_the_duration_to_whole_periods():
+    # 0.35 s / 0.002 s is 174.99999999999997 in floating point: rounded, not truncated
+    assert load(ROOT / "scenarios" / "reach_far.toml", ["duration=0.35"]).control_steps == 175
+    assert load(ROOT / "scenarios" / "reach_far.toml", ["duration=0.0051"]).control_steps == 3
+
+
 @pytest.mark.parametrize(
     "data,msg",
     [
