@@ -94,6 +94,7 @@ from typing import Any
 
 import numpy as np
 
+from controllers.base import QPStatus
 from harness.errors import UsageError
 from harness.timing import duration_stats as _stats
 
@@ -338,9 +339,9 @@ class NondeterministicTrialError(RuntimeError):
     """Two runs of the same trial in the bench had different outcomes (a trial must be deterministic)."""
 
 
-#: names of the QP statuses in :func:`fall_bench`'s breakdown (``controllers.base.QPStatus``); steps
-#: whose controller reports no status are ``"unreported"``
-_STATUS_NAMES = {0: "solved", 1: "relaxed", 2: "held", -1: "unreported"}
+#: names of the QP statuses in :func:`fall_bench`'s breakdown (:class:`controllers.base.QPStatus`'s, in
+#: lower case); steps whose controller reports no status are ``"unreported"``
+_STATUS_NAMES = {**{int(s): s.name.lower() for s in QPStatus}, -1: "unreported"}
 
 
 class _StepCosts:
@@ -462,7 +463,7 @@ def fall_bench(
     outcome: list[tuple[bool, int, int, int]] = []  # each trial's (fell, held, relaxed, steps)
     best: list[tuple[float, float]] = []  # each trial's least wall time [s], with its controller time [s]
     recs: list[_StepCosts] = []  # each trial's recorded run
-    n_steps = int(round(scenario.duration / scenario.control_period))
+    n_steps = scenario.control_steps
     # ``repeats`` timed runs, then one more of each trial recording its steps for the breakdown by QP
     # status (apart from the timed runs: the recorder's calls are the harness's, not the trial's)
     for rep in range(repeats + 1):
@@ -512,17 +513,15 @@ def fall_bench(
         "controller_step_ratio": None,
         "rest_step_ratio": None,
     }
-    runs = list(zip(fell, held, relaxed, steps, walls, controls, strict=True))
-    is_picked = [(h > 0 if holding else f) and n > 0 for f, h, _, n, _, _ in runs]
-    is_standing = [not f and not h and not rl and n > 0 for f, h, rl, n, _, _ in runs]
-    picked = [(n, w, c) for (_, _, _, n, w, c), p in zip(runs, is_picked, strict=True) if p]
-    standing = [(n, w, c) for (_, _, _, n, w, c), s in zip(runs, is_standing, strict=True) if s]
+    # the trials compared: those that fell (or held a step), and those that neither fell, held nor relaxed
+    picked = [k for k, (f, h, _, n) in enumerate(outcome) if (h > 0 if holding else f) and n > 0]
+    standing = [k for k, (f, h, rl, n) in enumerate(outcome) if not (f or h or rl) and n > 0]
     out["by_status"] = {
-        kind: _status_costs([r for r, p in zip(recs, is_picked, strict=True) if p]),
-        "standing": _status_costs([r for r, s in zip(recs, is_standing, strict=True) if s]),
+        kind: _status_costs([recs[k] for k in picked]),
+        "standing": _status_costs([recs[k] for k in standing]),
     }
     if picked and standing:
-        p, s = _cost_medians(picked), _cost_medians(standing)
+        p, s = (_cost_medians([(steps[k], *best[k]) for k in ks]) for ks in (picked, standing))
         out.update(
             {
                 f"{kind}_step_ms": p["step"] * 1e3,
