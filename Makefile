@@ -12,7 +12,7 @@ $(BIN)/python:
 
 $(STAMP): $(BIN)/python pyproject.toml constraints.txt
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev]'
-	@echo "compiling the numba kernels once (cached in controllers/__pycache__, about 25 s)"
+	@echo "compiling the numba kernels once (cached in controllers/__pycache__, about 30 s)"
 	for args in "--controller classic" "--controller robust" "--controller robust_plus" \
 	            "--controller robust --set controllers.robust.bound=paper"; do \
 	    $(BIN)/balance-harness run reach_far $$args --set duration=0.05 >/dev/null || exit 1; \
