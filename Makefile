@@ -26,8 +26,13 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+# mypy finds packages by folder name, not through setuptools' package-dir: it checks balance_harness in a
+# tree of links that lays the root's folders out as the installed package
+TYPECHECK := build/typecheck
 typecheck: $(STAMP)
-	$(BIN)/mypy models controllers harness
+	rm -rf $(TYPECHECK) && mkdir -p $(TYPECHECK)/balance_harness
+	for f in harness/* models controllers scenarios; do ln -s "$$PWD/$$f" $(TYPECHECK)/balance_harness/; done
+	MYPYPATH=$(TYPECHECK) $(BIN)/mypy -p balance_harness
 
 # Foxglove's JS reader stack for tests/test_foxglove.py (from the npm registry; skipped without npm)
 tests/js/node_modules: tests/js/package.json

@@ -1,9 +1,9 @@
-"""Build of the one compiled extension, ``controllers._model_terms`` (the rest is in ``pyproject.toml``).
+"""Build of the one compiled extension, ``balance_harness.controllers._model_terms`` (the rest: pyproject).
 
 It is compiled against the Pinocchio of the build environment (``pin``, pinned in ``pyproject.toml``'s
 ``build-system`` to the version of ``constraints.txt``) and links its ``libpinocchio_default``; at run time
-``controllers.model_terms`` imports ``pinocchio`` first, which loads that library, and refuses another
-Pinocchio version than the one it was built with.
+``balance_harness.controllers.model_terms`` imports ``pinocchio`` first, which loads that library, and refuses
+another Pinocchio version than the one it was built with.
 """
 
 from importlib.metadata import PackageNotFoundError, distribution
@@ -23,15 +23,19 @@ def cmeel_prefix(package: str) -> Path:
     try:
         prefix = Path(str(distribution(package).locate_file("cmeel.prefix")))
     except PackageNotFoundError as exc:
-        raise RuntimeError(f"building controllers._model_terms needs {package}: not installed") from exc
+        raise RuntimeError(
+            f"building balance_harness.controllers._model_terms needs {package}: not installed"
+        ) from exc
     if not (prefix / "include").is_dir():
-        raise RuntimeError(f"building controllers._model_terms: {package} has no headers in {prefix}")
+        raise RuntimeError(
+            f"building balance_harness.controllers._model_terms: {package} has no headers in {prefix}"
+        )
     return prefix
 
 
 prefix, eigen = cmeel_prefix("pin"), cmeel_prefix("cmeel-eigen")
 model_terms = Pybind11Extension(
-    "controllers._model_terms",
+    "balance_harness.controllers._model_terms",
     ["controllers/_model_terms.cpp"],
     include_dirs=[str(prefix / "include"), str(eigen / "include" / "eigen3")],
     library_dirs=[str(prefix / "lib")],

@@ -1,4 +1,4 @@
-"""Type stub of the compiled extension built from ``_model_terms.cpp`` (see ``controllers.model_terms``)."""
+"""Type stub of the extension compiled from ``_model_terms.cpp`` (see ``controllers/model_terms.py``)."""
 
 import numpy as np
 

@@ -1,11 +1,12 @@
 """The one controller interface: what the harness gives a balance controller and what it gets back.
 
-A controller is built by a factory ``factory(nominal, context) -> Controller`` (:mod:`controllers.registry`)
-from the nominal model and a :class:`ControllerContext`: the control period, the task the harness sets
-(:class:`ReachTask`), the uncertainty bounds it is told, and its own validated parameters. The trial loop
-(``harness.loop``) then calls :meth:`Controller.reset` once and :meth:`Controller.compute` every control
-period. ``compute`` returns the torques, optionally with :class:`Diagnostics` (a typed record of what the
-controller estimated or solved), which the trial log records when present.
+A controller is built by a factory ``factory(nominal, context) -> Controller``
+(:mod:`balance_harness.controllers.registry`) from the nominal model and a :class:`ControllerContext`: the
+control period, the task the harness sets (:class:`ReachTask`), the uncertainty bounds it is told, and its own
+validated parameters. The trial loop (``balance_harness.trial.loop``) then calls :meth:`Controller.reset` once
+and :meth:`Controller.compute` every control period. ``compute`` returns the torques, optionally with
+:class:`Diagnostics` (a typed record of what the controller estimated or solved), which the trial log records
+when present.
 
 The harness owns the truth: every metric (task error and time, support polygon, capture point, falls) is
 computed from the simulated robot and the scenario, never from a controller's output.
@@ -98,8 +99,8 @@ class ControllerContext:
 class Diagnostics:
     """What a controller estimated or solved in one step: all optional, logged when present.
 
-    Each field is one diagnostic of the trial log (``harness.proto.step``); None leaves it absent at that
-    step, and replay draws only what is present.
+    Each field is one diagnostic of the trial log (``balance_harness.logs.proto.step``); None leaves it absent
+    at that step, and replay draws only what is present.
 
     Attributes:
         com: estimated (nominal-model) CoM, world frame [m].  # (3,)

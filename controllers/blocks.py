@@ -33,7 +33,7 @@ block                      kind      rows    math
 (All costs carry the ½ of the QP's ``½ xᵀHx + gᵀx``.) The reach task comes in one of two forms: a cost
 (:class:`ReachTask`), or with its error ``e`` as 3 variables of its own (:class:`ReachErrorTask`, the
 controllers' ``qp_diagonal_hessian``): the same QP once ``e`` is eliminated, with a diagonal Hessian.
-Each block's per-tick numbers come from a compiled kernel of :mod:`controllers.kernels`.
+Each block's per-tick numbers come from a compiled kernel of :mod:`balance_harness.controllers.kernels`.
 """
 
 from __future__ import annotations
@@ -44,8 +44,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controllers import kernels as K
-from controllers.qp import INF, BlockBase, QPData
+from balance_harness.controllers import kernels as K
+from balance_harness.controllers.qp import INF, BlockBase, QPData
 
 WRENCH_SCALE = 100.0  # [N] or [N·m] per unit of the wrench variables
 #: the support polygon of 8 sole corners has at most 8 edges

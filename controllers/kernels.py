@@ -1,8 +1,8 @@
 r"""Compiled (numba) kernels of the 500 Hz path: the per-tick numbers of the QP blocks.
 
 Each kernel fills preallocated arrays in place from Pinocchio's outputs; the math is the blocks' own
-(:mod:`controllers.blocks`, with the paper's equations cited there). Small matrix products are written as
-loops: numba's matrix product needs SciPy's BLAS, and these are tiny (36 columns).
+(:mod:`balance_harness.controllers.blocks`, with the paper's equations cited there). Small matrix products are
+written as loops: numba's matrix product needs SciPy's BLAS, and these are tiny (36 columns).
 
 Index conventions: ``nv`` base + joint velocities (free-flyer base first), ``ia`` the actuated joints'
 indices in ``v``, feet ``k = 0, 1``, wrench columns ``nv + 6k + c`` (``c``: fx, fy, fz, τx, τy, τz in the
@@ -128,11 +128,11 @@ def tick_terms(  # type: ignore[no-untyped-def]
 
     Inputs are what Pinocchio returns (``computeAllTerms``, ``centerOfMass`` at the acceleration level, and
     the frames' Jacobians, accelerations and placements, LOCAL_WORLD_ALIGNED); outputs are the
-    :class:`controllers.blocks.TickTerms` arrays of the same names. Computes the symmetric ``M``, the
-    wrench Jacobians and sole corners (:func:`contact_terms`) and eq. (2)'s terms
+    :class:`balance_harness.controllers.blocks.TickTerms` arrays of the same names. Computes the symmetric
+    ``M``, the wrench Jacobians and sole corners (:func:`contact_terms`) and eq. (2)'s terms
     (:func:`capture_point_terms`). The caller computes the support polygon of ``points``
-    (:func:`controllers.polygon.support_polygon_rows`): a compiled function calls only the compiled
-    functions of its own file, because numba's cache does not notice a change in another file's.
+    (:func:`balance_harness.controllers.polygon.support_polygon_rows`): a compiled function calls only the
+    compiled functions of its own file, because numba's cache does not notice a change in another file's.
 
     Args:
         m_upper: Pinocchio's mass matrix (upper triangle filled).  # (nv, nv)

@@ -1,10 +1,10 @@
 r"""World placements and velocities of the moving links, compiled (numba), for the robust bounds.
 
 The robust capture-point rows need, every tick, each moving link's world placement ``(p_i, R_i)`` and,
-for robust+, its world velocity ``(v_i, ω_i)`` (:mod:`controllers.robust_bound`). Pinocchio computes them
-(``data.oMi``, ``data.v``), but reading 31 placements and velocities out of its Python containers costs
-about 90 µs a tick; this module recomputes them with one compiled forward pass over the kinematic tree,
-which is the same recursion Pinocchio runs::
+for robust+, its world velocity ``(v_i, ω_i)`` (:mod:`balance_harness.controllers.robust_bound`). Pinocchio
+computes them (``data.oMi``, ``data.v``), but reading 31 placements and velocities out of its Python
+containers costs about 90 µs a tick; this module recomputes them with one compiled forward pass over the
+kinematic tree, which is the same recursion Pinocchio runs::
 
     ᵒMᵢ = ᵒM_λ(i) · ^λ(i)Mᵢ(0) · Mⱼ(qᵢ),            (placement; λ(i) the parent joint)
     ωᵢ = ω_λ(i) + ᵒRᵢ Sᵢ q̇ᵢ,  vᵢ = v_λ(i) + ω_λ(i) × (pᵢ − p_λ(i)) (+ ᵒRᵢ Sᵢ q̇ᵢ, prismatic),
@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from models.nominal import NominalModel
+from balance_harness.models.nominal import NominalModel
 
 _FREEFLYER, _REVOLUTE, _PRISMATIC = 0, 1, 2
 

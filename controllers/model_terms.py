@@ -1,8 +1,8 @@
 """The nominal model's Pinocchio terms of one control tick in one compiled call (``_model_terms.cpp``).
 
-Every tick :class:`controllers.tsid.TSIDController` needs ``computeAllTerms``, the CoM at the acceleration
-level (at ``v̇ = 0``) and, for the two soles and the hand, their frame Jacobians, accelerations and
-placements (``LOCAL_WORLD_ALIGNED``): eleven calls through Pinocchio's Python bindings, each paying the
+Every tick :class:`balance_harness.controllers.tsid.TSIDController` needs ``computeAllTerms``, the CoM at the
+acceleration level (at ``v̇ = 0``) and, for the two soles and the hand, their frame Jacobians, accelerations
+and placements (``LOCAL_WORLD_ALIGNED``): eleven calls through Pinocchio's Python bindings, each paying the
 bindings' overhead (together about 40 µs a tick, `docs/performance.md`). :class:`ModelTerms` makes the same
 calls from C++, on its own copy of the model, into arrays it owns. They are the bindings' own calls (the
 same ``libpinocchio``), so the results are the same bit for bit (``tests/test_model_terms.py``).
@@ -18,16 +18,18 @@ import numpy as np
 import pinocchio as pin  # first: it loads libpinocchio_default, which the extension links
 
 try:
-    from controllers import _model_terms
+    from balance_harness.controllers import _model_terms
 except ImportError as exc:  # not built: an install without the compiled part
     raise ImportError(
-        "controllers._model_terms (the compiled model terms) is not built: install the project with "
+        "balance_harness.controllers._model_terms (the compiled model terms) is not built: install the "
+        "project with "
         f"`pip install -e .` (`make demo` does), which compiles it ({exc})"
     ) from exc
 
 if _model_terms.PINOCCHIO_VERSION != pin.__version__:
     raise ImportError(
-        f"controllers._model_terms was built against Pinocchio {_model_terms.PINOCCHIO_VERSION}, but "
+        f"balance_harness.controllers._model_terms was built against Pinocchio "
+        f"{_model_terms.PINOCCHIO_VERSION}, but "
         f"Pinocchio {pin.__version__} is installed: reinstall the project (`pip install -e .`) with "
         "constraints.txt's versions"
     )
@@ -43,7 +45,7 @@ class ModelTerms:
 
     Attributes:
         M: joint-space inertia matrix, its upper triangle as ``computeAllTerms`` leaves it (the lower
-            is not written: :func:`controllers.kernels.tick_terms` mirrors the upper)
+            is not written: :func:`balance_harness.controllers.kernels.tick_terms` mirrors the upper)
             [kg, kg·m, kg·m²].  # (nv, nv)
         nle: nonlinear effects ``h(q, v)`` [N, N·m].  # (nv,)
         Jcom: CoM Jacobian.  # (3, nv)

@@ -5,8 +5,8 @@ A schema is a frozen dataclass whose fields are made with :func:`param`. :func:`
 type or a value out of range is a :class:`ParamsError` naming the key, the value and what is allowed.
 :func:`schema_rows` lists the fields for the documentation (``docs/scenarios.md``).
 
-The scenario's own tables (:mod:`harness.scenario`) and the controllers' parameter tables
-(:mod:`controllers.registry`) use the same checks.
+The scenario's own tables (:mod:`balance_harness.trial.scenario`) and the controllers' parameter tables
+(:mod:`balance_harness.controllers.registry`) use the same checks.
 """
 
 from __future__ import annotations

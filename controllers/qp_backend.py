@@ -7,10 +7,10 @@ under the failure-mode budget), which sends a step to the relaxed QP. On 20 Test
 20 % / 40 mm, proxsuite relaxed 1249 steps and DAQP 410; in one of them, proxsuite's one false failure put
 the controller in failure mode for 598 steps and the robot fell, while with DAQP it stood.
 
-Both solve ``min ½ xᵀHx + gᵀx  s.t.  A x = b,  lo ≤ C x ≤ up`` (:class:`controllers.qp.QPData`), keep
-their workspace between ticks (warm start) and take a small *budget* while a failure persists
-(:meth:`QPSolver.solve`'s ``budget``): an infeasible QP, which the robot meets when it tips, must not run to
-the iteration limit every tick.
+Both solve ``min ½ xᵀHx + gᵀx  s.t.  A x = b,  lo ≤ C x ≤ up``
+(:class:`balance_harness.controllers.qp.QPData`), keep their workspace between ticks (warm start) and take a
+small *budget* while a failure persists (:meth:`QPSolver.solve`'s ``budget``): an infeasible QP, which the
+robot meets when it tips, must not run to the iteration limit every tick.
 
 proxsuite is pinned to its SSE build so that the same QP gives the same solution, bit for bit: proxsuite
 ships SSE, AVX2 and AVX-512 builds and loads the widest one the CPU supports; measured here
@@ -30,7 +30,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from controllers.qp import QPData
+from balance_harness.controllers.qp import QPData
 
 #: ``balance.qp_solver`` values
 QP_SOLVERS = ("proxsuite", "daqp")

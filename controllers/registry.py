@@ -13,8 +13,8 @@ also resolves every name, and checks its parameters, before any trial runs.
 
 What a name resolves to is a :class:`ControllerPlugin`, or a callable ``factory(nominal, context)`` (a
 function or a class), whose optional attributes ``params`` (the schema of its ``[controllers.<name>]``
-table: a dataclass made with :func:`controllers.params.param`) and ``description`` (one line; else the
-first line of its docstring) describe it. :func:`controller` sets them::
+table: a dataclass made with :func:`balance_harness.controllers.params.param`) and ``description`` (one line;
+else the first line of its docstring) describe it. :func:`controller` sets them::
 
     @controller(params=MyParams, description="joint-space PD")
     def make(nominal, context):
@@ -30,13 +30,14 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from controllers.base import Controller, ControllerContext, ControllerError
-from controllers.params import ParamsError, build, to_table, toml_key
+from balance_harness.controllers.base import Controller, ControllerContext, ControllerError
+from balance_harness.controllers.params import ParamsError, build, to_table, toml_key
 
 #: the entry-point group of third-party controllers
 ENTRY_POINT_GROUP = "balance_harness.controllers"
 
-#: a factory: the nominal model (``models.nominal.NominalModel``) and the context give a controller
+#: a factory: the nominal model (``balance_harness.models.nominal.NominalModel``) and the context give a
+# controller
 Factory = Callable[[Any, ControllerContext], Controller]
 
 
@@ -51,7 +52,7 @@ class ControllerPlugin:
     Attributes:
         factory: ``factory(nominal, context) -> Controller``.
         params: the schema of its ``[controllers.<name>]`` table (a frozen dataclass of
-            :func:`controllers.params.param` fields); None: it takes no parameters.
+            :func:`balance_harness.controllers.params.param` fields); None: it takes no parameters.
         description: one line shown by ``balance-harness list controllers``.
     """
 
@@ -92,8 +93,12 @@ def controller(params: type | None = None, description: str = "") -> Callable[[A
 
 def _tsid_factory(kind: str) -> Factory:
     def make(nominal: Any, ctx: ControllerContext) -> Controller:
-        from controllers.robust import RobustConfig, RobustPlusTSIDController, RobustTSIDController
-        from controllers.tsid import TSIDConfig, TSIDController
+        from balance_harness.controllers.robust import (
+            RobustConfig,
+            RobustPlusTSIDController,
+            RobustTSIDController,
+        )
+        from balance_harness.controllers.tsid import TSIDConfig, TSIDController
 
         if len(nominal.sole_frames) != 2 or len(nominal.robot.sole_corners()) != 4:
             raise ControllerError(
@@ -108,7 +113,7 @@ def _tsid_factory(kind: str) -> Factory:
         cfg = TSIDConfig(**base)
         if kind == "classic":
             return TSIDController(nominal, cfg)
-        from controllers.robust_bound import box_polytopes
+        from balance_harness.controllers.robust_bound import box_polytopes
 
         cls = RobustTSIDController if kind == "robust" else RobustPlusTSIDController
         method = getattr(params, "bound", "exact")
@@ -123,10 +128,10 @@ def _tsid_factory(kind: str) -> Factory:
 
 def _tsid_params(kind: str) -> type:
     if kind == "classic":
-        from controllers.tsid import TSIDConfig
+        from balance_harness.controllers.tsid import TSIDConfig
 
         return TSIDConfig
-    from controllers.robust import RobustConfig
+    from balance_harness.controllers.robust import RobustConfig
 
     return RobustConfig
 
@@ -275,7 +280,7 @@ def make(
 
     Args:
         name: the controller's name.
-        nominal: the nominal model (``models.nominal.NominalModel``).
+        nominal: the nominal model (``balance_harness.models.nominal.NominalModel``).
         context: the context; its ``params`` is replaced by the validated ``table``.
         table: the controller's parameter table.
 

@@ -1,8 +1,8 @@
 r"""The robust TSID controllers (paper §3 and its §5.1 extension): robust capture-point inequalities.
 
-Everything in the QP is the classic controller's (:class:`controllers.tsid.TSIDController`) except the
-capture-point rows of eq. (2), ``γ B J_com v̇ ≤ b − B (c + α ċ + γ J̇_com v)``, whose right-hand side is
-lowered by a robust offset per row (eqs. 3b, 5; :mod:`controllers.robust_bound`):
+Everything in the QP is the classic controller's (:class:`balance_harness.controllers.tsid.TSIDController`)
+except the capture-point rows of eq. (2), ``γ B J_com v̇ ≤ b − B (c + α ċ + γ J̇_com v)``, whose right-hand
+side is lowered by a robust offset per row (eqs. 3b, 5; :mod:`balance_harness.controllers.robust_bound`):
 
 * **robust** (``RobustTSIDController``, the paper's controller): the offset bounds the CoM term,
   ``max_{φ∈U} B_j c^{xy}(φ) − B_j c^{xy}(φ̂)``.
@@ -26,12 +26,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.blocks import TickTerms
-from controllers.kinematics import LinkKinematics
-from controllers.params import param
-from controllers.robust_bound import LinkPolytope, RobustBound, box_polytopes, com_affine, com_velocity_affine
-from controllers.tsid import TSIDConfig, TSIDController
-from models.nominal import NominalModel
+from balance_harness.controllers.blocks import TickTerms
+from balance_harness.controllers.kinematics import LinkKinematics
+from balance_harness.controllers.params import param
+from balance_harness.controllers.robust_bound import (
+    LinkPolytope,
+    RobustBound,
+    box_polytopes,
+    com_affine,
+    com_velocity_affine,
+)
+from balance_harness.controllers.tsid import TSIDConfig, TSIDController
+from balance_harness.models.nominal import NominalModel
 
 
 @dataclass(frozen=True)

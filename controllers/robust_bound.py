@@ -43,7 +43,7 @@ Two methods (:data:`BOUND_METHODS`, ``balance.robust_bound``):
     every ``y(φ)`` by ``d``.
 
 Per tick, the controller gets the links' placements (and velocities) from
-:class:`controllers.kinematics.LinkKinematics`, the maps ``a`` (N, 2) and ``G`` (N, 2, 3) from
+:class:`balance_harness.controllers.kinematics.LinkKinematics`, the maps ``a`` (N, 2) and ``G`` (N, 2, 3) from
 :func:`com_affine` or :func:`com_velocity_affine`, and calls :meth:`RobustBound.offsets_into`. Every per-tick
 function is compiled (numba).
 """
@@ -58,9 +58,9 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from controllers.polygon import monotone_chain
-from models.inertial import check_bounds
-from models.nominal import NominalModel
+from balance_harness.controllers.polygon import monotone_chain
+from balance_harness.models.inertial import check_bounds
+from balance_harness.models.nominal import NominalModel
 
 #: ``balance.robust_bound`` values
 BOUND_METHODS = ("paper", "exact")

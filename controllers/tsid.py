@@ -2,10 +2,10 @@ r"""Task-space inverse dynamics with capture-point balance constraints (paper §
 
 The QP of the paper's problem (1) with the capture-point rows of eq. (2), in ``x = (v̇, w̃)`` (base + joint
 accelerations and the two feet's contact wrenches), built from the named blocks of
-:mod:`controllers.blocks` (dynamics, contacts, friction, torque and joint-acceleration limits, capture
-point; the reach, posture and contact-force costs of Table 1) and solved by the solver of
-``balance.qp_solver`` (:mod:`controllers.qp_backend`). Each tick: Pinocchio computes the model terms
-(:meth:`TSIDController._terms`), the blocks write their rows, the solver solves, and the torques are
+:mod:`balance_harness.controllers.blocks` (dynamics, contacts, friction, torque and joint-acceleration limits,
+capture point; the reach, posture and contact-force costs of Table 1) and solved by the solver of
+``balance.qp_solver`` (:mod:`balance_harness.controllers.qp_backend`). Each tick: Pinocchio computes the model
+terms (:meth:`TSIDController._terms`), the blocks write their rows, the solver solves, and the torques are
 recovered from the dynamics' actuated rows.
 
 Capture-point discretization: with ``Δt`` the preview horizon (the control period by default),
@@ -15,9 +15,9 @@ Capture-point discretization: with ``Δt`` the preview horizon (the control peri
 ``Δt = 2 ms`` and ``ω ≈ 3.3 rad/s`` the two coefficients differ by 0.3 %.
 
 When the hard QP fails, the relaxed QP (penalized slacks on the capture-point and joint-acceleration
-rows, :meth:`controllers.qp.BlockQP.relaxed`) is solved; when that fails too, the previous torques are
-held (:meth:`TSIDController._solve`). While a failure persists, each QP that failed at the previous step
-is tried on a budget (``max_iter_failing``).
+rows, :meth:`balance_harness.controllers.qp.BlockQP.relaxed`) is solved; when that fails too, the previous
+torques are held (:meth:`TSIDController._solve`). While a failure persists, each QP that failed at the
+previous step is tried on a budget (``max_iter_failing``).
 """
 
 from __future__ import annotations
@@ -29,15 +29,22 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from controllers import blocks as bl
-from controllers import kernels as K
-from controllers.base import ControllerError, ControlOutput, QPStatus, ReachTask, RobotState, TSIDDiagnostics
-from controllers.model_terms import ModelTerms
-from controllers.params import param
-from controllers.polygon import support_polygon_rows
-from controllers.qp import BlockQP
-from controllers.qp_backend import QP_SOLVERS, SolverSettings, make_solver
-from models.nominal import NominalModel
+from balance_harness.controllers import blocks as bl
+from balance_harness.controllers import kernels as K
+from balance_harness.controllers.base import (
+    ControllerError,
+    ControlOutput,
+    QPStatus,
+    ReachTask,
+    RobotState,
+    TSIDDiagnostics,
+)
+from balance_harness.controllers.model_terms import ModelTerms
+from balance_harness.controllers.params import param
+from balance_harness.controllers.polygon import support_polygon_rows
+from balance_harness.controllers.qp import BlockQP
+from balance_harness.controllers.qp_backend import QP_SOLVERS, SolverSettings, make_solver
+from balance_harness.models.nominal import NominalModel
 
 MAX_POLY_ROWS = bl.MAX_POLY_ROWS
 
@@ -48,7 +55,8 @@ class TSIDConfig:
 
     The defaults are the paper's Table 1 (and the posture gain of this harness's scenarios). ``dt`` is
     not a table key: the factory sets the scenario's control period. The reach task (hand, target, gains)
-    is the harness's (:class:`controllers.base.ReachTask`, given to :meth:`TSIDController.reset`).
+    is the harness's (:class:`balance_harness.controllers.base.ReachTask`, given to
+    :meth:`TSIDController.reset`).
     """
 
     dt: float = param(0.002, "control period [s]", context=True)
@@ -125,7 +133,7 @@ class TSIDController:
     """The classic TSID controller with capture-point inequalities (paper §2).
 
     Subclasses change only :meth:`_robust_offsets` (the robust controllers lower each capture-point row
-    by the worst case of its uncertain term, :mod:`controllers.robust`).
+    by the worst case of its uncertain term, :mod:`balance_harness.controllers.robust`).
 
     Args:
         nominal: the nominal model.
@@ -320,7 +328,7 @@ class TSIDController:
         # M, h, the CoM, its Jacobian, velocity and acceleration at v̇ = 0 (J̇_com v), and the soles' and
         # the hand's Jacobians, accelerations at v̇ = 0 and placements (LOCAL_WORLD_ALIGNED): Pinocchio's
         # computeAllTerms, centerOfMass, getFrameJacobian, getFrame(Classical)Acceleration and
-        # updateFramePlacement, in one compiled call (controllers.model_terms)
+        # updateFramePlacement, in one compiled call (balance_harness.controllers.model_terms)
         pt.compute(q, v)
         j_feet, a_feet, h_feet = self._feet_terms
         com, com_vel, com_acc = self._com_terms

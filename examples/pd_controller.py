@@ -15,13 +15,13 @@ What it does, each control period, on the nominal model only (it never sees the 
   gains set from a natural frequency ``ω`` and a damping ratio ``ζ`` on the diagonal of the mass matrix at
   the initial posture (``K_p = ω² M_jj``, ``K_d = 2 ζ ω M_jj``), clipped to the effort limits;
 * **reaching**: a reference hand point follows the task's reference dynamics
-  ``ẍ_r = k_p (x* − x_r) − k_d ẋ_r`` (the harness's :class:`controllers.base.ReachTask` gains) and the
-  joints of the arm (those moving the hand but not the feet) follow it by damped least-squares inverse
+  ``ẍ_r = k_p (x* − x_r) − k_d ẋ_r`` (the harness's :class:`balance_harness.controllers.base.ReachTask` gains)
+  and the joints of the arm (those moving the hand but not the feet) follow it by damped least-squares inverse
   kinematics of ``q*``.
 
 It does nothing for balance beyond holding its posture: no CoM or capture-point control. It reports its
-estimated CoM and capture point (:class:`controllers.base.Diagnostics`), which the harness logs and replay
-draws; it has no QP, so the log has no QP fields and the result row's ``qp_failures`` is None.
+estimated CoM and capture point (:class:`balance_harness.controllers.base.Diagnostics`), which the harness
+logs and replay draws; it has no QP, so the log has no QP fields and the result row's ``qp_failures`` is None.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from controllers.base import (
+from balance_harness.controllers.base import (
     ControllerContext,
     ControllerError,
     ControlOutput,
@@ -40,8 +40,8 @@ from controllers.base import (
     ReachTask,
     RobotState,
 )
-from controllers.params import param
-from controllers.registry import controller
+from balance_harness.controllers.params import param
+from balance_harness.controllers.registry import controller
 
 GRAVITY = 9.81  # [m/s²]
 
@@ -59,7 +59,7 @@ class PDGravityController:
     """Joint-space PD with contact-consistent gravity compensation (module docstring).
 
     Args:
-        nominal: the nominal model (``models.nominal.NominalModel``).
+        nominal: the nominal model (``balance_harness.models.nominal.NominalModel``).
         ctx: the harness's context (control period, task, parameters).
 
     Raises:

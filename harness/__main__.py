@@ -1,7 +1,7 @@
-"""``python -m harness`` is ``balance-harness``."""
+"""``python -m balance_harness`` is ``balance-harness``."""
 
 import sys
 
-from harness.cli import main
+from balance_harness.cli.main import main
 
 sys.exit(main())

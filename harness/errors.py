@@ -1,4 +1,4 @@
-"""The harness's user-facing error type, apart from the CLI: the library never imports ``harness.cli``."""
+"""The harness's user-facing error type, apart from the CLI: the library never imports the CLI."""
 
 from __future__ import annotations
 

@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from models.nominal import NominalModel
+from balance_harness.models.nominal import NominalModel
 
 
 class BridgeError(ValueError):

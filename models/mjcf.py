@@ -6,8 +6,8 @@ Construction (:func:`build_true_model`):
    into an ``MjSpec`` with ``fusestatic`` off, so every URDF link is a body of its own name;
 2. a free joint is added to the root link (without it MuJoCo welds ``base_link`` to the world);
 3. the URDF's joint damping and friction loss are zeroed (the nominal Pinocchio model has none), and each
-   joint's ``armature`` is its reflected rotor inertia (:func:`models.robot.joint_armature`, the same
-   numbers as the nominal model's ``model.armature``);
+   joint's ``armature`` is its reflected rotor inertia (:func:`balance_harness.models.robot.joint_armature`,
+   the same numbers as the nominal model's ``model.armature``);
 4. a floor plane and one box per sole (the sole rectangle, bottom face on the sole plane) are added;
 5. a torque motor per actuated joint, ``ctrlrange`` = URDF effort limit;
 6. the inertial errors are applied to the spec's bodies (mass × s, CoM + δ, inertia × s);
@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from models.inertial import InertialErrors, moving_links
-from models.robot import RobotDescription, joint_armature
+from balance_harness.models.inertial import InertialErrors, moving_links
+from balance_harness.models.robot import RobotDescription, joint_armature
 
 FLOOR_NAME = "floor"
 SOLE_BOX_THICKNESS = 0.01  # [m] sole plate height; only its bottom face matters
@@ -98,7 +98,7 @@ def build_spec(
     """Build the ``MjSpec`` of the true robot (steps 1–6 above).
 
     Raises:
-        models.inertial.InertialErrorsError: the errors name a link the robot lacks.
+        balance_harness.models.inertial.InertialErrorsError: the errors name a link the robot lacks.
     """
     errors = errors or InertialErrors.zero()
     options = options or SimOptions()

@@ -1,11 +1,12 @@
 """The nominal robot model the controllers use: Pinocchio with a free-flyer root.
 
-Pinocchio conventions (used everywhere outside :mod:`models.bridge`): ``q = [p_base (3), quat_xyzw (4),
-joints]`` (nq = 37 for Talos with its grippers locked), ``v = [v_base (3, base frame), ω_base (3, base
-frame), joints]`` (nv = 36).
+Pinocchio conventions (used everywhere outside :mod:`balance_harness.models.bridge`): ``q = [p_base (3),
+quat_xyzw (4), joints]`` (nq = 37 for Talos with its grippers locked), ``v = [v_base (3, base frame), ω_base
+(3, base frame), joints]`` (nv = 36).
 
 The model carries each joint's reflected rotor inertia in ``model.armature`` (from the SRDF,
-:func:`models.robot.joint_armature`), so ``M`` (``crba``, ``computeAllTerms``) and ``rnea`` include it.
+:func:`balance_harness.models.robot.joint_armature`), so ``M`` (``crba``, ``computeAllTerms``) and ``rnea``
+include it.
 """
 
 from __future__ import annotations
@@ -17,8 +18,14 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from models.inertial import InertialErrors, LinkInertial, moving_links, parse_urdf_inertials, perturbed_urdf
-from models.robot import (
+from balance_harness.models.inertial import (
+    InertialErrors,
+    LinkInertial,
+    moving_links,
+    parse_urdf_inertials,
+    perturbed_urdf,
+)
+from balance_harness.models.robot import (
     JointLimits,
     RobotDescription,
     RobotError,

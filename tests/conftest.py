@@ -6,8 +6,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from models.mjcf import TrueModel, build_true_model
-from models.nominal import NominalModel, nominal
+from balance_harness.models.mjcf import TrueModel, build_true_model
+from balance_harness.models.nominal import NominalModel, nominal
 
 
 @pytest.fixture(scope="session")

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.trial import RESULT_FIELDS, TrialSpec
+from balance_harness.trial.spec import RESULT_FIELDS, TrialSpec
 
 
 def outcome(seed: int, controller: str) -> tuple[bool, float]:
@@ -28,7 +28,7 @@ def outcome(seed: int, controller: str) -> tuple[bool, float]:
 
 
 def fake_trial(spec: TrialSpec) -> dict[str, Any]:
-    """A deterministic stand-in for ``harness.trial.run_trial``."""
+    """A deterministic stand-in for ``balance_harness.trial.spec.run_trial``."""
     key = f"{spec.cell}:{spec.trial}:{spec.controller}"
     calls = os.environ.get("FAKE_TRIAL_CALLS")
     if calls:

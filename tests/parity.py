@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from models.bridge import StateBridge
-from models.nominal import NominalModel
+from balance_harness.models.bridge import StateBridge
+from balance_harness.models.nominal import NominalModel
 
 TOL = 1e-9
 
@@ -56,7 +56,7 @@ def parity_errors(
 
 def link_mass_com_errors(mj_model: mujoco.MjModel, nom: NominalModel) -> tuple[float, float, float]:
     """Total-mass difference and largest per-link mass and CoM differences (URDF links vs MuJoCo bodies)."""
-    from models.inertial import parse_urdf_inertials
+    from balance_harness.models.inertial import parse_urdf_inertials
 
     inert = parse_urdf_inertials(nom.urdf_text)
     dm = dc = 0.0

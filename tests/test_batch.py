@@ -8,13 +8,13 @@ from pathlib import Path
 
 import pytest
 
-from harness import batch
-from harness.batch import cell_label, parse_cells, plan_jobs, run_batch, serial_executor
-from harness.cli import UsageError, main
-from harness.scenario import loads
-from harness.trial import RESULT_FIELDS, TIMING_FIELDS, trial_seed
-from models.inertial import InertialErrors
-from models.nominal import nominal
+from balance_harness.batches import batch
+from balance_harness.batches.batch import cell_label, parse_cells, plan_jobs, run_batch, serial_executor
+from balance_harness.cli.main import UsageError, main
+from balance_harness.models.inertial import InertialErrors
+from balance_harness.models.nominal import nominal
+from balance_harness.trial.scenario import loads
+from balance_harness.trial.spec import RESULT_FIELDS, TIMING_FIELDS, trial_seed
 from tests.fake_trial import fake_trial, fake_trial_not_a_dict, fake_trial_wrong_hash, outcome
 
 FAKE = "tests.fake_trial:fake_trial"
@@ -247,8 +247,8 @@ def test_committed_study_rows_are_reproduced():
     Bit identity across machines is not asked (numba compiles for the host CPU, which may fuse
     multiply-adds differently); the discrete fields must match exactly.
     """
-    from harness.loop import run_trial
-    from harness.trial import TrialSpec
+    from balance_harness.trial.loop import run_trial
+    from balance_harness.trial.spec import TrialSpec
 
     base = REPO / "docs" / "results" / "study" / "grid"
     for test, label, k, ctrl in COMMITTED_ROWS:
@@ -289,7 +289,7 @@ def test_locked_directory_is_refused(tmp_path):
 
 
 def _batch_cmd(scenario_path, out, *extra):
-    return [sys.executable, "-m", "harness", "batch", str(scenario_path), "--out", str(out), *extra]
+    return [sys.executable, "-m", "balance_harness", "batch", str(scenario_path), "--out", str(out), *extra]
 
 
 def test_resume_after_sigkill(tmp_path):
@@ -392,7 +392,7 @@ def test_cli_batch_missing_scenario_and_bad_fake(tmp_path, fake_env, capsys):
 
 def test_missing_trial_loop_is_a_clear_error(monkeypatch):
     monkeypatch.delenv(batch.FAKE_TRIAL_ENV, raising=False)
-    monkeypatch.setitem(sys.modules, "harness.loop", None)  # import fails
+    monkeypatch.setitem(sys.modules, "balance_harness.trial.loop", None)  # import fails
     with pytest.raises(UsageError, match="the trial loop is not available"):
         batch.resolve_trial_fn()
 
@@ -406,7 +406,7 @@ def _missing(*modules):
     return ", ".join(m for m in modules if importlib.util.find_spec(m) is None)
 
 
-_LOOP = ("harness.loop", "harness.mcap_log", "controllers.tsid")
+_LOOP = ("balance_harness.trial.loop", "balance_harness.logs.mcap_log", "balance_harness.controllers.tsid")
 
 
 @pytest.mark.parametrize(
@@ -419,8 +419,8 @@ _LOOP = ("harness.loop", "harness.mcap_log", "controllers.tsid")
         pytest.param(
             ["classic", "robust"],
             marks=pytest.mark.skipif(
-                bool(_missing(*_LOOP, "controllers.robust")),
-                reason=f"not there yet: {_missing(*_LOOP, 'controllers.robust')}",
+                bool(_missing(*_LOOP, "balance_harness.controllers.robust")),
+                reason=f"not there yet: {_missing(*_LOOP, 'balance_harness.controllers.robust')}",
             ),
         ),
     ],
@@ -477,8 +477,8 @@ def test_ablation_switches_reach_the_trial(tmp_path):
     """rotor_inertia = false and uncertainty.exact_com_links go through a real (short) batch: the rows'
     errors hash is the batch's (the trial sampled the same errors), and the true robot of the log has no
     armature."""
-    from harness.loop import run_trial
-    from harness.mcap_log import read_trial
+    from balance_harness.logs.mcap_log import read_trial
+    from balance_harness.trial.loop import run_trial
 
     s = scen(
         "duration=0.02",

@@ -7,9 +7,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from controllers.base import ControlOutput, Diagnostics, QPStatus
-from harness import bench
-from harness.cli import main
+from balance_harness.cli.main import main
+from balance_harness.controllers.base import ControlOutput, Diagnostics, QPStatus
+from balance_harness.measure import bench
 
 KEYS = (
     "classic_step_us",
@@ -132,9 +132,9 @@ def test_bench_set_overrides_reach_the_timed_controllers(monkeypatch):
 
 def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypatch):
     """Trials 0.. of the largest-error cell with the batch's seeds; medians per step and per trial."""
-    from harness import loop
-    from harness.scenario import load
-    from harness.trial import trial_seed
+    from balance_harness.trial import loop
+    from balance_harness.trial.scenario import load
+    from balance_harness.trial.spec import trial_seed
 
     sc = load(bench.DEFAULT_SCENARIO, [])
     # (fell, steps, wall [s], controller [s]) of four trials: per step 0.5, 0.4 ms falling (the controller
@@ -250,9 +250,9 @@ fake = types.ModuleType("proxsuite.instructionset")
 fake.has_AVX512F = fake.has_AVX2 = lambda: False
 sys.modules["proxsuite.instructionset"] = fake
 import proxsuite
-from harness.loop import run_trial
-from harness.scenario import load
-from harness.trial import TIMING_FIELDS, TrialSpec
+from balance_harness.trial.loop import run_trial
+from balance_harness.trial.scenario import load
+from balance_harness.trial.spec import TIMING_FIELDS, TrialSpec
 sc = load("scenarios/reach_fast.toml", ["duration=0.05"])
 rows = [run_trial(TrialSpec(sc, c, 10.0, 20.0, seed=s)) for c, s in
         (("robust", 5), ("classic", 6), ("robust", 5), ("robust", 6), ("classic", 5), ("robust", 5))]
@@ -280,10 +280,10 @@ def test_identical_trials_back_to_back_are_bit_identical_with_proxsuite_sse():
 
 _CHAOTIC_BACK_TO_BACK = r"""
 import json, sys
-from harness.loop import run_trial
-from harness.scenario import load
-from harness.trial import TIMING_FIELDS, TrialSpec
-from models.inertial import InertialErrors, LinkError
+from balance_harness.trial.loop import run_trial
+from balance_harness.trial.scenario import load
+from balance_harness.trial.spec import TIMING_FIELDS, TrialSpec
+from balance_harness.models.inertial import InertialErrors, LinkError
 sc = load("scenarios/reach_fast.toml", ["duration=0.5", "balance.qp_solver=" + sys.argv[1]])
 gross = InertialErrors({"torso_2_link": LinkError(1.9, (0.25, 0.0, 0.0))})
 specs = [TrialSpec(sc, "classic", 0.0, 0.0, errors=gross), TrialSpec(sc, "robust", 10.0, 20.0, seed=6),

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from controllers.blocks import contact_wrench_cone
-from controllers.qp import BlockBase, BlockQP, QPData
+from balance_harness.controllers.blocks import contact_wrench_cone
+from balance_harness.controllers.qp import BlockBase, BlockQP, QPData
 
 
 def corner_generators(x, y, mu):

@@ -2,7 +2,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from models.bridge import BridgeError, StateBridge
+from balance_harness.models.bridge import BridgeError, StateBridge
 from tests.conftest import random_states
 
 

@@ -5,9 +5,9 @@ import sys
 import mujoco
 import pytest
 
-from harness.cli import main
-from models.inertial import InertialErrors
-from models.nominal import build_nominal
+from balance_harness.cli.main import main
+from balance_harness.models.inertial import InertialErrors
+from balance_harness.models.nominal import build_nominal
 from tests.conftest import random_states
 from tests.parity import TOL, parity_errors
 
@@ -68,7 +68,7 @@ def test_errors_file_naming_unknown_link(tmp_path, capsys):
 
 def test_python_dash_m_harness(tmp_path):
     r = subprocess.run(
-        [sys.executable, "-m", "harness", "export-mjcf", "--out", str(tmp_path / "a.xml")],
+        [sys.executable, "-m", "balance_harness", "export-mjcf", "--out", str(tmp_path / "a.xml")],
         capture_output=True,
         text=True,
     )

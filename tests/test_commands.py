@@ -1,7 +1,7 @@
 import json
 
-from harness.cli import main
-from harness.trial import RESULT_FIELDS, TIMING_FIELDS
+from balance_harness.cli.main import main
+from balance_harness.trial.spec import RESULT_FIELDS, TIMING_FIELDS
 
 
 def test_run_json_fields(capsys):

@@ -2,9 +2,9 @@
 
 import json
 
-from harness import report
-from harness.cli import main
-from harness.compare import side_by_side_markdown
+from balance_harness.analysis import report
+from balance_harness.analysis.compare import side_by_side_markdown
+from balance_harness.cli.main import main
 
 
 def _rows(falls_by_ctrl, n, cell=0, m=10.0, c=20.0):
@@ -55,7 +55,7 @@ def test_every_pair_of_controllers_is_counted():
 
 
 def test_paired_keeps_the_shared_trials_and_counts_discordant_pairs(tmp_path, capsys):
-    from harness.compare import discordant_pairs, pair_rows
+    from balance_harness.analysis.compare import discordant_pairs, pair_rows
 
     base = _rows({"classic": 2, "robust": 0}, 10)  # trials 0, 1 fall (classic)
     abl = _rows({"classic": 5, "robust": 0}, 6)  # 6 of the 10 trials; 0–4 fall
@@ -78,7 +78,7 @@ def test_paired_keeps_the_shared_trials_and_counts_discordant_pairs(tmp_path, ca
     out = capsys.readouterr().out
     assert "| classic | 2/6 (9.7–70.0) | 5/6 (43.6–97.0) | 12.5 | 12.5 | 0 | 3 | 0.25 |" in out
     assert "All 11 pairs have the same sampled errors" in out
-    from harness.compare import errors_note
+    from balance_harness.analysis.compare import errors_note
 
     b[0] = dict(b[0], errors_hash="other")
     assert errors_note(a, b).startswith("1 of 11 pairs have different sampled errors")

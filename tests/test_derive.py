@@ -8,13 +8,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from harness import derive
-from harness.geometry import halfplane_polygon, support_values
-from harness.loop import run_trial
-from harness.mcap_log import TrialRecorder, read_trial
-from harness.scenario import load
-from harness.trial import TrialSpec
-from models.nominal import nominal
+from balance_harness.logs.mcap_log import TrialRecorder, read_trial
+from balance_harness.models.nominal import nominal
+from balance_harness.pictures import derive
+from balance_harness.pictures.geometry import halfplane_polygon, support_values
+from balance_harness.trial.loop import run_trial
+from balance_harness.trial.scenario import load
+from balance_harness.trial.spec import TrialSpec
 from tests.test_mcap_log import synthetic_trial, write_log
 
 
@@ -42,9 +42,9 @@ class Tee:
 
 
 def _run(tmp: Path, controller: str) -> tuple[Any, list[dict[str, Any]]]:
-    from harness.loop import TrueRobot, _make_recorder
-    from models.inertial import InertialErrors
-    from models.mjcf import build_true_model
+    from balance_harness.models.inertial import InertialErrors
+    from balance_harness.models.mjcf import build_true_model
+    from balance_harness.trial.loop import TrueRobot, _make_recorder
 
     sc = load("scenarios/reach_far.toml", ["duration=0.6"])
     nom = nominal(sc.robot)

@@ -11,11 +11,11 @@ from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from harness import derive
-from harness.cli import main
-from harness.foxglove import export_foxglove, export_steps
-from harness.mcap_log import read_trial, step_messages
-from models.nominal import nominal
+from balance_harness.cli.main import main
+from balance_harness.logs.mcap_log import read_trial, step_messages
+from balance_harness.models.nominal import nominal
+from balance_harness.pictures import derive
+from balance_harness.pictures.foxglove import export_foxglove, export_steps
 from tests.test_mcap_log import synthetic_trial, write_log
 
 N = 60

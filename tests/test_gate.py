@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from controllers.tsid import TSIDConfig
-from harness.cli import main
+from balance_harness.cli.main import main
+from balance_harness.controllers.tsid import TSIDConfig
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harness.geometry import (
+from balance_harness.models.inertial import rpy_to_matrix
+from balance_harness.pictures.geometry import (
     angular_order,
     arrow_quaternions,
     capture_point_margin,
@@ -14,7 +15,6 @@ from harness.geometry import (
     matrix_to_quat_xyzw,
     support_values,
 )
-from models.inertial import rpy_to_matrix
 
 
 def _rect(x0: float, x1: float, y0: float, y1: float) -> tuple[np.ndarray, np.ndarray]:

@@ -4,20 +4,28 @@ import ast
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("models", "controllers", "harness")
+#: the installed packages and the folders of the checkout they are (pyproject.toml's package-dir)
+PACKAGES = {
+    "balance_harness": "harness",
+    "balance_harness.models": "models",
+    "balance_harness.controllers": "controllers",
+}
 
 
 def module_name(path: Path) -> str:
     rel = path.relative_to(REPO).with_suffix("")
-    parts = list(rel.parts)
+    folder, *parts = rel.parts
     if parts[-1] == "__init__":
         parts.pop()
-    return ".".join(parts)
+    package = next(pkg for pkg, root in PACKAGES.items() if root == folder)
+    return ".".join([package, *parts])
 
 
 def import_graph() -> dict[str, set[str]]:
     """``module -> project modules it imports`` (anywhere in its body), ``*_pb2`` files excluded."""
-    files = [p for pkg in PACKAGES for p in (REPO / pkg).rglob("*.py") if not p.name.endswith("_pb2.py")]
+    files = [
+        p for root in PACKAGES.values() for p in (REPO / root).rglob("*.py") if not p.name.endswith("_pb2.py")
+    ]
     mods = {module_name(p): p for p in files}
     graph: dict[str, set[str]] = {m: set() for m in mods}
     for m, p in mods.items():
@@ -77,7 +85,10 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_no_import_cycles():
     graph = import_graph()
-    assert "harness.jobs" in graph["harness.ray_executor"] and "harness.trial" in graph["harness.loop"]
+    assert (
+        "balance_harness.batches.jobs" in graph["balance_harness.batches.ray_executor"]
+        and "balance_harness.trial.spec" in graph["balance_harness.trial.loop"]
+    )
     assert cycles(graph) == []
 
 
@@ -97,8 +108,8 @@ def test_compiled_functions_call_only_compiled_functions_of_their_own_file():
     from numba.core.registry import CPUDispatcher
 
     checked = 0
-    for pkg in PACKAGES:
-        for info in pkgutil.walk_packages([str(REPO / pkg)], prefix=f"{pkg}."):
+    for pkg, root in PACKAGES.items():
+        for info in pkgutil.walk_packages([str(REPO / root)], prefix=f"{pkg}."):
             if info.name.endswith(("_pb2", "__main__")):
                 continue
             mod = importlib.import_module(info.name)

@@ -3,7 +3,13 @@ import json
 import numpy as np
 import pytest
 
-from models.inertial import InertialErrors, InertialErrorsError, check_bounds, moving_links, perturbed_urdf
+from balance_harness.models.inertial import (
+    InertialErrors,
+    InertialErrorsError,
+    check_bounds,
+    moving_links,
+    perturbed_urdf,
+)
 
 
 def test_moving_links_are_root_and_non_fixed_children(nom):
@@ -61,7 +67,7 @@ def test_unknown_link_and_malformed_files(nom, tmp_path):
 def test_links_left_out_keep_nominal(nom):
     e = InertialErrors.from_dict({"links": {"torso_2_link": {"mass_scale": 1.5, "com_offset": [0.01, 0, 0]}}})
     text = perturbed_urdf(nom.urdf_text, e)
-    from models.inertial import parse_urdf_inertials
+    from balance_harness.models.inertial import parse_urdf_inertials
 
     a, b = parse_urdf_inertials(nom.urdf_text), parse_urdf_inertials(text)
     for name in a:
@@ -76,7 +82,7 @@ def test_links_left_out_keep_nominal(nom):
 
 
 def test_exact_com_links_keep_every_other_link_s_errors(nom):
-    from models.inertial import InertialErrorsError, match_links
+    from balance_harness.models.inertial import InertialErrorsError, match_links
 
     exact = match_links(nom.links, ["arm_*", "head_*"])
     assert exact and all(n.startswith(("arm_", "head_")) for n in exact) and "torso_2_link" not in exact

@@ -5,7 +5,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from controllers import kernels as K
+from balance_harness.controllers import kernels as K
 
 
 def test_log3_equals_pinocchios():
@@ -69,8 +69,8 @@ def test_symmetrize_and_decode(nom):
 
 def test_tick_terms_are_pinocchios_quantities(nom):
     """The controller's one-call terms against Pinocchio's own functions and plain numpy (random states)."""
-    from controllers.polygon import support_polygon
-    from controllers.tsid import TSIDConfig, TSIDController
+    from balance_harness.controllers.polygon import support_polygon
+    from balance_harness.controllers.tsid import TSIDConfig, TSIDController
 
     rng = np.random.default_rng(3)
     for cp_disc in ("paper", "exact"):

@@ -4,7 +4,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from controllers.kinematics import KinematicsError, LinkKinematics
+from balance_harness.controllers.kinematics import KinematicsError, LinkKinematics
 from tests.conftest import random_states
 
 

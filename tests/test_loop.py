@@ -2,9 +2,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from harness.loop import Pushes, TrueRobot, cp_violation, run_trial
-from harness.scenario import load
-from harness.trial import RESULT_FIELDS, TrialSpec, trial_seed
+from balance_harness.trial.loop import Pushes, TrueRobot, cp_violation, run_trial
+from balance_harness.trial.scenario import load
+from balance_harness.trial.spec import RESULT_FIELDS, TrialSpec, trial_seed
 
 
 def test_result_row_and_reproducibility():
@@ -69,7 +69,7 @@ def test_either_hand_reaches(hand, side):
 
 
 def test_pushes_act_at_the_body_origin_on_their_steps(nom, true_zero):
-    from harness.scenario import DisturbanceConfig
+    from balance_harness.trial.scenario import DisturbanceConfig
 
     sim = TrueRobot(true_zero, nom)
     sim.set_state(nom.q_ref, np.zeros(nom.nv))
@@ -111,7 +111,7 @@ def test_true_quantities_are_mujocos(nom, true_zero):
     """The compiled true quantities against MuJoCo's arrays with numpy, at tilted, moving states."""
     import math
 
-    from controllers.polygon import support_polygon
+    from balance_harness.controllers.polygon import support_polygon
 
     sim = TrueRobot(true_zero, nom)
     rng = np.random.default_rng(5)

@@ -18,7 +18,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from harness.mcap_log import (
+from balance_harness.logs.mcap_log import (
     FORMAT,
     FORMAT_V1,
     FORMAT_V2,
@@ -38,12 +38,12 @@ from harness.mcap_log import (
     read_trial,
     step_messages,
 )
-from harness.proto.step import COUNT_OFFSET, STEP_FIELDS, Step
-from harness.scenario import Scenario
-from harness.trial import TIMING_FIELDS
-from models.inertial import InertialErrors
-from models.mjcf import build_true_model
-from models.nominal import nominal
+from balance_harness.logs.proto.step import COUNT_OFFSET, STEP_FIELDS, Step
+from balance_harness.models.inertial import InertialErrors
+from balance_harness.models.mjcf import build_true_model
+from balance_harness.models.nominal import nominal
+from balance_harness.trial.scenario import Scenario
+from balance_harness.trial.spec import TIMING_FIELDS
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "log-format.md"
 
@@ -470,7 +470,7 @@ def test_killed_process_leaves_its_flushed_steps(tmp_path: Path) -> None:
     script = textwrap.dedent(
         f"""
         import sys, time, numpy as np
-        from harness.mcap_log import TrialRecorder
+        from balance_harness.logs.mcap_log import TrialRecorder
         class Out:
             tau = np.zeros(32)
         rec = TrialRecorder({str(p)!r}, metadata={{"robot": "talos"}}, flush_every=25)
@@ -552,7 +552,7 @@ def test_corrupt_chunk_after_steps_is_reported(log_path: Path, tmp_path: Path) -
 
 
 def test_a_block_whose_values_do_not_match_its_counts_is_refused(log_path: Path, tmp_path: Path) -> None:
-    from harness.proto.step import StepBlock
+    from balance_harness.logs.proto.step import StepBlock
 
     log = read_trial(log_path)
     p = tmp_path / "bad-counts.mcap"
@@ -777,9 +777,9 @@ def test_first_format_logs_are_read_into_this_format(tmp_path: Path) -> None:
 
 def test_logging_does_not_change_the_trial(tmp_path: Path) -> None:
     """The same robust trial (QP fallbacks: chaotic) with and without its log gives the same row."""
-    from harness.loop import run_trial
-    from harness.scenario import load
-    from harness.trial import TrialSpec
+    from balance_harness.trial.loop import run_trial
+    from balance_harness.trial.scenario import load
+    from balance_harness.trial.spec import TrialSpec
 
     sc = load("scenarios/reach_fast.toml", ["duration=0.3"])
     spec = TrialSpec(sc, "robust", 20.0, 40.0, seed=7)

@@ -2,10 +2,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from models.bridge import StateBridge
-from models.inertial import InertialErrors
-from models.mjcf import SimOptions, build_true_model
-from models.nominal import build_nominal
+from balance_harness.models.bridge import StateBridge
+from balance_harness.models.inertial import InertialErrors
+from balance_harness.models.mjcf import SimOptions, build_true_model
+from balance_harness.models.nominal import build_nominal
 from tests.conftest import random_states
 from tests.parity import TOL, link_mass_com_errors, parity_errors
 
@@ -143,7 +143,7 @@ def test_locked_grippers_are_welded_in_both_models(nom, true_zero):
 
 
 def test_rotor_inertia_ablation_removes_it_from_both_models():
-    from models.nominal import nominal
+    from balance_harness.models.nominal import nominal
 
     off = nominal("talos", rotor_inertia=False)
     assert np.all(off.model.armature == 0.0) and not off.robot.rotor_inertia
@@ -156,7 +156,7 @@ def test_rotor_inertia_ablation_removes_it_from_both_models():
 
 def test_per_process_caches_give_the_model_built_from_scratch(nom):
     """The stripped URDF, the moving links and the armature are cached per process: same MJCF bytes."""
-    from models import inertial, mjcf, robot
+    from balance_harness.models import inertial, mjcf, robot
 
     errors = InertialErrors.sample(nom.links, 20, 40, seed=5)
     cached = build_true_model(nom.robot, errors).xml  # caches warm (the fixtures built models before)

@@ -4,8 +4,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from controllers.model_terms import ModelTerms
-from models.nominal import nominal
+from balance_harness.controllers.model_terms import ModelTerms
+from balance_harness.models.nominal import nominal
 
 
 @pytest.fixture(scope="module")
@@ -74,13 +74,13 @@ def test_the_build_pins_pinocchio_and_boost_at_the_constraints_versions():
     pins = dict(line.split("==") for line in lines if "==" in line)
     for name in ("pin", "cmeel-boost"):
         assert f"{name}=={pins[name]}" in build, (name, build)
-    from controllers import _model_terms
+    from balance_harness.controllers import _model_terms
 
     assert _model_terms.PINOCCHIO_VERSION == pins["pin"]
 
 
 def test_an_output_array_it_could_not_write_in_place_is_refused(nom):
-    from controllers import _model_terms
+    from balance_harness.controllers import _model_terms
 
     m = nom.model
     feet = (nom.sole_frames[0], nom.sole_frames[1])

@@ -1,8 +1,8 @@
 import numpy as np
 import pinocchio as pin
 
-from models.inertial import InertialErrors
-from models.nominal import build_nominal, com_shift
+from balance_harness.models.inertial import InertialErrors
+from balance_harness.models.nominal import build_nominal, com_shift
 from tests.conftest import random_states
 
 

@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers.base import ControllerContext, ControllerError, ReachTask
-from controllers.params import ParamsError
-from controllers.registry import (
+from balance_harness.cli.main import main
+from balance_harness.controllers.base import ControllerContext, ControllerError, ReachTask
+from balance_harness.controllers.params import ParamsError
+from balance_harness.controllers.registry import (
     ENTRY_POINT_GROUP,
     UnknownControllerError,
     available,
@@ -22,11 +23,10 @@ from controllers.registry import (
     parse_params,
     resolve,
 )
-from harness.cli import main
-from harness.loop import run_trial
-from harness.scenario import ScenarioError, load, loads
-from harness.trial import RESULT_FIELDS, TrialSpec
-from models.nominal import nominal
+from balance_harness.models.nominal import nominal
+from balance_harness.trial.loop import run_trial
+from balance_harness.trial.scenario import ScenarioError, load, loads
+from balance_harness.trial.spec import RESULT_FIELDS, TrialSpec
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -34,9 +34,9 @@ REPO = Path(__file__).resolve().parents[1]
 TINY = '''
 import numpy as np
 from dataclasses import dataclass
-from controllers.base import ControlOutput, Diagnostics
-from controllers.params import param
-from controllers.registry import ControllerPlugin, controller
+from balance_harness.controllers.base import ControlOutput, Diagnostics
+from balance_harness.controllers.params import param
+from balance_harness.controllers.registry import ControllerPlugin, controller
 
 
 class Hold:
@@ -89,7 +89,7 @@ def not_a_controller(nominal, ctx):
 
 
 def broken(nominal, ctx):
-    from controllers.base import ControllerError
+    from balance_harness.controllers.base import ControllerError
     raise ControllerError("needs a gripper")
 
 
@@ -260,7 +260,7 @@ def test_an_outside_controller_runs_through_batch_on_two_workers(outside, tmp_pa
 
 
 def test_the_outside_controllers_trial_replays(outside, tmp_path, capsys):
-    from harness.mcap_log import read_trial
+    from balance_harness.logs.mcap_log import read_trial
     from tests.test_replay import _rrd_rows
 
     sp = tmp_path / "outside.toml"
@@ -290,7 +290,7 @@ def test_the_outside_controllers_trial_replays(outside, tmp_path, capsys):
     for absent in ("world/contact_forces", "plots/qp/status", "world/capture_point/polytope"):
         assert absent not in rows, absent
     # Foxglove's export draws the push too, while it acts (at 100 Hz: the steps 2k)
-    from harness.foxglove import export_foxglove
+    from balance_harness.pictures.foxglove import export_foxglove
     from tests.test_foxglove import _decoded
 
     fox = tmp_path / "pd.foxglove.mcap"
@@ -305,8 +305,8 @@ def test_the_outside_controllers_trial_replays(outside, tmp_path, capsys):
 
 
 def test_a_controller_that_cannot_be_built_stops_the_batch_before_any_trial(outside, tmp_path):
-    from harness.batch import run_batch
-    from harness.errors import UsageError
+    from balance_harness.batches.batch import run_batch
+    from balance_harness.errors import UsageError
 
     sc = loads(SCENARIO.replace('["pd_controller:make"]', '["tiny_controllers:broken"]'))
     with pytest.raises(

@@ -1,6 +1,6 @@
 import numpy as np
 
-from controllers.polygon import convex_hull_2d, support_polygon
+from balance_harness.controllers.polygon import convex_hull_2d, support_polygon
 
 
 def test_hull_halfplanes_match_membership():
@@ -27,7 +27,7 @@ def test_two_feet_rectangle():
 
 def test_compiled_support_polygon_equals_the_numpy_halfplanes():
     """The compiled 500 Hz path gives ``halfplanes(convex_hull_2d(·))`` (the plain form) to 1e-15."""
-    from controllers.polygon import halfplanes, support_polygon_rows
+    from balance_harness.controllers.polygon import halfplanes, support_polygon_rows
 
     rng = np.random.default_rng(7)
     sole = np.array([[-0.11, -0.062], [0.10, -0.062], [0.10, 0.062], [-0.11, 0.062]])

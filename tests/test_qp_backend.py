@@ -6,13 +6,13 @@ import copy
 import numpy as np
 import pytest
 
-from controllers.blocks import WRENCH_SCALE
-from controllers.qp import QPData
-from controllers.qp_backend import DaqpSolver, ProxsuiteSolver, SolverSettings, make_solver
-from controllers.tsid import TSIDController
-from harness.loop import run_trial
-from harness.scenario import load
-from harness.trial import TrialSpec
+from balance_harness.controllers.blocks import WRENCH_SCALE
+from balance_harness.controllers.qp import QPData
+from balance_harness.controllers.qp_backend import DaqpSolver, ProxsuiteSolver, SolverSettings, make_solver
+from balance_harness.controllers.tsid import TSIDController
+from balance_harness.trial.loop import run_trial
+from balance_harness.trial.scenario import load
+from balance_harness.trial.spec import TrialSpec
 
 
 @pytest.fixture(scope="module")

@@ -12,19 +12,19 @@ from pathlib import Path
 import pytest
 import ray
 
-from harness import batch
-from harness.batch import BatchError, run_batch
-from harness.cli import UsageError, main
-from harness.ray_executor import RAY_MISSING, RayExecutor
-from harness.scenario import loads
-from harness.trial import TIMING_FIELDS, trial_seed
-from models.inertial import InertialErrors
-from models.nominal import nominal
+from balance_harness.batches import batch
+from balance_harness.batches.batch import BatchError, run_batch
+from balance_harness.batches.ray_executor import RAY_MISSING, RayExecutor
+from balance_harness.cli.main import UsageError, main
+from balance_harness.models.inertial import InertialErrors
+from balance_harness.models.nominal import nominal
+from balance_harness.trial.scenario import loads
+from balance_harness.trial.spec import TIMING_FIELDS, trial_seed
 from tests.fake_trial import fake_trial
 
 REPO = Path(__file__).resolve().parents[1]
-# Every field of a row but harness.trial.TIMING_FIELDS (they measure the wall clock) must be bit-identical
-# across executors and worker counts: proxsuite is pinned to its deterministic SSE build
+# Every field of a row but balance_harness.trial.spec.TIMING_FIELDS (they measure the wall clock) must be
+# bit-identical across executors and worker counts: proxsuite is pinned to its deterministic SSE build
 # (controllers/qp_backend.py), which removed the 1e-8..1e-6 differences once seen.
 
 from tests.test_batch import SCENARIO_TOML  # noqa: E402  (the same fake scenario)
@@ -118,7 +118,7 @@ def test_real_trial_batch_same_results_as_local_pool(tmp_path, capsys):
     """A small real batch (two cells' worth of paired trials, 25 control steps, logs on) on the local pool,
     on Ray with 1 worker (logs gathered on the driver) and on Ray with 2 workers (shared filesystem): the
     rows are identical but for the wall-clock fields, and every log is a readable MCAP file."""
-    from harness.mcap_log import read_trial
+    from balance_harness.logs.mcap_log import read_trial
 
     sp = tmp_path / "s.toml"
     sp.write_text(SCENARIO_TOML)
@@ -268,7 +268,7 @@ def test_cli_on_a_cluster_by_address_with_shared_logs(tmp_path, capsys):
     env = {k: v for k, v in os.environ.items() if k != batch.FAKE_TRIAL_ENV}
     env["PYTHONPATH"] = str(REPO)
     env["RAY_USAGE_STATS_ENABLED"] = "0"
-    cmd = [sys.executable, "-m", "harness", *base, "--out", str(tmp_path / "c"), "--executor", "ray"]
+    cmd = [sys.executable, "-m", "balance_harness", *base, "--out", str(tmp_path / "c"), "--executor", "ray"]
     r = subprocess.run(
         [*cmd, "--address", address, "--ray-logs", "shared"],
         env=env,

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from harness import derive
-from harness.cli import main
-from harness.mcap_log import read_trial
-from harness.replay import (
+from balance_harness.cli.main import main
+from balance_harness.logs.mcap_log import read_trial
+from balance_harness.models.nominal import nominal
+from balance_harness.pictures import derive
+from balance_harness.pictures.replay import (
     POLYTOPE_STRIDE,
     TOP_VIEW_HEIGHT,
     _title,
@@ -21,7 +22,6 @@ from harness.replay import (
     build_blueprint,
     urdf_visuals,
 )
-from models.nominal import nominal
 from tests.test_mcap_log import f32, synthetic_trial, write_log, write_v1_log
 
 N = 120
@@ -319,12 +319,12 @@ def test_urdf_visuals_resolve_every_talos_mesh() -> None:
 
 
 def test_real_short_trial_logs_and_replays(tmp_path: Path) -> None:
-    """The 500 Hz loop (harness.loop) writes the log through TrialRecorder; it reads and replays."""
-    pytest.importorskip("harness.loop")
-    from harness.loop import run_trial
-    from harness.mcap_log import TRIAL_KEYS
-    from harness.scenario import Scenario
-    from harness.trial import TrialSpec
+    """The 500 Hz loop (trial.loop) writes the log through TrialRecorder; it reads and replays."""
+    pytest.importorskip("balance_harness.trial.loop")
+    from balance_harness.logs.mcap_log import TRIAL_KEYS
+    from balance_harness.trial.loop import run_trial
+    from balance_harness.trial.scenario import Scenario
+    from balance_harness.trial.spec import TrialSpec
 
     p = tmp_path / "m10_c20" / "classic-0.mcap"
     spec = TrialSpec(Scenario(duration=0.6), "classic", 10.0, 20.0, seed=3, cell=0, trial=0, log_path=p)

@@ -6,12 +6,13 @@ from pathlib import Path
 
 import pytest
 
-from harness import batch, report
-from harness.batch import run_batch, serial_executor
-from harness.cli import main
-from harness.paper_tables import PAPER_TABLES, TABLE_2, TABLE_3
-from harness.report import mcnemar_exact_p, read_results, wilson_interval
-from harness.scenario import loads
+from balance_harness.analysis import report
+from balance_harness.analysis.paper_tables import PAPER_TABLES, TABLE_2, TABLE_3
+from balance_harness.analysis.report import mcnemar_exact_p, read_results, wilson_interval
+from balance_harness.batches import batch
+from balance_harness.batches.batch import run_batch, serial_executor
+from balance_harness.cli.main import main
+from balance_harness.trial.scenario import loads
 from tests.fake_trial import fake_trial
 
 SCENARIO_TOML = """\
@@ -223,10 +224,10 @@ def test_reproduce_runs_both_tests_and_compares_with_the_paper(tmp_path, monkeyp
             f'name = "{stem}"\nduration = 1.0\n'
             f"[uncertainty]\nmass_error_pct = {m}\ncom_error_mm = [10.0, 40.0]\n"
         )
-    import harness.scenario
+    import balance_harness.trial.scenario
 
     monkeypatch.setattr(
-        harness.scenario, "shipped_scenarios", lambda: {p.stem: p for p in sdir.glob("*.toml")}
+        balance_harness.trial.scenario, "shipped_scenarios", lambda: {p.stem: p for p in sdir.glob("*.toml")}
     )
     monkeypatch.setenv(batch.FAKE_TRIAL_ENV, "tests.fake_trial:fake_trial")
     monkeypatch.delenv("FAKE_TRIAL_FAIL", raising=False)
@@ -247,16 +248,16 @@ def test_reproduce_runs_both_tests_and_compares_with_the_paper(tmp_path, monkeyp
 
 
 def test_reproduce_without_scenario_files(tmp_path, monkeypatch, capsys):
-    import harness.scenario
+    import balance_harness.trial.scenario
 
-    monkeypatch.setattr(harness.scenario, "shipped_scenarios", lambda: {})
+    monkeypatch.setattr(balance_harness.trial.scenario, "shipped_scenarios", lambda: {})
     assert main(["reproduce", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "needs the shipped scenario(s) reach_far, reach_fast, which this installation lacks" in err
 
 
 def test_the_shipped_scenarios_are_the_repositorys_files():
-    from harness.scenario import shipped_scenarios
+    from balance_harness.trial.scenario import shipped_scenarios
 
     repo = Path(__file__).resolve().parents[1] / "scenarios"
     shipped = shipped_scenarios()
@@ -269,8 +270,8 @@ def test_falls_against_com_shift_recomputed_with_independent_models(batch_dir):
     import numpy as np
     import pinocchio as pin
 
-    from models.inertial import InertialErrors
-    from models.nominal import build_nominal, nominal
+    from balance_harness.models.inertial import InertialErrors
+    from balance_harness.models.nominal import build_nominal, nominal
 
     rep = report.write_report(batch_dir)
     rows = [json.loads(line) for line in (batch_dir / "results.jsonl").read_text().splitlines()]

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from models.robot import RobotError, get_robot, read_group_state
+from balance_harness.models.robot import RobotError, get_robot, read_group_state
 
 
 def test_talos_from_installed_package():
@@ -45,7 +45,7 @@ def test_missing_group_state(nom):
 def test_rotor_parameters_from_the_srdf_and_overrides():
     import dataclasses
 
-    from models.robot import RotorParameters, joint_armature, rotor_parameters
+    from balance_harness.models.robot import RotorParameters, joint_armature, rotor_parameters
 
     r = get_robot("talos")
     rp = rotor_parameters(r)

@@ -4,15 +4,20 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from controllers.base import QPStatus, RobotState
-from controllers.robust import RobustTSIDController
-from controllers.robust_bound import RobustBound, box_polytopes, com_affine, com_velocity_affine
-from controllers.tsid import TSIDController
-from harness.loop import make_controller, reach_task, run_trial
-from harness.scenario import load
-from harness.trial import TrialSpec
-from models.inertial import InertialErrors, LinkError
-from models.nominal import build_nominal
+from balance_harness.controllers.base import QPStatus, RobotState
+from balance_harness.controllers.robust import RobustTSIDController
+from balance_harness.controllers.robust_bound import (
+    RobustBound,
+    box_polytopes,
+    com_affine,
+    com_velocity_affine,
+)
+from balance_harness.controllers.tsid import TSIDController
+from balance_harness.models.inertial import InertialErrors, LinkError
+from balance_harness.models.nominal import build_nominal
+from balance_harness.trial.loop import make_controller, reach_task, run_trial
+from balance_harness.trial.scenario import load
+from balance_harness.trial.spec import TrialSpec
 
 COM_MM = 20.0
 

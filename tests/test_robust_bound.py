@@ -11,7 +11,7 @@ import scipy.sparse as sp
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
-from controllers.robust_bound import (
+from balance_harness.controllers.robust_bound import (
     LinkPolytope,
     RobustBound,
     RobustBoundError,
@@ -21,15 +21,15 @@ from controllers.robust_bound import (
     convex_hull_ccw,
     link_placements,
 )
-from models.inertial import InertialErrors, parse_urdf_inertials
-from models.nominal import build_nominal
+from balance_harness.models.inertial import InertialErrors, parse_urdf_inertials
+from balance_harness.models.nominal import build_nominal
 from tests.conftest import random_states
 
 HIGHS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
 
 
 # ---------------------------------------------------------------------------------------------------------
-# independent helpers (no code of controllers.robust_bound)
+# independent helpers (no code of balance_harness.controllers.robust_bound)
 
 
 def placements(nom, q):

@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from harness.cli import main
-from harness.loop import run_trial
-from harness.scenario import load
-from harness.trial import TrialSpec
-from models.inertial import InertialErrors, parse_urdf_inertials
-from models.mjcf import build_true_model
-from models.nominal import build_nominal, nominal
-from models.robot import get_robot, joint_armature, rotor_parameters
+from balance_harness.cli.main import main
+from balance_harness.models.inertial import InertialErrors, parse_urdf_inertials
+from balance_harness.models.mjcf import build_true_model
+from balance_harness.models.nominal import build_nominal, nominal
+from balance_harness.models.robot import get_robot, joint_armature, rotor_parameters
+from balance_harness.trial.loop import run_trial
+from balance_harness.trial.scenario import load
+from balance_harness.trial.spec import TrialSpec
 from tests.conftest import random_states
 from tests.parity import TOL, link_mass_com_errors, parity_errors
 

@@ -2,7 +2,7 @@ from pathlib import Path
 
 import pytest
 
-from harness.scenario import ScenarioError, from_dict, load, loads, migrate, schema_markdown
+from balance_harness.trial.scenario import ScenarioError, from_dict, load, loads, migrate, schema_markdown
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -47,8 +47,11 @@ def test_control_steps_rounds_the_duration_to_whole_periods():
         ),
         ({"controllers": {"classic": {"bound": "exact"}}}, "unknown key 'controllers.classic.bound'"),
         ({"controllers": ["no_such_module_xyz:make"]}, "cannot import module 'no_such_module_xyz'"),
-        ({"controllers": ["harness.scenario:nothing"]}, "module 'harness.scenario' has no 'nothing'"),
-        ({"controllers": ["harness.scenario:DEFAULT_CONTROLLERS"]}, "not a controller factory"),
+        (
+            {"controllers": ["balance_harness.trial.scenario:nothing"]},
+            "module 'balance_harness.trial.scenario' has no 'nothing'",
+        ),
+        ({"controllers": ["balance_harness.trial.scenario:DEFAULT_CONTROLLERS"]}, "not a controller factory"),
         ({"task": {"target_offset": [0.1, 0.2]}}, "expected exactly 3 values"),
         ({"task": {"hand": "middle"}}, "task.hand = 'middle': robot 'talos' has no hand or link 'middle'"),
         ({"disturbance": [{"body": "torso_3_link"}]}, "disturbance[0].body = 'torso_3_link': not a link"),

@@ -1,6 +1,6 @@
 import numpy as np
 
-from harness.timing import duration_stats
+from balance_harness.measure.timing import duration_stats
 
 
 def test_duration_stats_in_microseconds():

@@ -4,12 +4,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from controllers.base import QPStatus, RobotState
-from controllers.tsid import TSIDConfig, TSIDController
-from harness.loop import reach_task, run_trial
-from harness.scenario import load
-from harness.trial import TrialSpec
-from models.inertial import InertialErrors, LinkError
+from balance_harness.controllers.base import QPStatus, RobotState
+from balance_harness.controllers.tsid import TSIDConfig, TSIDController
+from balance_harness.models.inertial import InertialErrors, LinkError
+from balance_harness.trial.loop import reach_task, run_trial
+from balance_harness.trial.scenario import load
+from balance_harness.trial.spec import TrialSpec
 
 
 def corner_decomposition(w, half_x, half_y, mu):
@@ -210,7 +210,7 @@ def test_held_steps_hold_the_previous_torques(monkeypatch):
     torques of the reset) and the trial goes on; from the second held step on, the relaxed QP is tried on
     the failure budget, as the hard QP is. (Few trials of the shipped scenarios hold a step, robots that
     are falling; the relaxed solver is made to fail here.)"""
-    import harness.loop as loop
+    import balance_harness.trial.loop as loop
 
     made = []
     budgets: dict[str, list[bool]] = {"hard": [], "relaxed": []}
@@ -272,7 +272,7 @@ def _replayed_torques(nom, cfg, states, scale_tau_max=1.0):
 @pytest.fixture(scope="module")
 def reach_states(nom):
     """200 measured states of a zero-error closed-loop reach_fast trial."""
-    from harness.bench import _record_trial
+    from balance_harness.measure.bench import _record_trial
 
     rec = _record_trial(load("scenarios/reach_fast.toml", []), "classic", 200, 0.4)
     return list(zip(rec.q[:200], rec.v[:200], strict=True))

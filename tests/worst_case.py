@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from models.inertial import InertialErrors, LinkError
-from models.nominal import NominalModel
+from balance_harness.models.inertial import InertialErrors, LinkError
+from balance_harness.models.nominal import NominalModel
 
 
 def forward_worst_errors(nom: NominalModel, com_error_mm: float, direction=(1.0, 0.0)) -> InertialErrors:

@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from harness.mcap_log import TrialLog
-from models.inertial import rpy_to_matrix
+from balance_harness.logs.mcap_log import TrialLog
+from balance_harness.models.inertial import rpy_to_matrix
 
 
 @dataclass(frozen=True)
@@ -81,8 +81,8 @@ def urdf_visuals(urdf_text: str, resolve: Any) -> list[Visual]:
 
 def robot_visuals(log: TrialLog) -> list[Visual]:
     """The URDF visuals of the log's robot ([] with a warning when its description cannot be read)."""
-    from harness.derive import robot_name
-    from models.robot import RobotError, get_robot
+    from balance_harness.models.robot import RobotError, get_robot
+    from balance_harness.pictures.derive import robot_name
 
     try:
         robot = get_robot(robot_name(log))

@@ -8,9 +8,10 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
 * ``classic_step_us`` / ``robust_step_us``: ``controller.compute(t, state)`` (state in → torques out),
   (the same whether the trial is logged or not: the log records what the step computed);
 * ``robust_plus_step_us``: the same for the robust+ controller;
-* ``robust_exact_bound_us``: :meth:`controllers.robust_bound.RobustBound.offsets_into` with the exact
-  method (the robust controller's default), ``robust_bound_us``: the same with the paper's eqs. 4–6, and
-  ``robust_link_placements_us``: :meth:`controllers.kinematics.LinkKinematics.update` (their input);
+* ``robust_exact_bound_us``: :meth:`balance_harness.controllers.robust_bound.RobustBound.offsets_into` with
+  the exact method (the robust controller's default), ``robust_bound_us``: the same with the paper's eqs. 4–6,
+  and ``robust_link_placements_us``: :meth:`balance_harness.controllers.kinematics.LinkKinematics.update`
+  (their input);
 * ``*_other_solver_us``: the classic and robust steps and the robust solve with the other QP solver than
   the scenario's (``qp_solver``: the scenario's, DAQP by default; the other: proxsuite);
 * ``*_eq_reduction_us``: the classic and robust steps and the robust solve with DAQP's elimination of the
@@ -94,9 +95,9 @@ from typing import Any
 
 import numpy as np
 
-from controllers.base import QPStatus
-from harness.errors import UsageError
-from harness.timing import duration_stats as _stats
+from balance_harness.controllers.base import QPStatus
+from balance_harness.errors import UsageError
+from balance_harness.measure.timing import duration_stats as _stats
 
 DEFAULT_SCENARIO = "scenarios/reach_fast.toml"
 #: the project's speed targets on its 2-core reference machine: (quantity, "max" or "min", value); the
@@ -178,8 +179,8 @@ def _record_trial(scenario: Any, controller: str, ticks: int, duration: float) -
     Raises:
         UsageError: the trial fell before ``ticks`` steps.
     """
-    from harness.loop import run_trial
-    from harness.trial import TrialSpec
+    from balance_harness.trial.loop import run_trial
+    from balance_harness.trial.spec import TrialSpec
 
     sc = replace(scenario, duration=max(duration, ticks * scenario.control_period))
     rec = _StateRecorder()
@@ -210,8 +211,8 @@ def _replay(nom: Any, variants: list[tuple[Any, str]], rec: _Recorded, ticks: in
     """
     import pinocchio as pin
 
-    from controllers.base import RobotState
-    from harness.loop import make_controller, reach_task
+    from balance_harness.controllers.base import RobotState
+    from balance_harness.trial.loop import make_controller, reach_task
 
     ref = np.empty(ticks)
     runs: list[dict[str, Any]] = []
@@ -241,9 +242,9 @@ def _replay(nom: Any, variants: list[tuple[Any, str]], rec: _Recorded, ticks: in
 
 def _time_controller(nom: Any, scenario: Any, controller: str, rec: _Recorded, ticks: int) -> dict[str, Any]:
     """Replay the recorded states into a fresh controller; time ``compute`` (and its parts)."""
-    from controllers.kinematics import LinkKinematics
-    from controllers.robust import RobustTSIDController
-    from controllers.robust_bound import RobustBound, box_polytopes, com_affine
+    from balance_harness.controllers.kinematics import LinkKinematics
+    from balance_harness.controllers.robust import RobustTSIDController
+    from balance_harness.controllers.robust_bound import RobustBound, box_polytopes, com_affine
 
     (res,) = _replay(nom, [(scenario, controller)], rec, ticks)
     pc = time.perf_counter
@@ -280,9 +281,9 @@ def _time_mujoco(nom: Any, scenario: Any, rec: _Recorded, ticks: int) -> np.ndar
     """One ``mj_step`` of the zero-error true model from each recorded state, with its torques [s]."""
     import mujoco
 
-    from harness.loop import TrueRobot
-    from models.inertial import InertialErrors
-    from models.mjcf import SimOptions, build_true_model
+    from balance_harness.models.inertial import InertialErrors
+    from balance_harness.models.mjcf import SimOptions, build_true_model
+    from balance_harness.trial.loop import TrueRobot
 
     true = build_true_model(
         nom.robot,
@@ -321,9 +322,9 @@ def _time_reference(nom: Any, calls: int = 1000) -> np.ndarray:
 
 def _trial_rtf(scenario: Any, duration: float, logged: bool) -> float:
     """Real-time factor (simulated / wall time) of one whole zero-error robust trial."""
-    import harness.mcap_log  # noqa: F401 (imported before timing, as a batch worker imports it once)
-    from harness.loop import run_trial
-    from harness.trial import TrialSpec
+    import balance_harness.logs.mcap_log  # noqa: F401 (imported before timing, as a batch worker imports it once)
+    from balance_harness.trial.loop import run_trial
+    from balance_harness.trial.spec import TrialSpec
 
     sc = replace(scenario, duration=duration)
     with tempfile.TemporaryDirectory(prefix="bench-") as tmp:
@@ -339,7 +340,8 @@ class NondeterministicTrialError(RuntimeError):
     """Two runs of the same trial in the bench had different outcomes (a trial must be deterministic)."""
 
 
-#: names of the QP statuses in :func:`fall_bench`'s breakdown (:class:`controllers.base.QPStatus`'s, in
+#: names of the QP statuses in :func:`fall_bench`'s breakdown
+# (:class:`balance_harness.controllers.base.QPStatus`'s, in
 #: lower case); steps whose controller reports no status are ``"unreported"``
 _STATUS_NAMES = {**{int(s): s.name.lower() for s in QPStatus}, -1: "unreported"}
 
@@ -347,7 +349,7 @@ _STATUS_NAMES = {**{int(s): s.name.lower() for s in QPStatus}, -1: "unreported"}
 class _StepCosts:
     """A step recorder that keeps each step's time stamp and QP diagnostics (:func:`fall_bench`).
 
-    A :class:`harness.recorder.StepRecorder`: for each step, the time it was recorded at and the
+    A :class:`balance_harness.logs.recorder.StepRecorder`: for each step, the time it was recorded at and the
     controller's QP status, solve time and iterations. Its arrays are allocated once; nothing is formatted
     or written during the trial.
 
@@ -446,8 +448,8 @@ def fall_bench(
         NondeterministicTrialError: two runs of a trial differ in their steps, fall, held or relaxed steps.
         ValueError: ``repeats < 1``.
     """
-    from harness.loop import run_trial
-    from harness.trial import TrialSpec, trial_seed
+    from balance_harness.trial.loop import run_trial
+    from balance_harness.trial.spec import TrialSpec, trial_seed
 
     if repeats < 1:
         raise ValueError(f"repeats = {repeats}: must be ≥ 1")
@@ -556,9 +558,9 @@ def log_bench(
     """Cost of logging one trial (:data:`LOG_TRIAL` of ``scenario_path``), its log's size, its replay.
 
     The log and replay modules and the libraries they use (mcap, protobuf, rerun) are imported first, as
-    a batch worker imports them once for all its trials: ``replay_s`` times ``harness.replay.replay``
-    (read, derive, send, write the ``.rrd``); the whole command in a fresh process, interpreter start-up
-    and imports included, is ``log_trial["replay_command_s"]``.
+    a batch worker imports them once for all its trials: ``replay_s`` times
+    ``balance_harness.pictures.replay.replay`` (read, derive, send, write the ``.rrd``); the whole command in
+    a fresh process, interpreter start-up and imports included, is ``log_trial["replay_command_s"]``.
 
     Args:
         scenario_path: scenario TOML file.
@@ -576,12 +578,12 @@ def log_bench(
 
     import rerun  # noqa: F401 (imports paid before timing)
 
-    import harness.foxglove
-    import harness.mcap_log
-    import harness.replay
-    from harness import scenario as sc_mod
-    from harness.loop import run_trial
-    from harness.trial import TrialSpec
+    import balance_harness.logs.mcap_log
+    import balance_harness.pictures.foxglove
+    import balance_harness.pictures.replay
+    from balance_harness.trial import scenario as sc_mod
+    from balance_harness.trial.loop import run_trial
+    from balance_harness.trial.spec import TrialSpec
 
     sc = replace(sc_mod.load(scenario_path, overrides or []), duration=duration)
     controller, mass, com, seed = LOG_TRIAL
@@ -602,18 +604,28 @@ def log_bench(
                 cpus[kind].append(time.process_time() - c0)
                 steps = int(r["steps"])
                 if kind == "logged":  # the recorder's own time in this very run (its "recorder" record)
-                    rec = harness.mcap_log.read_metadata(log)[0][harness.mcap_log.MD_RECORDER]
+                    rec = balance_harness.logs.mcap_log.read_metadata(log)[0][
+                        balance_harness.logs.mcap_log.MD_RECORDER
+                    ]
                     busy = sum(float(rec[k]) for k in ("init", "record", "flush"))
                     in_run.append(walls[kind][-1] / (walls[kind][-1] - busy))
         size = log.stat().st_size
         t0 = time.perf_counter()
-        harness.replay.replay(log, save=Path(tmp) / "replay.rrd", out=io.StringIO())
+        balance_harness.pictures.replay.replay(log, save=Path(tmp) / "replay.rrd", out=io.StringIO())
         replay_s = time.perf_counter() - t0
-        command = [sys.executable, "-m", "harness", "replay", str(log), "--save", str(Path(tmp) / "cmd.rrd")]
+        command = [
+            sys.executable,
+            "-m",
+            "balance_harness",
+            "replay",
+            str(log),
+            "--save",
+            str(Path(tmp) / "cmd.rrd"),
+        ]
         t0 = time.perf_counter()
         done = subprocess.run(command, capture_output=True, text=True)
         replay_command_s = time.perf_counter() - t0 if done.returncode == 0 else None
-        export = harness.foxglove.export_foxglove(log, Path(tmp) / "foxglove.mcap")
+        export = balance_harness.pictures.foxglove.export_foxglove(log, Path(tmp) / "foxglove.mcap")
     simulated = steps * sc.control_period
     return {
         "log_size_mb": size / 1e6,
@@ -641,8 +653,8 @@ def log_bench(
 
 def machine_info() -> dict[str, Any]:
     """CPU count, platform, Python, package versions and the proxsuite/BLAS variants in use."""
-    from harness.batch import NUMERICS_PACKAGES
-    from harness.mcap_log import distribution_version
+    from balance_harness.batches.batch import NUMERICS_PACKAGES
+    from balance_harness.logs.mcap_log import distribution_version
 
     versions = {p: distribution_version(p) for p in (*NUMERICS_PACKAGES, "balance-harness")}
     info: dict[str, Any] = {
@@ -656,7 +668,7 @@ def machine_info() -> dict[str, Any]:
         "env": {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")},
     }
     try:  # through qp_backend, which pins the SSE build before proxsuite is first imported
-        from controllers.qp_backend import build_name
+        from balance_harness.controllers.qp_backend import build_name
 
         info["proxsuite_module"] = build_name()
     except ImportError:  # informational only
@@ -693,7 +705,7 @@ def run_bench(
         trial_duration: simulated duration of each whole timed trial [s].
         log_scenario: scenario TOML file of the logging bench (:func:`log_bench`).
         log_duration: simulated duration of the logging bench's trial [s] (the targets are for 5 s).
-        with_tsid: also time the C++ TSID library side by side (:mod:`harness.tsid_compare`).
+        with_tsid: also time the C++ TSID library side by side (:mod:`balance_harness.measure.tsid_compare`).
         overrides: ``--set`` overrides of both scenarios' fields.
         fall_trials: trials of the falling-trial and of the holding-trial bench (:func:`fall_bench`; 0: not
             run).
@@ -703,8 +715,8 @@ def run_bench(
         The bench report: per-tick quantities as ``{median, p90, n}`` [µs], real-time factors, machine
         info.
     """
-    from harness import scenario as sc_mod
-    from models.nominal import nominal
+    from balance_harness.models.nominal import nominal
+    from balance_harness.trial import scenario as sc_mod
 
     overrides = list(overrides or [])
     sc = sc_mod.load(scenario_path, overrides)
@@ -787,7 +799,7 @@ def run_bench(
         for name, run in (("classic", classic), ("robust", robust), ("robust_plus", plus))
     }
     if with_tsid:
-        from harness.tsid_compare import compare
+        from balance_harness.measure.tsid_compare import compare
 
         report["tsid"] = compare(nom, sc, rec_c, ticks)
         report["tsid_ratio"] = report["tsid"]["ratio"]

@@ -5,23 +5,23 @@ See docs/ray.md.
 
 Design:
 
-- **One task per job.** Each job of the batch (:class:`harness.jobs.Job`) is one Ray task running
-  :func:`harness.jobs.run_job` (the same function the local pool runs), with ``num_cpus=1`` and
-  ``max_retries`` (default 3): a worker process killed mid-trial (crash, OOM killer, node lost) is
-  retried by Ray. A job whose retries are exhausted gets no row; the others go on, and at the end a
-  :class:`~harness.batch.BatchError` names the lost trials, which the next run of the same command (the
-  resume) runs again.
+- **One task per job.** Each job of the batch (:class:`balance_harness.batches.jobs.Job`) is one Ray task
+  running :func:`balance_harness.batches.jobs.run_job` (the same function the local pool runs), with
+  ``num_cpus=1`` and ``max_retries`` (default 3): a worker process killed mid-trial (crash, OOM killer, node
+  lost) is retried by Ray. A job whose retries are exhausted gets no row; the others go on, and at the end a
+  :class:`~balance_harness.batches.batch.BatchError` names the lost trials, which the next run of the same
+  command (the resume) runs again.
 - **Rows are written by the driver**, in completion order (``ray.wait``), by the caller
-  (:func:`harness.batch.run_batch`) exactly as for the local pool: same ``results.jsonl``, same resume.
-  At most ``2 × workers`` tasks are in flight.
+  (:func:`balance_harness.batches.batch.run_batch`) exactly as for the local pool: same ``results.jsonl``,
+  same resume. At most ``2 × workers`` tasks are in flight.
 - **Logs.** ``gather`` (default): the task writes the MCAP log to a worker-local temporary directory and
   returns its bytes; the driver writes them (atomically: temporary file + rename) to
   ``DIR/<cell_label>/<controller>-<trial>.mcap`` before appending the row. Works on any cluster.
   ``shared``: the batch directory is on a filesystem every node mounts at the same path; the task writes
   the log there itself (absolute path), nothing travels through Ray.
-- **Same rows as the local pool.** The task runs the same :class:`~harness.trial.TrialSpec`; the row's
-  ``log_path`` is the driver's path, as the local pool writes it. Ray reuses its worker processes
-  across tasks, so per-process caches (``models.nominal.nominal``) are built once per worker.
+- **Same rows as the local pool.** The task runs the same :class:`~balance_harness.trial.spec.TrialSpec`; the
+  row's ``log_path`` is the driver's path, as the local pool writes it. Ray reuses its worker processes
+  across tasks, so per-process caches (``balance_harness.models.nominal.nominal``) are built once per worker.
 - ``ray`` is imported only when this executor runs: the base install works without it.
 """
 
@@ -38,8 +38,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from harness.errors import UsageError
-from harness.jobs import BatchError, InflightWindow, Job, TrialFn, _base_row, _finish_row, run_job
+from balance_harness.batches.jobs import (
+    BatchError,
+    InflightWindow,
+    Job,
+    TrialFn,
+    _base_row,
+    _finish_row,
+    run_job,
+)
+from balance_harness.errors import UsageError
 
 #: the message of a missing ``ray`` package
 RAY_MISSING = "the Ray executor needs `pip install 'balance-harness[ray]'`"
@@ -125,7 +133,7 @@ def _describe(job: Job) -> str:
 
 @dataclass(frozen=True)
 class RayExecutor:
-    """An :class:`harness.jobs.Executor` running each job as a Ray task.
+    """An :class:`balance_harness.batches.jobs.Executor` running each job as a Ray task.
 
     Attributes:
         address: Ray cluster address (``ray.init(address=...)``); None: start a local Ray instance with
@@ -166,7 +174,7 @@ class RayExecutor:
             return
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage reports sent anywhere
         try:
-            from harness.trial import SINGLE_THREAD_ENV
+            from balance_harness.trial.spec import SINGLE_THREAD_ENV
 
             env = {"env_vars": dict(SINGLE_THREAD_ENV)}  # one thread per library in every worker
             if self.address is None:

@@ -1,7 +1,7 @@
 """One trial's identity: :class:`TrialSpec`, its seed, its cell's label and the fields of its result row.
 
-:func:`harness.loop.run_trial` runs a spec (the unit every executor, local pool or Ray, runs). It is
-deterministic: the same spec gives bit-identical metrics. This module imports no simulator, so that a
+:func:`balance_harness.trial.loop.run_trial` runs a spec (the unit every executor, local pool or Ray, runs).
+It is deterministic: the same spec gives bit-identical metrics. This module imports no simulator, so that a
 batch can plan its trials without one.
 """
 
@@ -11,8 +11,8 @@ import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
-from harness.scenario import Scenario
-from models.inertial import InertialErrors
+from balance_harness.models.inertial import InertialErrors
+from balance_harness.trial.scenario import Scenario
 
 #: fields of the result row (``run --json`` and every line of ``results.jsonl``)
 RESULT_FIELDS = (
@@ -70,7 +70,7 @@ class TrialSpec:
     Attributes:
         scenario: the resolved scenario.
         controller: the controller's name (a built-in, an entry point or ``module:factory``; resolved by
-            :mod:`controllers.registry` where the trial runs).
+            :mod:`balance_harness.controllers.registry` where the trial runs).
         mass_error_pct: mass error bound [%]: the sampling bound, and the bound the controller is told.
         com_error_mm: CoM error bound [mm], same roles.
         seed: seed of the sampled errors (ignored when ``errors`` is given).

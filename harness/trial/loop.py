@@ -1,8 +1,9 @@
 """The 500 Hz trial loop: true state from MuJoCo → controller → torques held → MuJoCo substeps → fall check.
 
-The loop knows nothing of which controller runs: it builds it by name (:mod:`controllers.registry`, in
-the process that runs the trial) and talks to the :class:`controllers.base.Controller` protocol through
-the :class:`models.bridge.StateBridge`.
+The loop knows nothing of which controller runs: it builds it by name
+(:mod:`balance_harness.controllers.registry`, in the process that runs the trial) and talks to the
+:class:`balance_harness.controllers.base.Controller` protocol through the
+:class:`balance_harness.models.bridge.StateBridge`.
 
 The harness owns the truth. Every metric comes from the simulated robot and the scenario, never from a
 controller's output: the task (:func:`reach_task`: the hand of ``task.hand``, its target = its initial
@@ -42,7 +43,7 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from controllers.base import (
+from balance_harness.controllers.base import (
     Controller,
     ControllerContext,
     ControllerError,
@@ -51,14 +52,14 @@ from controllers.base import (
     ReachTask,
     RobotState,
 )
-from controllers.polygon import support_polygon_rows
-from harness.recorder import StepRecorder
-from harness.scenario import DisturbanceConfig, Scenario
-from harness.trial import TrialSpec
-from models.bridge import StateBridge
-from models.inertial import InertialErrors
-from models.mjcf import SimOptions, TrueModel, build_true_model
-from models.nominal import NominalModel, nominal
+from balance_harness.controllers.polygon import support_polygon_rows
+from balance_harness.logs.recorder import StepRecorder
+from balance_harness.models.bridge import StateBridge
+from balance_harness.models.inertial import InertialErrors
+from balance_harness.models.mjcf import SimOptions, TrueModel, build_true_model
+from balance_harness.models.nominal import NominalModel, nominal
+from balance_harness.trial.scenario import DisturbanceConfig, Scenario
+from balance_harness.trial.spec import TrialSpec
 
 GRAVITY = 9.81  # [m/s²]
 
@@ -149,7 +150,7 @@ def _true_quantities(  # type: ignore[no-untyped-def]
 
     Fills ``com``, ``com_vel``, the capture point ``cp = c + ċ/ω`` with ``ω = sqrt(g / c_z)``, ``hand_pos``
     and the sole corners ``points`` (``p + R c`` per sole body). The caller computes their support polygon
-    (numba's cache would not notice a change in :mod:`controllers.polygon` compiled in here).
+    (numba's cache would not notice a change in :mod:`balance_harness.controllers.polygon` compiled in here).
 
     Returns:
         ``(base tilt [rad], largest sole tilt [rad], largest corner height [m])``.
@@ -274,7 +275,8 @@ def reach_task(scenario: Scenario, nom: NominalModel, q0: np.ndarray) -> ReachTa
     agrees with it to 2e-16 m).
 
     Raises:
-        models.robot.RobotError: ``task.hand`` is neither a hand of the robot nor one of its links.
+        balance_harness.models.robot.RobotError: ``task.hand`` is neither a hand of the robot nor one of its
+            links.
     """
     t = scenario.task
     frame = nom.robot.hand(t.hand)
@@ -297,7 +299,7 @@ def make_controller(
     com_mm: float,
     task: ReachTask | None = None,
 ) -> Controller:
-    """Build the named controller for a trial of ``scenario`` (:func:`controllers.registry.make`).
+    """Build the named controller for a trial of ``scenario`` (the registry's ``make``).
 
     Args:
         name: the controller (a built-in, an entry point, ``module:factory``).
@@ -308,9 +310,10 @@ def make_controller(
         task: the trial's task (None: :func:`reach_task` at the reference posture).
 
     Raises:
-        controllers.base.ControllerError: an unknown name, a bad parameter, or the factory failed.
+        balance_harness.controllers.base.ControllerError: an unknown name, a bad parameter, or the factory
+            failed.
     """
-    from controllers.registry import make
+    from balance_harness.controllers.registry import make
 
     task = reach_task(scenario, nom, nom.q_ref) if task is None else task
     exact = exact_com_links(scenario, nom)
@@ -325,7 +328,8 @@ def check_controllers(scenario: Scenario) -> None:
     and parameters the scenario already checked) is reported once instead of failing every trial.
 
     Raises:
-        controllers.base.ControllerError: a controller cannot be built or reset (the message names it).
+        balance_harness.controllers.base.ControllerError: a controller cannot be built or reset (the message
+            names it).
     """
     nom = nominal(scenario.robot)
     mass, com = scenario.cells[0] if scenario.cells else (0.0, 0.0)
@@ -364,7 +368,7 @@ def resolve_errors(spec: TrialSpec, nom: NominalModel) -> InertialErrors:
 
 def exact_com_links(scenario: Scenario, nom: NominalModel) -> tuple[str, ...]:
     """The moving links whose CoM the scenario's errors leave exact (``uncertainty.exact_com_links``)."""
-    from models.inertial import match_links
+    from balance_harness.models.inertial import match_links
 
     return match_links(nom.links, scenario.uncertainty.exact_com_links)
 
@@ -396,16 +400,18 @@ def run_trial(
     Args:
         spec: the trial.
         true_model: an already built true robot (e.g. from a log); None: build it from the spec's errors.
-        recorder: records every step (:class:`harness.recorder.StepRecorder`, e.g.
-            :class:`harness.mcap_log.TrialRecorder`); None: build one when ``spec.log_path`` is set.
+        recorder: records every step (:class:`balance_harness.logs.recorder.StepRecorder`, e.g.
+            :class:`balance_harness.logs.mcap_log.TrialRecorder`); None: build one when ``spec.log_path`` is
+            set.
 
     Returns:
-        The result row (:data:`harness.trial.RESULT_FIELDS` plus ``fall_reason``, ``max_base_tilt_deg``,
-        ``control_step_median_us``, ``control_time_s`` (the controller's steps summed [s]; the rest of
-        ``wall_time_s`` is the simulation, the harness and the set-up), ``cell``, ``trial``).
+        The result row (:data:`balance_harness.trial.spec.RESULT_FIELDS` plus ``fall_reason``,
+        ``max_base_tilt_deg``, ``control_step_median_us``, ``control_time_s`` (the controller's steps summed
+        [s]; the rest of ``wall_time_s`` is the simulation, the harness and the set-up), ``cell``, ``trial``).
 
     Raises:
-        controllers.base.ControllerError: the controller cannot be built, or returned bad torques.
+        balance_harness.controllers.base.ControllerError: the controller cannot be built, or returned bad
+            torques.
     """
     wall0 = time.perf_counter()
     sc = spec.scenario
@@ -529,7 +535,7 @@ def _make_recorder(
     spec: TrialSpec, sim: TrueRobot, nom: NominalModel, errors: InertialErrors, n_steps: int
 ) -> StepRecorder:
     """The MCAP recorder of a trial with its metadata and attachments."""
-    from harness.mcap_log import TrialRecorder
+    from balance_harness.logs.mcap_log import TrialRecorder
 
     if spec.log_path is None:
         raise ValueError("no log path")

@@ -9,8 +9,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from harness.errors import UsageError
-from models.inertial import InertialErrors, check_bounds
+from balance_harness.errors import UsageError
+from balance_harness.models.inertial import InertialErrors, check_bounds
 
 
 def _format_line(r: dict[str, Any]) -> str:
@@ -42,15 +42,15 @@ def _only(controller: str) -> str:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Run one trial and print its result line (or JSON)."""
-    from harness import scenario as sc_mod
-    from harness.loop import run_trial
-    from harness.trial import TrialSpec
-    from models.mjcf import load_true_model
-    from models.nominal import nominal
+    from balance_harness.models.mjcf import load_true_model
+    from balance_harness.models.nominal import nominal
+    from balance_harness.trial import scenario as sc_mod
+    from balance_harness.trial.loop import run_trial
+    from balance_harness.trial.spec import TrialSpec
 
     true_model = None
     if args.from_log:
-        from harness.mcap_log import read_trial
+        from balance_harness.logs.mcap_log import read_trial
 
         log = read_trial(Path(args.from_log))
         meta = log.metadata.get("trial", {})
@@ -111,8 +111,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_plot_cp(args: argparse.Namespace) -> int:
     """Draw one trial's real and estimated capture points over the support polygon."""
-    from harness.mcap_log import read_trial
-    from harness.report import plot_capture_points
+    from balance_harness.analysis.report import plot_capture_points
+    from balance_harness.logs.mcap_log import read_trial
 
     log = read_trial(Path(args.log))
     out = Path(args.out) if args.out else Path(args.log).with_suffix(".cp.png")
@@ -124,8 +124,8 @@ def cmd_plot_cp(args: argparse.Namespace) -> int:
 def cmd_list(args: argparse.Namespace) -> int:
     """``list controllers|robots|scenarios``: what is available, one line each (a controller's parameters)."""
     if args.what == "controllers":
-        from controllers.params import schema_rows
-        from controllers.registry import available, resolve
+        from balance_harness.controllers.params import schema_rows
+        from balance_harness.controllers.registry import available, resolve
 
         if args.name:
             res = resolve(args.name)
@@ -148,14 +148,14 @@ def cmd_list(args: argparse.Namespace) -> int:
         )
         return 0
     if args.what == "robots":
-        from models.robot import ROBOTS
+        from balance_harness.models.robot import ROBOTS
 
         width = max(len(n) for n in ROBOTS)
         for name, r in ROBOTS.items():
             hands = ", ".join(f"{h}={link}" for h, link in r.hands)
             print(f"{name:<{width}}  {r.description}  (soles {', '.join(r.sole_links)}; hands {hands})")
         return 0
-    from harness.scenario import ScenarioError, load, shipped_scenarios
+    from balance_harness.trial.scenario import ScenarioError, load, shipped_scenarios
 
     shipped = shipped_scenarios()
     width = max((len(n) for n in shipped), default=4)

@@ -2,14 +2,15 @@
 
 Body poses, contact points, support polygon, margins, capture-point polytope and robust polygon.
 
-A log (:mod:`harness.mcap_log`) records what each control step computed and measured; everything drawn
-is computed here, at replay or export time, from the logged state ``q`` and the log's metadata:
+A log (:mod:`balance_harness.logs.mcap_log`) records what each control step computed and measured; everything
+drawn is computed here, at replay or export time, from the logged state ``q`` and the log's metadata:
 
 - body poses: forward kinematics of the simulated robot (the attached ``true_robot.xml``; the
   kinematics do not depend on the inertial errors) at each logged ``q``;
 - contact points: the corners of each sole rectangle of the robot description at those poses (the
   points of the QP's contact forces, 4 per sole in ``RobotDescription.sole_links`` order);
-- support polygon: their convex hull (``controllers.polygon.support_polygon``, the controllers' own);
+- support polygon: their convex hull (``balance_harness.controllers.polygon.support_polygon``, the
+  controllers' own);
 - capture-point polytope and robust polygon: :func:`capture_point_polytopes`, the one adapter to the
   controllers' bound, from ``q`` and the uncertainty bounds of the ``trial`` metadata.
 """
@@ -22,8 +23,13 @@ from typing import Any
 
 import numpy as np
 
-from harness.geometry import capture_point_margin, drop_collinear, halfplane_polygon, support_values
-from harness.mcap_log import TrialLog
+from balance_harness.logs.mcap_log import TrialLog
+from balance_harness.pictures.geometry import (
+    capture_point_margin,
+    drop_collinear,
+    halfplane_polygon,
+    support_values,
+)
 
 #: step indices: a sequence or an integer array (None: every step)
 Steps = Sequence[int] | np.ndarray | None
@@ -106,13 +112,14 @@ def kinematics(log: TrialLog, steps: Steps = None) -> Kinematics:
     loop), the robot description's zero-error MJCF (the same kinematics).
 
     Raises:
-        harness.mcap_log.LogError: the attachment does not compile, or its joints do not match the robot.
+        balance_harness.logs.mcap_log.LogError: the attachment does not compile, or its joints do not match
+            the robot.
     """
     import mujoco
 
-    from harness.mcap_log import LogError
-    from models.bridge import BridgeError, StateBridge
-    from models.nominal import nominal
+    from balance_harness.logs.mcap_log import LogError
+    from balance_harness.models.bridge import BridgeError, StateBridge
+    from balance_harness.models.nominal import nominal
 
     nom = nominal(robot_name(log))
     xml = log.attachments.get("true_robot.xml")
@@ -120,7 +127,7 @@ def kinematics(log: TrialLog, steps: Steps = None) -> Kinematics:
         if xml is not None:
             model = mujoco.MjModel.from_xml_string(xml.decode())
         else:
-            from models.mjcf import build_true_model
+            from balance_harness.models.mjcf import build_true_model
 
             model = build_true_model(nom.robot).model
         bridge = StateBridge(model, nom)
@@ -168,15 +175,15 @@ HULL_TOL = 1e-6
 def support_polygons(contact_points: np.ndarray) -> SupportPolygons:
     """The support polygon of each step: the convex hull of the contact points' xy.
 
-    The hull is ``controllers.polygon.support_polygon``'s, less the vertices within :data:`HULL_TOL`
-    of the line through their neighbours (the float32 rounding of the logged state makes collinear
-    corners slightly convex). A step whose contact points are within :data:`POLYGON_REUSE_TOL` of those
-    of the last hull computed reuses that hull.
+    The hull is ``balance_harness.controllers.polygon.support_polygon``'s, less the vertices within
+    :data:`HULL_TOL` of the line through their neighbours (the float32 rounding of the logged state makes
+    collinear corners slightly convex). A step whose contact points are within :data:`POLYGON_REUSE_TOL` of
+    those of the last hull computed reuses that hull.
 
     Args:
         contact_points: contact points [m].  # (T, nc, 3)
     """
-    from controllers.polygon import support_polygon
+    from balance_harness.controllers.polygon import support_polygon
 
     n = len(contact_points)
     width = max(3, contact_points.shape[1]) if n else 3
@@ -239,14 +246,14 @@ def capture_point_polytopes(
     Replay, export and plots get the polytope only through this function. For ``robust`` it is the set
     of CoM displacements the uncertainty allows (the point the robust rows bound, eqs. 3b–6), for
     ``robust_plus`` the displacements of ``c + α ċ`` (α = Δt + 1/ω at each state), both computed with the
-    controller's own bound (:class:`controllers.robust_bound.RobustBound`, ``method``) over the box
-    polytopes of the bounds, and shifted onto each step's estimated capture point. The support-polygon
+    controller's own bound (:class:`balance_harness.controllers.robust_bound.RobustBound`, ``method``) over
+    the box polytopes of the bounds, and shifted onto each step's estimated capture point. The support-polygon
     rows are among its directions, so that its support along row ``j`` is that row's robust offset. Any
     other controller: nothing.
 
     Args:
         controller: the controller's name.
-        nom: the nominal model (``models.nominal.NominalModel``).
+        nom: the nominal model (``balance_harness.models.nominal.NominalModel``).
         mass_error_pct: mass bound the controller assumed [%].
         com_error_mm: CoM bound the controller assumed [mm].
         q: configurations, Pinocchio order (unit base quaternions).  # (n, nq)
@@ -264,9 +271,14 @@ def capture_point_polytopes(
         return None  # no bound, or a log of another model of the robot (e.g. before its grippers were locked)
     import pinocchio as pin
 
-    from controllers.kinematics import LinkKinematics
-    from controllers.polygon import convex_hull_2d
-    from controllers.robust_bound import RobustBound, box_polytopes, com_affine, com_velocity_affine
+    from balance_harness.controllers.kinematics import LinkKinematics
+    from balance_harness.controllers.polygon import convex_hull_2d
+    from balance_harness.controllers.robust_bound import (
+        RobustBound,
+        box_polytopes,
+        com_affine,
+        com_velocity_affine,
+    )
 
     plus = controller == "robust_plus"
     bound = RobustBound(nom, box_polytopes(nom, mass_error_pct, com_error_mm), method)
@@ -316,7 +328,7 @@ def log_polytopes(
     """
     if not log.has("cp_est") or log.n_steps == 0:
         return None
-    from models.nominal import nominal
+    from balance_harness.models.nominal import nominal
 
     try:
         mass, com = float(log.trial["mass_error_pct"]), float(log.trial["com_error_mm"])
@@ -324,7 +336,7 @@ def log_polytopes(
         return None
     idx = np.arange(log.n_steps) if steps is None else np.asarray(steps, dtype=np.int64)
     q = _unit_quaternions(log.steps["q"][idx])
-    from harness.scenario import ScenarioError, loads
+    from balance_harness.trial.scenario import ScenarioError, loads
 
     method, horizon = "exact", 0.002
     try:
@@ -428,7 +440,7 @@ def disturbance_bodies(log: TrialLog, nd: int) -> list[str]:
     """The body of each logged disturbance (the scenario's ``[[disturbance]]``; '' → the root link)."""
     import tomllib
 
-    from models.robot import RobotError, get_robot
+    from balance_harness.models.robot import RobotError, get_robot
 
     try:
         tables = tomllib.loads(log.trial.get("scenario", "")).get("disturbance", [])

@@ -1,16 +1,17 @@
 """``balance-harness export-foxglove``: a trial log as an MCAP file laid out for Foxglove's 3D panel.
 
 A trial log holds only ``/steps`` (what each step computed and measured, one message per flush,
-:mod:`harness.mcap_log`). Foxglove opens it as it is; its plots need one message per step and its 3D
-panel frames and primitives, which this command derives offline, from the log and the attached MJCF
-(:mod:`harness.derive`)::
+:mod:`balance_harness.logs.mcap_log`). Foxglove opens it as it is; its plots need one message per step and its
+3D panel frames and primitives, which this command derives offline, from the log and the attached MJCF
+(:mod:`balance_harness.pictures.derive`)::
 
     balance-harness export-foxglove TRIAL.mcap [--out TRIAL.foxglove.mcap] [--rate 50]
 
 The export holds, besides the log's metadata records and attachments:
 
 - ``/step`` (``balance_harness.Step``): one message per control step, at 500 Hz
-  (:func:`harness.mcap_log.step_messages`; the plots read ``/step.q[7]``, ``/step.cp_real[0]``, ...);
+  (:func:`balance_harness.logs.mcap_log.step_messages`; the plots read ``/step.q[7]``, ``/step.cp_real[0]``,
+  ...);
 
 - ``/tf`` (``foxglove.FrameTransforms``): every body's pose, parent ``world``, child = body name;
 - ``/joint_states`` (``foxglove.JointStates``): actuated joints' position [rad], velocity [rad/s] and
@@ -38,9 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from harness import derive
-from harness.geometry import arrow_quaternions, matrix_to_quat_xyzw
-from harness.mcap_log import (
+from balance_harness.logs.mcap_log import (
     MD_RESULT,
     TOPIC_STEP,
     LogError,
@@ -51,7 +50,9 @@ from harness.mcap_log import (
     read_trial,
     step_messages,
 )
-from harness.proto.step import Step
+from balance_harness.logs.proto.step import Step
+from balance_harness.pictures import derive
+from balance_harness.pictures.geometry import arrow_quaternions, matrix_to_quat_xyzw
 
 TOPIC_TF = "/tf"
 TOPIC_JOINTS = "/joint_states"
@@ -308,7 +309,7 @@ def _scene(log: TrialLog, pics: derive.Pictures, i: int, k: int, lt: int, cls: A
 
 def _robot_scene(log: TrialLog, lt: int, cls: Any) -> Any:
     """The robot's URDF visuals as one entity per link, locked to the link's frame."""
-    from harness.visuals import robot_visuals
+    from balance_harness.pictures.visuals import robot_visuals
 
     msg = cls()
     ents: dict[str, Any] = {}

@@ -14,8 +14,8 @@ Two groups of fields:
 - ``harness``: owned by the trial loop, present at every step (time, measured state, the torques
   applied, the true CoM and capture point, the hand and its target, the pushes applied);
 - ``controller``: optional diagnostics read from the controller's output (``out.diagnostics``, a
-  ``controllers.base.Diagnostics``). A controller that does not provide one (no diagnostics, no such
-  attribute, or ``None``) leaves it absent at that step: empty on the wire for a
+  ``balance_harness.controllers.base.Diagnostics``). A controller that does not provide one (no
+  diagnostics, no such attribute, or ``None``) leaves it absent at that step: empty on the wire for a
   repeated field, unset for a scalar (proto3 ``optional``, so that absence differs from zero). The reader
   returns NaN for an absent step and leaves a field out when no step has it.
 
@@ -55,7 +55,8 @@ BLOCK_FILE_NAME = "balance_harness/step_block_v3.proto"
 #: ``StepBlock``'s ``<name>_count`` fields are numbered this plus their field's number
 COUNT_OFFSET = 100
 
-#: names of the ``Step.QPStatus`` enum values, indexed by value (same as ``controllers.base.QPStatus``)
+#: names of the ``Step.QPStatus`` enum values, indexed by value (as
+#: ``balance_harness.controllers.base.QPStatus``)
 QP_STATUS_NAMES = ("SOLVED", "RELAXED", "HELD")
 
 Kind = Literal["double", "uint32", "float", "enum", "floats"]

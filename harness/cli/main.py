@@ -1,4 +1,4 @@
-"""Command-line interface: ``balance-harness <command> ...`` (also ``python -m harness``).
+"""Command-line interface: ``balance-harness <command> ...`` (also ``python -m balance_harness``).
 
 Every command validates its input and exits with status 2 and a one-line message naming the bad
 field, its value and what is allowed; it never prints a traceback for bad input.
@@ -12,16 +12,16 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from harness.errors import UsageError
-from models.inertial import InertialErrors, InertialErrorsError, check_bounds
-from models.robot import RobotError
+from balance_harness.errors import UsageError
+from balance_harness.models.inertial import InertialErrors, InertialErrorsError, check_bounds
+from balance_harness.models.robot import RobotError
 
 __all__ = ["UsageError", "build_parser", "main"]
 
 
 def _errors_from_args(robot_name: str, args: argparse.Namespace) -> InertialErrors:
     """The true robot's errors: from ``--errors-file`` if given, else sampled from the bounds and seed."""
-    from models.nominal import nominal
+    from balance_harness.models.nominal import nominal
 
     nm = nominal(robot_name)
     if getattr(args, "errors_file", None):
@@ -34,8 +34,8 @@ def _errors_from_args(robot_name: str, args: argparse.Namespace) -> InertialErro
 
 def cmd_export_mjcf(args: argparse.Namespace) -> int:
     """Write the true robot's MJCF (and optionally the sampled errors)."""
-    from models.mjcf import SimOptions, build_true_model
-    from models.robot import get_robot
+    from balance_harness.models.mjcf import SimOptions, build_true_model
+    from balance_harness.models.robot import get_robot
 
     robot = get_robot(args.robot)
     if args.timestep <= 0:
@@ -82,13 +82,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Each module registers its own sub-commands with ``register(subparsers)``.
 COMMAND_MODULES = (
-    "harness.commands",
-    "harness.batch",
-    "harness.replay",
-    "harness.foxglove",
-    "harness.bench",
-    "harness.compare",
-    "harness.gate",
+    "balance_harness.cli.commands",
+    "balance_harness.batches.batch",
+    "balance_harness.pictures.replay",
+    "balance_harness.pictures.foxglove",
+    "balance_harness.measure.bench",
+    "balance_harness.analysis.compare",
+    "balance_harness.measure.gate",
 )
 
 
@@ -109,18 +109,18 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _user_errors() -> tuple[type[BaseException], ...]:
     """Typed errors from other modules that are the user's input, not a bug."""
-    from controllers.base import ControllerError
-    from controllers.params import ParamsError
+    from balance_harness.controllers.base import ControllerError
+    from balance_harness.controllers.params import ParamsError
 
     errs: list[type[BaseException]] = [ControllerError, ParamsError]
     try:
-        from harness.scenario import ScenarioError
+        from balance_harness.trial.scenario import ScenarioError
 
         errs.append(ScenarioError)
     except ImportError:
         pass
     try:
-        from harness.mcap_log import LogError
+        from balance_harness.logs.mcap_log import LogError
 
         errs.append(LogError)
     except ImportError:

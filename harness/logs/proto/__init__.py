@@ -1,6 +1,6 @@
 """Protobuf schemas of the project's own MCAP messages (built at import from a table, no ``protoc``)."""
 
-from harness.proto.step import (
+from balance_harness.logs.proto.step import (
     FIELDS_BY_NAME,
     QP_STATUS_NAMES,
     STEP_FIELDS,

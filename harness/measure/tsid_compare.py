@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.errors import UsageError
+from balance_harness.errors import UsageError
 
 
 def tsid_available() -> bool:
@@ -48,7 +48,7 @@ class _TsidController:
         import pinocchio as pin
         import tsid
 
-        from controllers.tsid import TSIDConfig
+        from balance_harness.controllers.tsid import TSIDConfig
 
         self.nom = nom
         # the classic controller's parameters (its [controllers.classic] table) and the harness's task
@@ -113,7 +113,7 @@ def compare(nom: Any, scenario: Any, rec: Any, ticks: int) -> dict[str, Any]:
     Args:
         nom: the nominal model.
         scenario: the scenario.
-        rec: the recorded states (``harness.bench._Recorded``).
+        rec: the recorded states (``balance_harness.measure.bench._Recorded``).
         ticks: ticks timed.
 
     Returns:
@@ -124,9 +124,9 @@ def compare(nom: Any, scenario: Any, rec: Any, ticks: int) -> dict[str, Any]:
     """
     if not tsid_available():
         raise UsageError("--tsid needs the tsid library (import tsid failed); see docs/performance.md")
-    from controllers.base import RobotState
-    from harness.loop import make_controller, reach_task
-    from harness.timing import duration_stats
+    from balance_harness.controllers.base import RobotState
+    from balance_harness.measure.timing import duration_stats
+    from balance_harness.trial.loop import make_controller, reach_task
 
     task = reach_task(scenario, nom, rec.q[0])
     ours = make_controller("classic", nom, scenario, 0.0, 0.0, task)

@@ -1,11 +1,12 @@
 """``balance-harness replay``: a trial's MCAP log in the rerun viewer (or an ``.rrd`` file).
 
-``replay TRIAL.mcap [--save OUT.rrd | --serve]`` reads the log (:func:`harness.mcap_log.read_trial`),
-derives its pictures (:mod:`harness.derive`: body poses from the logged ``q``, support polygon,
-capture-point polytope and robust polygon for the robust controllers) and sends everything to rerun
-column by column (``rr.send_columns``, one call per entity for the whole trial) on the ``sim_time``
-timeline, with an embedded blueprint: a 3D view of ``world``, a top view of the feet and time series.
-What the controller did not log (an optional diagnostic absent from the log) is not drawn.
+``replay TRIAL.mcap [--save OUT.rrd | --serve]`` reads the log
+(:func:`balance_harness.logs.mcap_log.read_trial`), derives its pictures
+(:mod:`balance_harness.pictures.derive`: body poses from the logged ``q``, support polygon, capture-point
+polytope and robust polygon for the robust controllers) and sends everything to rerun column by column
+(``rr.send_columns``, one call per entity for the whole trial) on the ``sim_time`` timeline, with an embedded
+blueprint: a 3D view of ``world``, a top view of the feet and time series. What the controller did not log (an
+optional diagnostic absent from the log) is not drawn.
 
 ``replay DIR [--fell]`` lists the trials of a batch directory (``DIR/<cell_label>/<controller>-<k>.mcap``,
 with ``DIR/results.jsonl`` when present); ``replay DIR --trial CELL_LABEL/CONTROLLER-K`` replays one.
@@ -42,10 +43,17 @@ from typing import Any
 
 import numpy as np
 
-from harness import derive
-from harness.geometry import matrix_to_quat_xyzw
-from harness.mcap_log import MD_RESULT, LogError, TrialLog, decode_result, read_metadata, read_trial
-from harness.visuals import robot_visuals, urdf_visuals
+from balance_harness.logs.mcap_log import (
+    MD_RESULT,
+    LogError,
+    TrialLog,
+    decode_result,
+    read_metadata,
+    read_trial,
+)
+from balance_harness.pictures import derive
+from balance_harness.pictures.geometry import matrix_to_quat_xyzw
+from balance_harness.pictures.visuals import robot_visuals, urdf_visuals
 
 TIMELINE = "sim_time"
 APP_ID = "balance-harness"
@@ -166,7 +174,7 @@ def build_blueprint(log: TrialLog, kin: derive.Kinematics | None = None, polytop
 
 def _title(log: TrialLog) -> str:
     """``robust, reach_far m10_c40 trial 5 (seed …)`` in a batch; bounds and seed for a single run."""
-    from harness.trial import cell_label
+    from balance_harness.trial.spec import cell_label
 
     tr = log.trial
     head = f"{tr.get('controller', '?')}, {_scenario(log).get('name', 'trial')}"
@@ -478,9 +486,10 @@ def _spawn_viewer(rec: Any, blueprint: Any) -> None:
     """Spawn the native viewer (the ``rerun`` executable of this environment, even if not on PATH).
 
     Raises:
-        harness.cli.UsageError: the viewer cannot be started (e.g. no display); suggests ``--save``.
+        balance_harness.cli.main.UsageError: the viewer cannot be started (e.g. no display); suggests
+            ``--save``.
     """
-    from harness.errors import UsageError
+    from balance_harness.errors import UsageError
 
     if sys.platform.startswith("linux") and not (
         os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")

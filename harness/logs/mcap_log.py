@@ -1,10 +1,10 @@
 """MCAP trial logs: :class:`TrialRecorder` writes one trial, :func:`read_trial` reads it back.
 
 A log (format :data:`FORMAT`) is a chunked, indexed MCAP file (zstd-compressed chunks) with one channel,
-``/steps`` (``balance_harness.StepBlock``, protobuf, :mod:`harness.proto.step`): one message per flush
-holding what its control steps computed and measured, field by field. It records, it does not draw:
+``/steps`` (``balance_harness.StepBlock``, protobuf, :mod:`balance_harness.logs.proto.step`): one message
+per flush holding what its control steps computed and measured, field by field. It records, it does not draw:
 the body poses, support polygon, capture-point polytope and robust polygon are derived from it at
-replay or export time (:mod:`harness.derive`; ``balance-harness replay``, ``balance-harness
+replay or export time (:mod:`balance_harness.pictures.derive`; ``balance-harness replay``, ``balance-harness
 export-foxglove``). A message's ``log_time`` is the simulation time of its first step in nanoseconds.
 See ``docs/log-format.md``.
 
@@ -57,7 +57,7 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from harness.proto.step import STEP_FIELDS, Step, StepBlock, StepField
+from balance_harness.logs.proto.step import STEP_FIELDS, Step, StepBlock, StepField
 
 #: value of ``layout["format"]``; bumped when a field or the layout changes meaning
 FORMAT = "balance-harness-trial/3"
@@ -126,7 +126,9 @@ if _HARNESS_ARGS != (
     "hand_pos",
     "disturbance_forces",
 ):
-    raise ImportError(f"harness.mcap_log: record()'s arguments are not the harness fields {_HARNESS_ARGS}")
+    raise ImportError(
+        f"balance_harness.logs.mcap_log: record()'s arguments are not the harness fields {_HARNESS_ARGS}"
+    )
 
 
 class LogError(ValueError):
@@ -264,7 +266,7 @@ class _Column:
 
 
 class TrialRecorder:
-    """Writes one trial's MCAP log (implements :class:`harness.recorder.StepRecorder`).
+    """Writes one trial's MCAP log (implements :class:`balance_harness.logs.recorder.StepRecorder`).
 
     Args:
         path: output ``.mcap`` file (parent directories are created).
@@ -368,7 +370,7 @@ class TrialRecorder:
             q: measured configuration, Pinocchio conventions.  # (nq,)
             v: measured velocity, Pinocchio conventions.  # (nv,)
             out: the controller's output: ``out.tau`` [N·m] (na,) is required, the diagnostics of
-                :data:`harness.proto.step.STEP_FIELDS` are read from it when present.
+                :data:`balance_harness.logs.proto.step.STEP_FIELDS` are read from it when present.
             com: true CoM [m].  # (3,)
             com_vel: true CoM velocity [m/s].  # (3,)
             cp: true capture point [m].  # (2,)
@@ -556,8 +558,8 @@ class TrialLog:
         metadata: ``{record name: {key: value}}``: ``trial``, ``versions``, ``layout``, ``result``.
         attachments: ``{name: bytes}``.
         steps: per-step arrays from ``/steps`` (or ``/step``), keyed by
-            :data:`harness.proto.step.STEP_FIELDS` name, first axis = step (T), float64 (the ``floats``
-            fields hold the logged float32 values exactly).
+            :data:`balance_harness.logs.proto.step.STEP_FIELDS` name, first axis = step (T), float64 (the
+            ``floats`` fields hold the logged float32 values exactly).
             Matrices have their logical shape (``contact_forces`` (T, nc, 3), ``cp_rows_slack``
             (T, ns_max)); rows beyond a step's count, and the steps where an optional field is absent,
             are NaN. Optional scalars (``qp_status``, ``qp_iterations``, ...) are float64, NaN where

@@ -9,8 +9,8 @@ states, each in its own process:
 2. ``gate dump STATES.npz OUT.npz`` (once per checkout): rebuild each trial's true robot, set the
    recorded states one after the other and run every controller on them, tick by tick (so warm starts
    and fallbacks see the trial's history), keeping the QP's data (for controllers built on
-   :class:`controllers.qp.BlockQP`; its inequality rows block by block, in the blocks' order, so that a
-   change of their layout compares), the torques, the QP status, the diagnostics' arrays and the
+   :class:`balance_harness.controllers.qp.BlockQP`; its inequality rows block by block, in the blocks' order,
+   so that a change of their layout compares), the torques, the QP status, the diagnostics' arrays and the
    harness's true quantities;
 3. ``gate compare A.npz B.npz``: the largest relative difference of each quantity, the torques split by
    QP status; exit status 1 when the QP data or the true quantities differ by more than ``--rtol``
@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.errors import UsageError
+from balance_harness.errors import UsageError
 
 QP_FIELDS = ("H", "g", "A", "b", "C", "lo", "up")
 TRUE_FIELDS = ("com", "com_vel", "cp", "hand", "points")
@@ -41,11 +41,11 @@ _PADDED = ("polygon_B", "polygon_b", "cp_rows_A", "cp_rows_u", "robust_offset")
 
 def _trial_sim(meta: dict[str, Any]) -> tuple[Any, Any, Any]:
     """The scenario, nominal model and true robot (``TrueRobot``) of a recorded trial."""
-    from harness.loop import TrueRobot, resolve_errors
-    from harness.scenario import loads
-    from harness.trial import TrialSpec
-    from models.mjcf import SimOptions, build_true_model
-    from models.nominal import nominal
+    from balance_harness.models.mjcf import SimOptions, build_true_model
+    from balance_harness.models.nominal import nominal
+    from balance_harness.trial.loop import TrueRobot, resolve_errors
+    from balance_harness.trial.scenario import loads
+    from balance_harness.trial.spec import TrialSpec
 
     sc = loads(meta["scenario"])
     nom = nominal(sc.robot, sc.rotor_inertia)
@@ -83,11 +83,11 @@ def record(scenario_path: str, cells: list[int], trials: int, ticks: int, contro
     """
     from dataclasses import replace
 
-    from controllers.base import ControllerError
-    from harness.loop import run_trial
-    from harness.scenario import load
-    from harness.scenario import scenario_path as resolve
-    from harness.trial import TrialSpec, trial_seed
+    from balance_harness.controllers.base import ControllerError
+    from balance_harness.trial.loop import run_trial
+    from balance_harness.trial.scenario import load
+    from balance_harness.trial.scenario import scenario_path as resolve
+    from balance_harness.trial.spec import TrialSpec, trial_seed
 
     sc = load(scenario_path, [])
     # the scenario's own text, not ``to_toml`` (which writes every parameter, new ones included, so that
@@ -132,8 +132,8 @@ def dump(states: Path, controllers: list[str], out: Path) -> int:
     Returns:
         The number of steps replayed (trials × controllers × ticks).
     """
-    from controllers.base import ControlOutput, RobotState
-    from harness.loop import make_controller, reach_task
+    from balance_harness.controllers.base import ControlOutput, RobotState
+    from balance_harness.trial.loop import make_controller, reach_task
 
     rec = np.load(states)
     metas = json.loads(str(rec["meta"]))
@@ -190,8 +190,8 @@ def dump(states: Path, controllers: list[str], out: Path) -> int:
 def _inequality_rows_by_block(blocks: Any) -> np.ndarray:
     """The indices of the QP's inequality rows, block after block in the blocks' order.
 
-    A :class:`controllers.qp.BlockQP` may lay the rows out in another order (the lazy blocks' last): the
-    dump compares the rows of each block, wherever they are.
+    A :class:`balance_harness.controllers.qp.BlockQP` may lay the rows out in another order (the lazy blocks'
+    last): the dump compares the rows of each block, wherever they are.
     """
     rows = [blocks.rows(b.name) for b in blocks.blocks if b.kind == "ineq"]
     return np.concatenate([np.arange(r.start, r.stop) for r in rows] or [np.zeros(0, dtype=np.int64)])

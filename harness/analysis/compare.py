@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from harness import report
+from balance_harness.analysis import report
 
 
 def pair_rows(
@@ -82,7 +82,7 @@ def side_by_side_markdown(
     """The Markdown table of two batches' summaries (cells and controllers present in both).
 
     Args:
-        a: the first batch's cell summaries (:func:`harness.report.summarize`).
+        a: the first batch's cell summaries (:func:`balance_harness.analysis.report.summarize`).
         b: the second batch's.
         label_a: the first batch's column label.
         label_b: the second's.
@@ -141,7 +141,7 @@ def _err(x: float | None) -> str:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     """Print (and optionally write) the side-by-side table of two batch directories."""
-    from harness.errors import UsageError
+    from balance_harness.errors import UsageError
 
     rows = []
     for d in (args.dir_a, args.dir_b):

@@ -10,7 +10,7 @@ or a value out of range is a :class:`ScenarioError` naming the key, the value an
 ``--set key=value`` (``duration=1.0``, ``task.kp_reach=200``, ``controllers.classic.cp_margin=0.01``)
 overrides any field after loading, with the same checks.
 
-Controller names resolve through :mod:`controllers.registry` (built-ins, entry points,
+Controller names resolve through :mod:`balance_harness.controllers.registry` (built-ins, entry points,
 ``module:factory`` paths) when a scenario is loaded, so that an unknown controller or a bad parameter is
 reported before any trial runs.
 
@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_type_hints
 
-from controllers.params import (
+from balance_harness.controllers.params import (
     ParamsError,
     allowed_text,
     build,
@@ -291,8 +291,8 @@ def migrate(data: Mapping[str, Any]) -> dict[str, Any]:
 
 def _resolve_controllers(tables: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """Resolve every controller name and validate its table; return the full tables (defaults included)."""
-    from controllers.base import ControllerError
-    from controllers.registry import params_table, parse_params, resolve
+    from balance_harness.controllers.base import ControllerError
+    from balance_harness.controllers.registry import params_table, parse_params, resolve
 
     out = {}
     for i, (name, tab) in enumerate(tables.items()):
@@ -370,7 +370,7 @@ def _cross_checks(s: Scenario) -> None:
             f"control_period = {s.control_period} is not allowed: must be a whole multiple of "
             f"sim.timestep = {s.sim.timestep}"
         )
-    from models.robot import ROBOTS, RobotError, link_names
+    from balance_harness.models.robot import ROBOTS, RobotError, link_names
 
     if s.robot not in ROBOTS:
         raise ScenarioError(f"robot = {s.robot!r}: known robots are {', '.join(sorted(ROBOTS))}")
@@ -390,8 +390,8 @@ def _cross_checks(s: Scenario) -> None:
         if math.sqrt(sum(x * x for x in d.direction)) < 1e-9:
             raise ScenarioError(f"disturbance[{i}].direction = {d.direction!r}: expected a non-zero vector")
     if s.uncertainty.exact_com_links:
-        from models.inertial import InertialErrorsError, match_links
-        from models.nominal import nominal
+        from balance_harness.models.inertial import InertialErrorsError, match_links
+        from balance_harness.models.nominal import nominal
 
         try:
             match_links(nominal(s.robot).links, s.uncertainty.exact_com_links)
@@ -485,10 +485,10 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
 
 
 def shipped_scenarios() -> dict[str, Path]:
-    """The scenario files shipped with the package (``harness.scenarios``), by name (the file's stem)."""
+    """The scenario files shipped with the package (``balance_harness.scenarios``), by the file's stem."""
     import importlib.resources
 
-    root = importlib.resources.files("harness.scenarios")
+    root = importlib.resources.files("balance_harness.scenarios")
     files = sorted((e for e in root.iterdir() if e.name.endswith(".toml")), key=lambda e: e.name)
     return {Path(e.name).stem: Path(str(e)) for e in files}
 
@@ -590,8 +590,8 @@ def schema_markdown() -> str:
 
     The scenario's own keys, then the parameters of the built-in controllers (their schemas).
     """
-    from controllers.robust import RobustConfig
-    from controllers.tsid import TSIDConfig
+    from balance_harness.controllers.robust import RobustConfig
+    from balance_harness.controllers.tsid import TSIDConfig
 
     head = ["| key | default | allowed | meaning |", "|---|---|---|---|"]
     rows = list(head)

@@ -1,7 +1,7 @@
-"""The interface between the trial loop and whatever records its steps (``harness.mcap_log.TrialRecorder``).
+"""The interface between the trial loop and whatever records its steps (``mcap_log.TrialRecorder``).
 
-Kept apart from :mod:`harness.mcap_log` so that the loop can name the type without importing the MCAP
-and protobuf libraries (an unlogged trial never imports them).
+Kept apart from :mod:`balance_harness.logs.mcap_log` so that the loop can name the type without importing
+the MCAP and protobuf libraries (an unlogged trial never imports them).
 """
 
 from __future__ import annotations
@@ -44,9 +44,9 @@ class StepRecorder(Protocol):
             t: simulation time [s].
             q: measured configuration, Pinocchio conventions.  # (nq,)
             v: measured velocity, Pinocchio conventions.  # (nv,)
-            out: the controller's output of the step (``controllers.base.ControlOutput``): ``out.tau``
-                are the torques applied [N·m] (na,); ``out.diagnostics`` (optional) the controller's
-                diagnostics.
+            out: the controller's output of the step (``balance_harness.controllers.base.ControlOutput``):
+                ``out.tau`` are the torques applied [N·m] (na,); ``out.diagnostics`` (optional) the
+                controller's diagnostics.
             com: true CoM [m].  # (3,)
             com_vel: true CoM velocity [m/s].  # (3,)
             cp: true capture point [m].  # (2,)

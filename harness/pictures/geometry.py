@@ -1,8 +1,9 @@
 """Planar geometry for drawing a trial: polygons from half-planes, margins, arrow orientations.
 
-Used by the replay (:mod:`harness.replay`), the Foxglove export (:mod:`harness.foxglove`), the
-derivation of a log's pictures (:mod:`harness.derive`) and the capture-point plot
-(:func:`harness.report.plot_capture_points`). numpy only.
+Used by the replay (:mod:`balance_harness.pictures.replay`), the Foxglove export
+(:mod:`balance_harness.pictures.foxglove`), the derivation of a log's pictures
+(:mod:`balance_harness.pictures.derive`) and the capture-point plot
+(:func:`balance_harness.analysis.report.plot_capture_points`). numpy only.
 """
 
 from __future__ import annotations

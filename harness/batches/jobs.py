@@ -1,7 +1,7 @@
 """What runs a batch's trials, shared by the executors: jobs, the row of a job, the in-flight window.
 
-:mod:`harness.batch` (the local pool) and :mod:`harness.ray_executor` (Ray) both build on this module; it
-imports neither of them.
+:mod:`balance_harness.batches.batch` (the local pool) and :mod:`balance_harness.batches.ray_executor` (Ray)
+both build on this module; it imports neither of them.
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from harness.trial import RESULT_FIELDS, TrialSpec
+from balance_harness.trial.spec import RESULT_FIELDS, TrialSpec
 
-#: a function running one trial (``harness.loop.run_trial`` or a test fake)
+#: a function running one trial (``balance_harness.trial.loop.run_trial`` or a test fake)
 TrialFn = Callable[[TrialSpec], Mapping[str, Any]]
 
 
@@ -112,8 +112,8 @@ def run_job(trial_fn: TrialFn, job: Job) -> dict[str, Any]:
     """Run one job and return its ``results.jsonl`` row; never raises for an error inside the trial.
 
     A trial that raises is a row with ``status`` "error" and the traceback in ``error``. A trial whose row
-    lacks a :data:`~harness.trial.RESULT_FIELDS` field, or contradicts its spec (controller, seed, bounds,
-    cell, trial, errors hash), is also an "error" row (keeping the metrics it returned).
+    lacks a :data:`~balance_harness.trial.spec.RESULT_FIELDS` field, or contradicts its spec (controller,
+    seed, bounds, cell, trial, errors hash), is also an "error" row (keeping the metrics it returned).
     """
     t0 = time.perf_counter()
     try:

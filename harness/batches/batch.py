@@ -6,8 +6,8 @@ finished trial is appended at once as one JSON line to ``DIR/results.jsonl`` (fl
 batch killed at any point loses at most the trials in flight; re-running the same command skips every
 ``(cell, trial, controller)`` already recorded and runs the rest. See docs/batches.md.
 
-Sub-commands (registered by :func:`register`): ``batch``, ``report`` (:mod:`harness.report`) and
-``reproduce`` (the paper's Tests 1 and 2 with their Tables 2 and 3 beside ours).
+Sub-commands (registered by :func:`register`): ``batch``, ``report`` (:mod:`balance_harness.analysis.report`)
+and ``reproduce`` (the paper's Tests 1 and 2 with their Tables 2 and 3 beside ours).
 """
 
 from __future__ import annotations
@@ -28,9 +28,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from harness import report
-from harness.errors import UsageError
-from harness.jobs import (
+from balance_harness.analysis import report
+from balance_harness.analysis.paper_tables import TABLE_2, TABLE_3, PaperTable
+from balance_harness.batches.jobs import (
     BatchError,
     Executor,
     InflightWindow,
@@ -40,9 +40,9 @@ from harness.jobs import (
     _finish_row,
     run_job,
 )
-from harness.paper_tables import TABLE_2, TABLE_3, PaperTable
-from harness.scenario import Scenario, ScenarioError, load, loads
-from harness.trial import SINGLE_THREAD_ENV, TrialSpec, cell_label, trial_seed
+from balance_harness.errors import UsageError
+from balance_harness.trial.scenario import Scenario, ScenarioError, load, loads
+from balance_harness.trial.spec import SINGLE_THREAD_ENV, TrialSpec, cell_label, trial_seed
 
 __all__ = [
     "BatchError",
@@ -117,8 +117,8 @@ def plan_jobs(
     Raises:
         UsageError: a cell index out of range, or two cells with the same label.
     """
-    from models.inertial import InertialErrors
-    from models.nominal import nominal
+    from balance_harness.models.inertial import InertialErrors
+    from balance_harness.models.nominal import nominal
 
     grid = scenario.cells
     labels = [cell_label(m, c) for m, c in grid]
@@ -133,7 +133,7 @@ def plan_jobs(
     for i in idx:
         if not 0 <= i < len(grid):
             raise UsageError(f"cell {i} is out of range: the grid has cells 0..{len(grid) - 1}")
-    from harness.loop import exact_com_links
+    from balance_harness.trial.loop import exact_com_links
 
     nom = nominal(scenario.robot)
     links, exact = nom.links, exact_com_links(scenario, nom)
@@ -172,7 +172,7 @@ def _worker_init(parent_pid: int, warm_robot: str | None) -> None:
     """Worker start-up: the orphan watchdog, and the nominal model built once per worker process."""
     threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True).start()
     if warm_robot is not None:
-        from models.nominal import nominal
+        from balance_harness.models.nominal import nominal
 
         nominal(warm_robot)  # functools.cache: every trial of this worker reuses it
 
@@ -189,7 +189,7 @@ def local_executor(jobs: Sequence[Job], trial_fn: TrialFn, workers: int) -> Iter
     """
     if not jobs:
         return
-    from harness.loop import run_trial
+    from balance_harness.trial.loop import run_trial
 
     warm = jobs[0].spec.scenario.robot if trial_fn is run_trial else None
     # the spawned workers inherit this environment (this process runs no trial)
@@ -229,8 +229,8 @@ def local_executor(jobs: Sequence[Job], trial_fn: TrialFn, workers: int) -> Iter
 
 
 def _ray_executor(jobs: Sequence[Job], trial_fn: TrialFn, workers: int) -> Iterator[dict[str, Any]]:
-    """The Ray executor with its defaults (:mod:`harness.ray_executor`; ``ray`` imported only here)."""
-    from harness.ray_executor import ray_executor
+    """The Ray executor with its defaults (``ray`` is imported here only)."""
+    from balance_harness.batches.ray_executor import ray_executor
 
     return ray_executor(jobs, trial_fn, workers)
 
@@ -271,8 +271,8 @@ def _write_text_atomic(path: Path, text: str) -> None:
 
 def numerics_versions() -> dict[str, str]:
     """Versions of :data:`NUMERICS_PACKAGES` and the proxsuite build in use (SSE unless overridden)."""
-    from controllers.qp_backend import build_name
-    from harness.mcap_log import distribution_version
+    from balance_harness.controllers.qp_backend import build_name
+    from balance_harness.logs.mcap_log import distribution_version
 
     out = {name: distribution_version(name) for name in NUMERICS_PACKAGES}
     out["proxsuite build"] = build_name()
@@ -441,8 +441,8 @@ def run_batch(
         cells: cell indices to run (None: the whole grid).
         workers: parallel workers (None: ``os.cpu_count()``); capped at the number of pending jobs.
         log: write each trial's MCAP log to ``out_dir/<cell_label>/<controller>-<trial>.mcap``.
-        trial_fn: the trial function (None: :func:`harness.loop.run_trial`); must be picklable (a
-            module-level function) for a process pool.
+        trial_fn: the trial function (None: :func:`balance_harness.trial.loop.run_trial`); must be picklable
+            (a module-level function) for a process pool.
         executor: a name in :data:`EXECUTORS` or an :class:`Executor`.
         progress: show a tqdm progress bar on stderr.
 
@@ -450,7 +450,7 @@ def run_batch(
         UsageError: bad workers, cells or executor; a directory of another scenario, or locked.
         BatchError: the executor broke (the rows written so far are kept).
     """
-    from harness.loop import run_trial
+    from balance_harness.trial.loop import run_trial
 
     out = Path(out_dir)
     fn: TrialFn = trial_fn if trial_fn is not None else run_trial
@@ -465,8 +465,8 @@ def run_batch(
         raise UsageError(f"--workers {n_workers} is not allowed: must be >= 1")
     jobs = plan_jobs(scenario, out, cells, log)
     if fn is run_trial and jobs:  # every controller is built once here, before any trial runs
-        from controllers.base import ControllerError
-        from harness.loop import check_controllers
+        from balance_harness.controllers.base import ControllerError
+        from balance_harness.trial.loop import check_controllers
 
         try:
             check_controllers(scenario)
@@ -549,7 +549,8 @@ def resolve_trial_fn() -> TrialFn:
     """The trial function: the test-only fake named by ``$BALANCE_HARNESS_FAKE_TRIAL``, else the real loop.
 
     Raises:
-        UsageError: the fake cannot be imported, or the real loop (``harness.loop``) is not available.
+        UsageError: the fake cannot be imported, or the real loop (``balance_harness.trial.loop``) is not
+            available.
     """
     spec = os.environ.get(FAKE_TRIAL_ENV)
     if spec:
@@ -564,10 +565,12 @@ def resolve_trial_fn() -> TrialFn:
             raise UsageError(f"{FAKE_TRIAL_ENV}={spec!r}: not a function")
         return fn  # type: ignore[no-any-return]
     try:
-        importlib.import_module("harness.loop")
+        importlib.import_module("balance_harness.trial.loop")
     except ImportError as exc:
-        raise UsageError(f"the trial loop is not available (cannot import harness.loop: {exc})") from exc
-    from harness.loop import run_trial
+        raise UsageError(
+            f"the trial loop is not available (cannot import balance_harness.trial.loop: {exc})"
+        ) from exc
+    from balance_harness.trial.loop import run_trial
 
     return run_trial
 
@@ -615,7 +618,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
     fn = resolve_trial_fn()
     executor: str | Executor = args.executor
     if args.executor == "ray":
-        from harness.ray_executor import RayExecutor
+        from balance_harness.batches.ray_executor import RayExecutor
 
         executor = RayExecutor(
             address=args.address,
@@ -675,7 +678,7 @@ def reproduce_markdown(out: Path, parts: Sequence[tuple[PaperTable, Scenario, re
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """``balance-harness reproduce``: Tests 1 and 2 over their full grids, compared with the paper."""
-    from harness.scenario import shipped_scenarios
+    from balance_harness.trial.scenario import shipped_scenarios
 
     shipped = shipped_scenarios()
     missing = [t.scenario for t in REPRODUCE_TESTS if t.scenario not in shipped]

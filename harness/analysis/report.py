@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from harness.paper_tables import PAPER_TABLES, PaperTable
+from balance_harness.analysis.paper_tables import PAPER_TABLES, PaperTable
 
 RESULTS_FILE = "results.jsonl"
 SCENARIO_FILE = "scenario.toml"
@@ -720,9 +720,10 @@ def shift_bins(
 ) -> tuple[list[ShiftBin], int]:
     """Pool the ok rows of every cell into bins of the true robot's CoM shift ``Δc_x``, per controller.
 
-    ``Δc`` is the true-minus-nominal whole-body CoM at the reference posture (``models.nominal.com_shift``)
-    [mm]. The errors are re-derived from the row's seed and bounds (as the batch samples them) and
-    checked against the row's ``errors_hash``; rows whose errors cannot be re-derived are counted, not used.
+    ``Δc`` is the true-minus-nominal whole-body CoM at the reference posture
+    (``balance_harness.models.nominal.com_shift``) [mm]. The errors are re-derived from the row's seed and
+    bounds (as the batch samples them) and checked against the row's ``errors_hash``; rows whose errors cannot
+    be re-derived are counted, not used.
 
     Args:
         rows: result rows.
@@ -733,8 +734,8 @@ def shift_bins(
     Returns:
         The non-empty bins of :data:`SHIFT_EDGES_MM`, and the number of rows left out.
     """
-    from models.inertial import InertialErrors, match_links
-    from models.nominal import com_shift, nominal
+    from balance_harness.models.inertial import InertialErrors, match_links
+    from balance_harness.models.nominal import com_shift, nominal
 
     nom = nominal(robot)
     exact = match_links(nom.links, exact_com)
@@ -844,7 +845,7 @@ def _scenario_info(directory: Path) -> tuple[str, list[str] | None, str | None, 
     """
     p = directory / SCENARIO_FILE
     if p.exists():
-        from harness.scenario import ScenarioError, loads
+        from balance_harness.trial.scenario import ScenarioError, loads
 
         try:
             s = loads(p.read_text(), resolve_controllers=False)  # the report needs no controller
@@ -943,7 +944,7 @@ def write_report(directory: str | Path, paper: PaperTable | None = None, plots: 
 
 def cmd_report(args: argparse.Namespace) -> int:
     """``balance-harness report DIR``."""
-    from harness.errors import UsageError
+    from balance_harness.errors import UsageError
 
     paper = None
     if args.paper is not None:
@@ -963,7 +964,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Register ``report`` (called by :func:`harness.batch.register`)."""
+    """Register ``report`` (called by :func:`balance_harness.batches.batch.register`)."""
     p = sub.add_parser("report", help="tabulate and plot a batch directory's results.jsonl")
     p.add_argument("dir", help="batch directory (holding results.jsonl)")
     p.add_argument(
@@ -980,11 +981,11 @@ def plot_capture_points(log: Any, path: str | Path, title: str = "") -> None:
     """One trial's real and estimated capture points over the support polygon (the paper's Fig. 1, top view).
 
     The support polygons (first and last step) and the capture-point polytope (last step, robust
-    controllers) are derived from the log (:mod:`harness.derive`); the estimated capture point is drawn
-    when the controller logged it.
+    controllers) are derived from the log (:mod:`balance_harness.pictures.derive`); the estimated capture
+    point is drawn when the controller logged it.
 
     Args:
-        log: a :class:`harness.mcap_log.TrialLog`.
+        log: a :class:`balance_harness.logs.mcap_log.TrialLog`.
         path: output PNG.
         title: figure title (default: the log's file name).
     """
@@ -994,8 +995,8 @@ def plot_capture_points(log: Any, path: str | Path, title: str = "") -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from harness import derive
-    from harness.mcap_log import LogError
+    from balance_harness.logs.mcap_log import LogError
+    from balance_harness.pictures import derive
 
     if log.n_steps == 0:
         raise LogError(f"'{log.path}' holds no control step (the trial stopped before its first flush)")

@@ -1,0 +1,1 @@
+"""Batches: paired trials over a grid, resumable journals, the local and Ray executors."""

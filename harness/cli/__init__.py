@@ -1,0 +1,1 @@
+"""The command line: ``balance-harness <command>`` (also ``python -m balance_harness``)."""
