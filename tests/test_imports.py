@@ -125,3 +125,55 @@ def test_compiled_functions_call_only_compiled_functions_of_their_own_file():
                             "another file: numba's cache would not see that file change)"
                         )
     assert checked >= 20  # the kernels, the bounds, the kinematics, the polygon, the loop's and bridge's
+
+
+#: the parts of the package, lowest first: a part may import only the parts before it (docs/architecture.md)
+LAYERS = (
+    "errors",
+    "models",
+    "controllers",
+    "logs",
+    "trial",
+    "pictures",
+    "analysis",
+    "batches",
+    "measure",
+    "cli",
+)
+#: what the lowest parts may import, where it is less than every part before them
+ALLOWED = {"errors": set(), "models": set(), "controllers": {"models"}, "logs": set()}
+
+
+def part(module: str) -> str:
+    """The part of ``balance_harness.<part>[.<module>]`` (``__main__`` belongs to the CLI)."""
+    name = module.split(".")[1]
+    return "cli" if name == "__main__" else name
+
+
+def parts_graph() -> dict[str, set[str]]:
+    """:func:`import_graph` without the package's own ``__init__`` (it sits above every part)."""
+    return {m: deps for m, deps in import_graph().items() if "." in m}
+
+
+def layer_violations(graph: dict[str, set[str]]) -> list[str]:
+    """``"a -> b"`` for every import of a module of part ``a`` from a part ``b`` that ``a`` may not import."""
+    bad = []
+    for m, deps in graph.items():
+        a = part(m)
+        below = ALLOWED.get(a, set(LAYERS[: LAYERS.index(a)]))
+        bad += [f"{m} -> {d}" for d in sorted(deps) if part(d) != a and part(d) not in below]
+    return bad
+
+
+def test_each_part_imports_only_the_parts_below_it():
+    graph = parts_graph()
+    assert {part(m) for m in graph} <= set(LAYERS) | {"scenarios"}
+    assert layer_violations(graph) == []
+
+
+def test_layer_check_flags_an_upward_import():
+    graph = {
+        "balance_harness.trial.loop": {"balance_harness.analysis.report"},
+        "balance_harness.logs.x": set(),
+    }
+    assert layer_violations(graph) == ["balance_harness.trial.loop -> balance_harness.analysis.report"]
