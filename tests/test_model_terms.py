@@ -85,7 +85,55 @@ def test_an_output_array_it_could_not_write_in_place_is_refused(nom):
     m = nom.model
     feet = (nom.sole_frames[0], nom.sole_frames[1])
     mt = ModelTerms(m, feet, nom.hand_frame)
-    out = dict(mt._ext_out)
+    names = ("M", "nle", "Jcom", "com", "J_feet", "a_feet", "H_feet", "J_hand", "a_hand", "p_hand")
+    out = {name: getattr(mt, name) for name in names}
     out["nle"] = np.zeros(m.nv, dtype=np.float32)  # would be converted to a copy
     with pytest.raises(ValueError, match="output 'nle' must be a C-ordered float64 numpy array"):
         _model_terms.ModelTerms(m.saveToString(), feet, nom.hand_frame, out)
+
+
+def test_the_python_implementation_computes_the_extensions_terms_bit_for_bit(nom):
+    """Without the extension the same Pinocchio calls run through the bindings: the same numbers."""
+    from balance_harness.controllers import model_terms
+
+    m = nom.model
+    feet = (nom.sole_frames[0], nom.sole_frames[1])
+    compiled = ModelTerms(m, feet, nom.hand_frame, backend="compiled")
+    python = ModelTerms(m, feet, nom.hand_frame, backend="python")
+    assert (compiled.backend, python.backend) == ("compiled", "python") and model_terms.BACKEND == "compiled"
+    for q, v in _states(nom, 20, 1):
+        compiled.compute(q, v)
+        python.compute(q, v)
+        np.testing.assert_array_equal(np.triu(python.M), np.triu(compiled.M))
+        for name in ("nle", "Jcom", "com", "J_feet", "a_feet", "H_feet", "J_hand", "a_hand", "p_hand"):
+            np.testing.assert_array_equal(getattr(python, name), getattr(compiled, name), err_msg=name)
+    with pytest.raises(ValueError, match="backend 'fortran' is not allowed"):
+        ModelTerms(m, feet, nom.hand_frame, backend="fortran")  # type: ignore[arg-type]
+
+
+def test_the_environment_variable_chooses_and_one_line_says_which(tmp_path):
+    """``BALANCE_HARNESS_MODEL_TERMS=python`` runs the bindings, and a controller's first tick says so."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import logging; logging.basicConfig(format='%(message)s')\n"
+        "from balance_harness.controllers import model_terms as m\n"
+        "from balance_harness.models.nominal import nominal\n"
+        "n = nominal('talos'); t = m.ModelTerms(n.model, tuple(n.sole_frames[:2]), n.hand_frame)\n"
+        "m.ModelTerms(n.model, tuple(n.sole_frames[:2]), n.hand_frame)\n"
+        "print(m.BACKEND, t.backend)\n"
+    )
+    for value, backend in (("python", "python"), ("auto", "compiled")):
+        env = {**os.environ, "BALANCE_HARNESS_MODEL_TERMS": value}
+        r = subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=tmp_path
+        )
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.split() == [backend, backend]
+        if backend == "python":  # a warning, once per process
+            assert r.stderr.count("Python bindings") == 1, r.stderr
+    env = {**os.environ, "BALANCE_HARNESS_MODEL_TERMS": "fast"}
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode != 0 and "BALANCE_HARNESS_MODEL_TERMS='fast' is not allowed" in r.stderr
