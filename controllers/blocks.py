@@ -108,13 +108,33 @@ class TickTerms:
 
     @staticmethod
     def zeros(nq: int, nv: int) -> TickTerms:
-        """Buffers of the right sizes, all zero."""
+        """Buffers of the right sizes, all zero (the sole rotations the identity).
+
+        Args:
+            nq: configuration size.
+            nv: velocity size.
+        """
         return TickTerms(
-            np.zeros(nq), np.zeros(nv), np.zeros((nv, nv)), np.zeros(nv), np.zeros((2, 6, nv)),
-            np.zeros((2, 6)), np.zeros((2, 3)), np.tile(np.eye(3), (2, 1, 1)), np.zeros((2, 6, nv)),
-            np.zeros((8, 3)), np.zeros((3, nv)), np.zeros(3), np.zeros(3), np.zeros((2, nv)), np.zeros(3),
-            np.zeros(3), np.zeros(3), np.zeros((MAX_POLY_ROWS, 2)), np.zeros(MAX_POLY_ROWS),
-        )  # fmt: skip
+            q=np.zeros(nq),
+            v=np.zeros(nv),
+            M=np.zeros((nv, nv)),
+            h=np.zeros(nv),
+            jf=np.zeros((2, 6, nv)),
+            foot_drift=np.zeros((2, 6)),
+            sole_pos=np.zeros((2, 3)),
+            sole_rot=np.tile(np.eye(3), (2, 1, 1)),
+            jc=np.zeros((2, 6, nv)),
+            points=np.zeros((8, 3)),
+            jh=np.zeros((3, nv)),
+            hand_drift=np.zeros(3),
+            hand_pos=np.zeros(3),
+            jcom_xy=np.zeros((2, nv)),
+            com=np.zeros(3),
+            com_vel=np.zeros(3),
+            com_drift=np.zeros(3),
+            B=np.zeros((MAX_POLY_ROWS, 2)),
+            b=np.zeros(MAX_POLY_ROWS),
+        )
 
 
 def contact_wrench_cone(half_x: float, half_y: float, mu: float) -> np.ndarray:

@@ -12,6 +12,7 @@ sole frame at the sole rectangle's centre), wrench variables scaled by ``s`` (``
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -19,6 +20,98 @@ from numba import njit
 GRAVITY = 9.81  # [m/s²]
 
 # The kernels are untyped for mypy (numba infers their types); their callers are typed.
+#
+# Records: a kernel's argument that is one of the NamedTuples below may also be the plain tuple of its
+# arrays, in its fields' order; the kernel names them (``SoleGeometry(*sole)``, free in compiled code). A
+# caller on the 500 Hz path passes the plain tuple: numba types a tuple's arrays in C at each call, a
+# NamedTuple's in Python, about 0.2 µs an array (the 29 of tick_terms: 5 µs a tick). The records are
+# defined in this file for the reason of the rule of :func:`tick_terms`.
+
+
+class PinocchioTerms(NamedTuple):
+    """Pinocchio's outputs of a tick.
+
+    The arrays of :class:`balance_harness.controllers.model_terms.ModelTerms` of the same names.
+
+    Attributes:
+        M: mass matrix, its upper triangle filled [kg, kg·m, kg·m²].  # (nv, nv)
+        nle: bias forces [N, N·m].  # (nv,)
+        Jcom: CoM Jacobian.  # (3, nv)
+        com: rows: the CoM [m], its velocity [m/s], its acceleration at ``v̇ = 0`` [m/s²].  # (3, 3)
+        J_feet: the soles' Jacobians, LOCAL_WORLD_ALIGNED (linear rows first).  # (2, 6, nv)
+        a_feet: the soles' spatial accelerations at ``v̇ = 0`` (linear first).  # (2, 6)
+        H_feet: the soles' placements, homogeneous.  # (2, 4, 4)
+        J_hand: the hand's Jacobian, LOCAL_WORLD_ALIGNED (linear rows first).  # (6, nv)
+        a_hand: the hand's classical acceleration at ``v̇ = 0`` [m/s²].  # (3,)
+        p_hand: the hand's position [m].  # (3,)
+    """
+
+    M: np.ndarray
+    nle: np.ndarray
+    Jcom: np.ndarray
+    com: np.ndarray
+    J_feet: np.ndarray
+    a_feet: np.ndarray
+    H_feet: np.ndarray
+    J_hand: np.ndarray
+    a_hand: np.ndarray
+    p_hand: np.ndarray
+
+
+class SoleGeometry(NamedTuple):
+    """The sole rectangle, in the sole frame (both feet's).
+
+    Attributes:
+        centre: the rectangle's centre [m].  # (3,)
+        corners: its corners [m].  # (4, 3)
+    """
+
+    centre: np.ndarray
+    corners: np.ndarray
+
+
+class TickArrays(NamedTuple):
+    """The arrays :func:`tick_terms` fills.
+
+    Views of the :class:`balance_harness.controllers.blocks.TickTerms` arrays of the same names, and ``xi``.
+
+    Attributes:
+        M: the symmetric mass matrix [kg, kg·m, kg·m²].  # (nv, nv)
+        h: bias forces [N, N·m].  # (nv,)
+        jcom_xy: the CoM Jacobian's xy rows.  # (2, nv)
+        com: CoM [m].  # (3,)
+        com_vel: CoM velocity [m/s].  # (3,)
+        com_drift: CoM acceleration at ``v̇ = 0`` [m/s²].  # (3,)
+        jf: the soles' Jacobians, LOCAL_WORLD_ALIGNED.  # (2, 6, nv)
+        foot_drift: the soles' spatial accelerations at ``v̇ = 0``.  # (2, 6)
+        sole_pos: the soles' origins [m].  # (2, 3)
+        sole_rot: their rotations.  # (2, 3, 3)
+        jc: the wrench Jacobians (:func:`contact_terms`).  # (2, 6, nv)
+        points: the sole corners, world [m].  # (8, 3)
+        jh: the hand Jacobian's linear rows.  # (3, nv)
+        hand_drift: the hand's classical acceleration at ``v̇ = 0`` [m/s²].  # (3,)
+        hand_pos: the hand's position [m].  # (3,)
+        rhs_point: eq. (2)'s point (:func:`capture_point_terms`) [m].  # (2,)
+        xi: the estimated capture point [m].  # (2,)
+    """
+
+    M: np.ndarray
+    h: np.ndarray
+    jcom_xy: np.ndarray
+    com: np.ndarray
+    com_vel: np.ndarray
+    com_drift: np.ndarray
+    jf: np.ndarray
+    foot_drift: np.ndarray
+    sole_pos: np.ndarray
+    sole_rot: np.ndarray
+    jc: np.ndarray
+    points: np.ndarray
+    jh: np.ndarray
+    hand_drift: np.ndarray
+    hand_pos: np.ndarray
+    rhs_point: np.ndarray
+    xi: np.ndarray
 
 
 @njit(cache=True)
@@ -46,22 +139,20 @@ def log3(r, out):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def contact_terms(jf, rot, pos, centre, corners, jc, points):  # type: ignore[no-untyped-def]
+def contact_terms(jf, rot, pos, sole, jc, points):  # type: ignore[no-untyped-def]
     """Wrench Jacobians and corner points of the feet.
 
     Args:
         jf: feet Jacobians at the sole origins, LOCAL_WORLD_ALIGNED (linear rows first).  # (2, 6, nv)
         rot: sole rotations (sole → world).  # (2, 3, 3)
         pos: sole origins, world [m].  # (2, 3)
-        centre: the sole rectangle's centre in the sole frame [m].  # (3,)
-        corners: the sole rectangle's corners in the sole frame [m].  # (4, 3)
+        sole: the sole rectangle (:class:`SoleGeometry` or its tuple, sole frame; ``nk`` corners).
         jc: filled with the LOCAL Jacobians at the centres, ``[Rᵀ (J_v − [R r]× J_ω); Rᵀ J_ω]``, so that a
             wrench ``w`` (sole axes, at the centre) does the generalized force ``jcᵀ w``.  # (2, 6, nv)
-        points: filled with the corners' world positions ``p + R c``, foot by foot [m].  # (8, 3)
-
-    Returns:
-        The mean height of the corners (the floor's) [m].
+        points: filled with the corners' world positions ``p + R c``, foot by foot [m].  # (2 nk, 3)
     """
+    geometry = SoleGeometry(*sole)
+    centre, corners = geometry.centre, geometry.corners
     nv = jf.shape[2]
     nk = corners.shape[0]
     rw = np.empty(3)
@@ -82,10 +173,23 @@ def contact_terms(jf, rot, pos, centre, corners, jc, points):  # type: ignore[no
                 points[nk * k + i, x] = pos[k, x] + (
                     rot[k, x, 0] * corners[i, 0] + rot[k, x, 1] * corners[i, 1] + rot[k, x, 2] * corners[i, 2]
                 )
+
+
+@njit(cache=True)
+def floor_height(points):  # type: ignore[no-untyped-def]
+    """The floor's height under the feet, which sets ``ω`` of eq. (2): the mean height of the corners.
+
+    Args:
+        points: the sole corners, world [m].  # (n, 3)
+
+    Returns:
+        The mean of their ``z`` [m].
+    """
+    n = points.shape[0]
     z = 0.0
-    for i in range(2 * nk):
+    for i in range(n):
         z += points[i, 2]
-    return z / (2 * nk)
+    return z / n
 
 
 @njit(cache=True)
@@ -118,81 +222,60 @@ def capture_point_terms(com, com_vel, com_drift, z_floor, dt, exact, rhs_point, 
 
 
 @njit(cache=True)
-def tick_terms(  # type: ignore[no-untyped-def]
-    m_upper, nle, jcom, com, vcom, acom, feet_jac, feet_acc, feet_placement, hand_jac, hand_acc, hand_pos,
-    centre, corners, cp_dt, exact_cp,
-    M, h, jcom_xy, com_out, com_vel, com_drift, jf, foot_drift, sole_pos, sole_rot, jc, points,
-    jh, hand_drift, hand_pos_out, rhs_point, xi,
-):  # fmt: skip
+def tick_terms(pin_terms, sole, cp_dt, exact_cp, out):  # type: ignore[no-untyped-def]
     """A tick's model terms from Pinocchio's outputs, in one call: the controller's ``TickTerms``.
 
-    Inputs are what Pinocchio returns (``computeAllTerms``, ``centerOfMass`` at the acceleration level, and
-    the frames' Jacobians, accelerations and placements, LOCAL_WORLD_ALIGNED); outputs are the
+    The inputs are what Pinocchio returns (``computeAllTerms``, ``centerOfMass`` at the acceleration level,
+    and the frames' Jacobians, accelerations and placements, LOCAL_WORLD_ALIGNED); the outputs are the
     :class:`balance_harness.controllers.blocks.TickTerms` arrays of the same names. Computes the symmetric
-    ``M``, the wrench Jacobians and sole corners (:func:`contact_terms`) and eq. (2)'s terms
-    (:func:`capture_point_terms`). The caller computes the support polygon of ``points``
-    (:func:`balance_harness.controllers.polygon.support_polygon_rows`): a compiled function calls only the
-    compiled functions of its own file, because numba's cache does not notice a change in another file's.
+    ``M``, the wrench Jacobians and sole corners (:func:`contact_terms`), the floor's height
+    (:func:`floor_height`) and eq. (2)'s terms (:func:`capture_point_terms`). The caller computes the
+    support polygon of ``out.points`` (:func:`balance_harness.controllers.polygon.support_polygon_rows`): a
+    compiled function calls only the compiled functions of its own file, because numba's cache does not
+    notice a change in another file's.
 
     Args:
-        m_upper: Pinocchio's mass matrix (upper triangle filled).  # (nv, nv)
-        nle: bias forces [N, N·m].  # (nv,)
-        jcom: CoM Jacobian.  # (3, nv)
-        com: CoM [m].  # (3,)
-        vcom: CoM velocity [m/s].  # (3,)
-        acom: CoM acceleration at ``v̇ = 0`` [m/s²].  # (3,)
-        feet_jac: the soles' Jacobians.  # 2 × (6, nv)
-        feet_acc: the soles' spatial accelerations at ``v̇ = 0`` (linear first).  # 2 × (6,)
-        feet_placement: the soles' placements, homogeneous.  # 2 × (4, 4)
-        hand_jac: the hand's Jacobian (linear rows first).  # (6, nv)
-        hand_acc: the hand's classical acceleration at ``v̇ = 0`` [m/s²].  # (3,)
-        hand_pos: the hand's position [m].  # (3,)
-        centre: the sole rectangle's centre, sole frame [m].  # (3,)
-        corners: its corners, sole frame [m].  # (4, 3)
+        pin_terms: Pinocchio's outputs (:class:`PinocchioTerms` or its tuple).
+        sole: the sole rectangle (:class:`SoleGeometry` or its tuple).
         cp_dt: ``Δt`` of eq. (2) [s].
         exact_cp: the exact discretization of eq. (2) instead of the paper's.
-        M: filled with the symmetric mass matrix.  # (nv, nv)
-        h: filled with ``nle``.  # (nv,)
-        jcom_xy: filled with the CoM Jacobian's xy rows.  # (2, nv)
-        com_out: filled with ``com``.  # (3,)
-        com_vel: filled with ``vcom``.  # (3,)
-        com_drift: filled with ``acom``.  # (3,)
-        jf: filled with ``feet_jac``.  # (2, 6, nv)
-        foot_drift: filled with ``feet_acc``.  # (2, 6)
-        sole_pos: filled with the soles' origins [m].  # (2, 3)
-        sole_rot: filled with their rotations.  # (2, 3, 3)
-        jc: filled with the wrench Jacobians (:func:`contact_terms`).  # (2, 6, nv)
-        points: filled with the sole corners, world [m].  # (8, 3)
-        jh: filled with the hand Jacobian's linear rows.  # (3, nv)
-        hand_drift: filled with ``hand_acc``.  # (3,)
-        hand_pos_out: filled with ``hand_pos``.  # (3,)
-        rhs_point: filled with eq. (2)'s point (:func:`capture_point_terms`) [m].  # (2,)
-        xi: filled with the estimated capture point [m].  # (2,)
+        out: filled (:class:`TickArrays` or its tuple): ``M`` symmetrized from ``pin_terms.M``;
+            ``h`` := ``nle``; ``jcom_xy`` := ``Jcom``'s xy rows; ``com``, ``com_vel``, ``com_drift`` := the
+            rows of ``pin_terms.com``; ``jf`` := ``J_feet``; ``foot_drift`` := ``a_feet``; ``sole_pos``,
+            ``sole_rot`` from ``H_feet``; ``jc`` and ``points`` (:func:`contact_terms`); ``jh`` :=
+            ``J_hand``'s linear rows; ``hand_drift`` := ``a_hand``; ``hand_pos`` := ``p_hand``;
+            ``rhs_point`` and ``xi`` (:func:`capture_point_terms`).
 
     Returns:
         ``(α [s], γ [s²])``, eq. (2)'s scalars.
     """
-    symmetrize_upper(m_upper, M)
-    nv = M.shape[0]
+    p = PinocchioTerms(*pin_terms)
+    out = TickArrays(*out)
+    symmetrize_upper(p.M, out.M)
+    nle, jcom, jac_hand, com = p.nle, p.Jcom, p.J_hand, p.com
+    nv = out.M.shape[0]
     for col in range(nv):
-        h[col] = nle[col]
-        jcom_xy[0, col] = jcom[0, col]
-        jcom_xy[1, col] = jcom[1, col]
+        out.h[col] = nle[col]
+        out.jcom_xy[0, col] = jcom[0, col]
+        out.jcom_xy[1, col] = jcom[1, col]
         for a in range(3):
-            jh[a, col] = hand_jac[a, col]
+            out.jh[a, col] = jac_hand[a, col]
     for a in range(3):
-        com_out[a] = com[a]
-        com_vel[a] = vcom[a]
-        com_drift[a] = acom[a]
-        hand_drift[a] = hand_acc[a]
-        hand_pos_out[a] = hand_pos[a]
+        out.com[a] = com[0, a]
+        out.com_vel[a] = com[1, a]
+        out.com_drift[a] = com[2, a]
+        out.hand_drift[a] = p.a_hand[a]
+        out.hand_pos[a] = p.p_hand[a]
     for k in range(2):
-        jf[k] = feet_jac[k]
-        foot_drift[k] = feet_acc[k]
-        sole_rot[k] = feet_placement[k][:3, :3]
-        sole_pos[k] = feet_placement[k][:3, 3]
-    z_floor = contact_terms(jf, sole_rot, sole_pos, centre, corners, jc, points)
-    return capture_point_terms(com_out, com_vel, com_drift, z_floor, cp_dt, exact_cp, rhs_point, xi)
+        out.jf[k] = p.J_feet[k]
+        out.foot_drift[k] = p.a_feet[k]
+        out.sole_rot[k] = p.H_feet[k, :3, :3]
+        out.sole_pos[k] = p.H_feet[k, :3, 3]
+    contact_terms(out.jf, out.sole_rot, out.sole_pos, sole, out.jc, out.points)
+    z_floor = floor_height(out.points)
+    return capture_point_terms(
+        out.com, out.com_vel, out.com_drift, z_floor, cp_dt, exact_cp, out.rhs_point, out.xi
+    )
 
 
 @njit(cache=True)

@@ -42,8 +42,9 @@ class QPData:
         C: inequality matrix.  # (n_in, n)
         lo: inequality lower bounds (``-INF``: none).  # (n_in,)
         up: inequality upper bounds (``INF``: none).  # (n_in,)
-        AC: the buffer whose two parts (views) ``A`` and ``C`` are, or None: a solver that takes the rows
-            stacked (DAQP) reads it without copying them (:meth:`stacked_rows`).  # (n_eq + n_in, n)
+        AC: the buffer whose two parts (views) ``A`` and ``C`` are when the QP is made by :meth:`stacked`
+            (or :meth:`zeros`), or None: a solver that takes the rows stacked (DAQP) reads it without
+            copying them (:meth:`stacked_rows`).  # (n_eq + n_in, n)
     """
 
     H: np.ndarray
@@ -56,36 +57,21 @@ class QPData:
     AC: np.ndarray | None = None
     _parts: tuple[np.ndarray, np.ndarray] | None = field(default=None, init=False, repr=False, compare=False)
 
-    def __post_init__(self) -> None:
-        """Note whether ``A`` and ``C`` are the two parts of ``AC`` in memory (checked once, here)."""
-        ac = self.AC
-        if ac is None or not ac.flags.c_contiguous:
-            return
-        start = ac.__array_interface__["data"][0]
-        row = ac.strides[0]
-        a, c = self.A, self.C
-        if (
-            a.shape[0] + c.shape[0] == ac.shape[0]
-            and a.shape[1:] == c.shape[1:] == ac.shape[1:]
-            and a.strides == c.strides == ac.strides
-            and a.__array_interface__["data"][0] == start
-            and c.__array_interface__["data"][0] == start + a.shape[0] * row
-        ):
-            self._parts = (a, c)
+    @staticmethod
+    def stacked(
+        H: np.ndarray, g: np.ndarray, ac: np.ndarray, n_eq: int, b: np.ndarray, lo: np.ndarray, up: np.ndarray
+    ) -> QPData:
+        """A QP whose ``A`` and ``C`` are the first ``n_eq`` rows of ``ac`` and the rest (views)."""
+        qp = QPData(H, g, ac[:n_eq], b, ac[n_eq:], lo, up, ac)
+        qp._parts = (qp.A, qp.C)
+        return qp
 
     @staticmethod
     def zeros(n: int, n_eq: int, n_in: int) -> QPData:
         """An all-zero QP of the given sizes (no inequality bound active), ``A`` and ``C`` stacked."""
         ac = np.zeros((n_eq + n_in, n))
-        return QPData(
-            np.zeros((n, n)),
-            np.zeros(n),
-            ac[:n_eq],
-            np.zeros(n_eq),
-            ac[n_eq:],
-            np.full(n_in, -INF),
-            np.full(n_in, INF),
-            ac,
+        return QPData.stacked(
+            np.zeros((n, n)), np.zeros(n), ac, n_eq, np.zeros(n_eq), np.full(n_in, -INF), np.full(n_in, INF)
         )
 
     @property
@@ -95,12 +81,13 @@ class QPData:
 
     def stacked_rows(self) -> np.ndarray | None:
         """``[A; C]`` without a copy while ``A`` and ``C`` are the two parts of ``AC``; else None."""
-        parts, a, c = self._parts, self.A, self.C
-        # the same arrays as when checked, still views of one buffer (a deep copy or a pickle of the QP
-        # copies them apart: then their base is gone)
-        if parts is not None and a is parts[0] and c is parts[1] and a.base is not None and a.base is c.base:
-            return self.AC
-        return None
+        parts, a, c, ac = self._parts, self.A, self.C, self.AC
+        # the arrays :meth:`stacked` made, still views of one buffer (a deep copy or a pickle of the QP
+        # copies them apart: then they own their data)
+        if parts is None or ac is None or a is not parts[0] or c is not parts[1]:
+            return None
+        owner = ac if ac.base is None else ac.base
+        return ac if a.base is owner and c.base is owner else None
 
     def arrays(self) -> tuple[np.ndarray, ...]:
         """``(H, g, A, b, C, lo, up)`` (proxsuite's order)."""
@@ -230,7 +217,7 @@ class BlockQP:
         q, ac = self.qp, self.qp.AC
         if ac is None:  # QPData.zeros stacks A and C
             raise RuntimeError("the block QP's rows are not stacked")
-        self.screened_qp = QPData(q.H, q.g, q.A, q.b, q.C[:kept], q.lo[:kept], q.up[:kept], ac[: n_eq + kept])
+        self.screened_qp = QPData.stacked(q.H, q.g, ac[: n_eq + kept], n_eq, q.b, q.lo[:kept], q.up[:kept])
         self._lazy_rows = np.array([[kept, n_in]], dtype=np.int64)
 
     @property

@@ -150,7 +150,9 @@ def test_stacked_rows_only_while_a_and_c_are_the_parts_of_ac():
     assert qp.stacked_rows() is None
     ac = np.zeros((3, 3))
     swapped = QPData(np.eye(3), np.zeros(3), ac[1:], np.zeros(2), ac[:1], np.zeros(1), np.zeros(1), ac)
-    assert swapped.stacked_rows() is None  # C before A in the buffer
+    assert swapped.stacked_rows() is None  # not made by QPData.stacked (here: C before A in the buffer)
+    made = QPData.stacked(np.eye(3), np.zeros(3), ac, 1, np.zeros(1), np.zeros(2), np.zeros(2))
+    assert made.stacked_rows() is ac and np.shares_memory(made.C, ac)
 
 
 def test_qpdata_zeros():

@@ -34,7 +34,7 @@ def test_wrench_jacobians_are_the_centre_jacobians(nom):
     rot = np.stack([d.oMf[f].rotation for f in nom.sole_frames])
     pos = np.stack([d.oMf[f].translation for f in nom.sole_frames])
     jc, pts = np.empty_like(jf), np.empty((8, 3))
-    K.contact_terms(jf, rot, pos, centre, corners, jc, pts)
+    K.contact_terms(jf, rot, pos, K.SoleGeometry(centre, corners), jc, pts)
     model = nom.model.copy()
     for k, f in enumerate(nom.sole_frames):
         fr = model.frames[f]
@@ -49,6 +49,25 @@ def test_wrench_jacobians_are_the_centre_jacobians(nom):
         np.testing.assert_allclose(jc[k], pin.getFrameJacobian(model, dd, fid, pin.LOCAL), atol=1e-12)
         for i, c in enumerate(corners):
             np.testing.assert_allclose(pts[4 * k + i], d.oMf[f].act(c), atol=1e-12)
+
+
+def test_a_record_or_its_plain_tuple_gives_the_same_terms():
+    """A record argument may be the NamedTuple or the tuple of its arrays; the floor is their mean z."""
+    rng = np.random.default_rng(4)
+    nv = 8
+    jf = rng.normal(size=(2, 6, nv))
+    rot = np.stack([pin.exp3(rng.normal(size=3)) for _ in range(2)])
+    pos = rng.normal(size=(2, 3))
+    sole = K.SoleGeometry(centre=rng.normal(size=3), corners=rng.normal(size=(4, 3)))
+    results = []
+    for arg in (sole, tuple(sole)):
+        jc, pts = np.empty_like(jf), np.empty((8, 3))
+        K.contact_terms(jf, rot, pos, arg, jc, pts)
+        results.append((jc, pts))
+    np.testing.assert_array_equal(results[0][0], results[1][0])
+    np.testing.assert_array_equal(results[0][1], results[1][1])
+    pts = results[0][1]
+    assert K.floor_height(pts) == pytest.approx(pts[:, 2].mean(), rel=1e-15)
 
 
 def test_symmetrize_and_decode(nom):
