@@ -62,6 +62,10 @@ def check_value(key: str, value: Any, typ: Any, meta: Mapping[str, Any]) -> Any:
     Raises:
         ParamsError: the value has the wrong type, is out of range, or not among the choices.
     """
+    if dataclasses.is_dataclass(typ):  # a sub-table of its own schema
+        if not isinstance(value, Mapping):
+            raise ParamsError(f"{key} = {value!r}: expected a table [{key}]")
+        return build(typ, value, key + ".")  # type: ignore[arg-type]
     origin = get_origin(typ)
     if origin is list:
         (inner,) = get_args(typ)
@@ -145,8 +149,15 @@ def build(cls: type, data: Mapping[str, Any], prefix: str = "", **context: Any) 
 
 
 def to_table(obj: Any) -> dict[str, Any]:
-    """A schema instance as a plain table (its non-``context`` fields; TOML- and JSON-serializable)."""
-    return {name: getattr(obj, name) for name in table_fields(type(obj))}
+    """A schema instance as a plain table: its non-``context`` fields, sub-tables as tables.
+
+    The table is TOML- and JSON-serializable.
+    """
+    out = {}
+    for name in table_fields(type(obj)):
+        value = getattr(obj, name)
+        out[name] = to_table(value) if dataclasses.is_dataclass(value) else value
+    return out
 
 
 def default_of(f: dataclasses.Field[Any]) -> Any:
@@ -168,8 +179,17 @@ def allowed_text(meta: Mapping[str, Any]) -> str:
 
 
 def schema_rows(cls: type, prefix: str = "") -> list[tuple[str, Any, str, str]]:
-    """``(key, default, allowed, meaning)`` of each table field of a schema, in declaration order."""
-    return [
-        (prefix + f.name, default_of(f), allowed_text(f.metadata), str(f.metadata.get("doc", "")))
-        for f in table_fields(cls).values()
-    ]
+    """``(key, default, allowed, meaning)`` of each table field of a schema, in declaration order.
+
+    A sub-table's fields follow its own, with its name as their prefix (``solver.max_iter``).
+    """
+    hints = get_type_hints(cls)
+    rows: list[tuple[str, Any, str, str]] = []
+    for f in table_fields(cls).values():
+        if dataclasses.is_dataclass(hints[f.name]):
+            rows.extend(schema_rows(hints[f.name], f"{prefix}{f.name}."))
+        else:
+            rows.append(
+                (prefix + f.name, default_of(f), allowed_text(f.metadata), str(f.metadata.get("doc", "")))
+            )
+    return rows

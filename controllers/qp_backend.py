@@ -25,7 +25,6 @@ from __future__ import annotations
 import os
 import sys
 import types
-from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -60,27 +59,40 @@ def build_name() -> str:
     return str(getattr(sub, "__name__", "unknown"))
 
 
-@dataclass(frozen=True)
-class SolverSettings:
-    """Settings shared by the solvers.
+class Settings(Protocol):
+    """What a solver reads of its settings (:class:`balance_harness.controllers.solve.SolverConfig`).
 
     Attributes:
         eps_abs: absolute tolerance on the residuals (proxsuite ``eps_abs``, DAQP ``primal_tol``).
         max_iter: iteration limit of a normal solve.
         max_iter_failing: iteration limit while a failure persists (the budget).
-        eps_inf_failing: proxsuite's infeasibility thresholds while a failure persists (its defaults);
-            otherwise 1e-12, low enough never to flag a feasible QP (at 1e-4 proxsuite flagged about half of
-            the feasible warm-started QPs of a standing trial infeasible).
+        eps_inf_failing: proxsuite's infeasibility thresholds while a failure persists; otherwise 1e-12,
+            low enough never to flag a feasible QP (at 1e-4 proxsuite flagged about half of the feasible
+            warm-started QPs of a standing trial infeasible).
         eq_reduction: DAQP eliminates the equality rows before its active-set iterations (its
-            ``eq_reduction`` setting): the same solution to rounding, less work (docs/performance.md).
-            Off by default: it moves the last bits of every solve, so switching it on is a numerics change.
+            ``eq_reduction`` setting): the same solution to rounding, less work.
     """
 
-    eps_abs: float = 1e-6
-    max_iter: int = 100
-    max_iter_failing: int = 20
-    eps_inf_failing: float = 1e-4
-    eq_reduction: bool = False
+    @property
+    def eps_abs(self) -> float:
+        """Absolute tolerance."""
+        ...
+    @property
+    def max_iter(self) -> int:
+        """Iteration limit of a normal solve."""
+        ...
+    @property
+    def max_iter_failing(self) -> int:
+        """Iteration limit under the budget."""
+        ...
+    @property
+    def eps_inf_failing(self) -> float:
+        """The infeasibility thresholds of proxsuite under the budget."""
+        ...
+    @property
+    def eq_reduction(self) -> bool:
+        """DAQP eliminates the equality rows."""
+        ...
 
 
 class QPSolver(Protocol):
@@ -126,7 +138,7 @@ class ProxsuiteSolver:
 
     _EPS_INF = 1e-12
 
-    def __init__(self, n: int, n_eq: int, n_in: int, settings: SolverSettings) -> None:
+    def __init__(self, n: int, n_eq: int, n_in: int, settings: Settings) -> None:
         self.settings = settings
         self._qp = proxsuite.proxqp.dense.QP(n, n_eq, n_in)
         st = self._qp.settings
@@ -207,7 +219,7 @@ class DaqpSolver:
 
     _EQ = 5  # DAQP's sense flags: ACTIVE | IMMUTABLE
 
-    def __init__(self, n: int, n_eq: int, n_in: int, settings: SolverSettings) -> None:
+    def __init__(self, n: int, n_eq: int, n_in: int, settings: Settings) -> None:
         import daqp
 
         self.settings = settings
@@ -271,7 +283,7 @@ class DaqpSolver:
             return False
         self._cold = False
         st = self.settings
-        self._limits(st.max_iter_failing if budget else 10 * st.max_iter)
+        self._limits(st.max_iter_failing if budget else st.max_iter)
         x, _, flag, info = self._model.solve()
         self.iterations = int(info["iterations"])
         ok = flag > 0
@@ -283,8 +295,8 @@ class DaqpSolver:
         return bool(ok)
 
 
-def make_solver(name: str, n: int, n_eq: int, n_in: int, settings: SolverSettings) -> QPSolver:
-    """The solver named ``name`` (:data:`QP_SOLVERS`).
+def make_solver(name: str, n: int, n_eq: int, n_in: int, settings: Settings) -> QPSolver:
+    """The solver named ``name`` (:data:`QP_SOLVERS`), with ``settings``' tolerances and iteration limits.
 
     Raises:
         ValueError: an unknown name.

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from balance_harness.controllers.base import Controller, ControllerContext, ControllerError
-from balance_harness.controllers.params import ParamsError, build, to_table, toml_key
+from balance_harness.controllers.params import ParamsError, build, table_fields, to_table, toml_key
 
 #: the entry-point group of third-party controllers
 ENTRY_POINT_GROUP = "balance_harness.controllers"
@@ -265,6 +265,10 @@ def parse_params(resolved: Resolved, table: Mapping[str, Any] | None, prefix: st
                 "no parameters (give its factory a 'params' schema)"
             )
         return None
+    if "solver" in table_fields(schema):  # a TSID table (solve is imported with its schema)
+        from balance_harness.controllers.solve import migrate_flat_keys
+
+        table = migrate_flat_keys(table, prefix)  # a file of the flat layout: its solver keys
     return build(schema, table, prefix)
 
 

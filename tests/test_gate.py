@@ -25,7 +25,7 @@ def test_the_same_code_passes_the_gate(dumps, capsys):
     out = capsys.readouterr().out
     assert "gate (QP data and true quantities ≤ 1e-12, the same statuses): passed" in out
     A = np.load(a)
-    n = 48 + 3 * TSIDConfig().qp_diagonal_hessian  # v̇ and the wrenches (and the reach error)
+    n = 48 + 3 * TSIDConfig().solver.diagonal_hessian  # v̇ and the wrenches (and the reach error)
     assert A["0/robust/qp_H"].shape == (40, n, n) and A["0/classic/tau"].shape == (40, 30)
 
 

@@ -8,8 +8,8 @@ import pytest
 
 from balance_harness.controllers.blocks import WRENCH_SCALE
 from balance_harness.controllers.qp import QPData
-from balance_harness.controllers.qp_backend import DaqpSolver, ProxsuiteSolver, SolverSettings, make_solver
-from balance_harness.controllers.tsid import TSIDController
+from balance_harness.controllers.qp_backend import DaqpSolver, ProxsuiteSolver, make_solver
+from balance_harness.controllers.solve import SolvePolicy, SolverConfig
 from balance_harness.trial.loop import run_trial
 from balance_harness.trial.scenario import load
 from balance_harness.trial.spec import TrialSpec
@@ -20,28 +20,27 @@ def recorded_qps(nom):
     """Every 10th hard QP of a Test 1 robust trial at 10 % / 20 mm (its capture-point rows active) and of
     a Test 2 classic trial."""
     qps: list[QPData] = []
-    solve = TSIDController._solve
+    solve = SolvePolicy.solve
+    ticks = [0]
 
-    def recording(self):
-        if self._tick % 10 == 0:
-            qps.append(copy.deepcopy(self.blocks.qp))
-        self._tick += 1
-        return solve(self)
+    def recording(self, problem):
+        if ticks[0] % 10 == 0:
+            qps.append(copy.deepcopy(problem.qp))
+        ticks[0] += 1
+        return solve(self, problem)
 
-    TSIDController._tick = 0  # type: ignore[attr-defined]
-    TSIDController._solve = recording  # type: ignore[method-assign]
+    SolvePolicy.solve = recording  # type: ignore[method-assign]
     try:
         for scen, ctrl in (("reach_far", "robust"), ("reach_fast", "classic")):
             sc = load(f"scenarios/{scen}.toml", ["duration=1.2"])
             run_trial(TrialSpec(sc, ctrl, 10.0, 20.0, seed=3))
     finally:
-        TSIDController._solve = solve  # type: ignore[method-assign]
-        del TSIDController._tick  # type: ignore[attr-defined]
+        SolvePolicy.solve = solve  # type: ignore[method-assign]
     return qps
 
 
 def test_solvers_agree_on_the_forces(nom, recorded_qps):
-    tight = SolverSettings(eps_abs=1e-12, max_iter=1000)
+    tight = SolverConfig(eps_abs=1e-12, max_iter=1000)
     n, n_eq, n_in = recorded_qps[0].n, recorded_qps[0].A.shape[0], recorded_qps[0].C.shape[0]
     prox, daqp = ProxsuiteSolver(n, n_eq, n_in, tight), DaqpSolver(n, n_eq, n_in, tight)
     nv, w = nom.nv, slice(nom.nv, nom.nv + 12)  # x = (v̇, the two wrenches, the blocks' own variables)
@@ -58,7 +57,7 @@ def test_solvers_agree_on_the_forces(nom, recorded_qps):
 def test_solutions_satisfy_their_constraints(recorded_qps):
     for name in ("proxsuite", "daqp"):
         qp0 = recorded_qps[0]
-        s = make_solver(name, qp0.n, qp0.A.shape[0], qp0.C.shape[0], SolverSettings())
+        s = make_solver(name, qp0.n, qp0.A.shape[0], qp0.C.shape[0], SolverConfig())
         for qp in recorded_qps[::5]:
             assert s.solve(qp)
             assert np.abs(qp.A @ s.x - qp.b).max() < 1e-5
@@ -76,14 +75,14 @@ def test_an_infeasible_qp_is_refused_by_both(nom, recorded_qps):
     qp.lo = np.append(qp.lo, -1e20)
     qp.up = np.append(qp.up, -0.01)
     for cls in (ProxsuiteSolver, DaqpSolver):
-        s = cls(qp.n, qp.A.shape[0], qp.C.shape[0], SolverSettings())
+        s = cls(qp.n, qp.A.shape[0], qp.C.shape[0], SolverConfig())
         assert not s.solve(qp)
         assert not s.solve(qp, budget=True)
 
 
 def test_unknown_solver():
     with pytest.raises(ValueError, match="qp_solver = 'osqp': allowed 'proxsuite', 'daqp'"):
-        make_solver("osqp", 3, 0, 0, SolverSettings())
+        make_solver("osqp", 3, 0, 0, SolverConfig())
 
 
 def test_daqp_equality_reduction_gives_the_same_solutions_and_verdicts(nom, recorded_qps):
@@ -92,8 +91,8 @@ def test_daqp_equality_reduction_gives_the_same_solutions_and_verdicts(nom, reco
     of an infeasible one."""
     qp0 = recorded_qps[0]
     n, n_eq, n_in = qp0.n, qp0.A.shape[0], qp0.C.shape[0]
-    plain = DaqpSolver(n, n_eq, n_in, SolverSettings())
-    reduced = DaqpSolver(n, n_eq, n_in, SolverSettings(eq_reduction=True))
+    plain = DaqpSolver(n, n_eq, n_in, SolverConfig())
+    reduced = DaqpSolver(n, n_eq, n_in, SolverConfig(eq_reduction=True))
     worst = 0.0
     for qp in recorded_qps:
         assert plain.solve(qp) and reduced.solve(qp)
@@ -107,7 +106,7 @@ def test_daqp_equality_reduction_gives_the_same_solutions_and_verdicts(nom, reco
     bad.C = np.vstack([bad.C, row])
     bad.lo = np.append(bad.lo, -1e20)
     bad.up = np.append(bad.up, -0.01)
-    s = DaqpSolver(n, n_eq, n_in + 1, SolverSettings(eq_reduction=True))
+    s = DaqpSolver(n, n_eq, n_in + 1, SolverConfig(eq_reduction=True))
     assert not s.solve(bad)
     assert not s.solve(bad, budget=True)
 
@@ -122,7 +121,7 @@ def test_daqp_reads_stacked_rows_in_place_and_the_same_as_a_copy(recorded_qps):
     stacked = QPData.zeros(n, n_eq, n_in)
     ac = stacked.stacked_rows()
     assert ac is not None and ac.shape == (n_eq + n_in, n)
-    apart, together = DaqpSolver(n, n_eq, n_in, SolverSettings()), DaqpSolver(n, n_eq, n_in, SolverSettings())
+    apart, together = DaqpSolver(n, n_eq, n_in, SolverConfig()), DaqpSolver(n, n_eq, n_in, SolverConfig())
     for qp in recorded_qps[:40]:
         for name in ("H", "g", "A", "b", "C", "lo", "up"):
             np.copyto(getattr(stacked, name), getattr(qp, name))
@@ -139,7 +138,7 @@ def test_daqp_cold_start_keeps_its_workspace_and_matches_a_new_one(nom, recorded
     and no new DAQP workspace is allocated."""
     qp0 = recorded_qps[0]
     n, n_eq, n_in = qp0.n, qp0.A.shape[0], qp0.C.shape[0]
-    settings = SolverSettings(max_iter_failing=1)  # a budget of one iteration: fails when more are needed
+    settings = SolverConfig(max_iter_failing=1)  # a budget of one iteration: fails when more are needed
     kept = DaqpSolver(n, n_eq, n_in, settings)
     assert kept.solve(qp0)
     workspace = kept._model

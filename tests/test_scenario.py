@@ -79,7 +79,8 @@ def test_first_layout_goes_into_the_tsid_tables():
     assert s.task.kp_reach == 5.0
     for c in ("classic", "robust"):
         p = s.params_of(c)
-        assert (p["kp_posture"], p["w_force"], p["cp_margin"], p["qp_solver"]) == (50.0, 1e-4, 0.004, "daqp")
+        got = (p["kp_posture"], p["w_force"], p["cp_margin"], p["solver"]["name"])
+        assert got == (50.0, 1e-4, 0.004, "daqp")
     assert s.params_of("robust")["bound"] == "paper" and "bound" not in s.params_of("classic")
     assert from_dict(migrate(old)) == s == loads(s.to_toml())
     with pytest.raises(

@@ -5,6 +5,7 @@ import pinocchio as pin
 import pytest
 
 from balance_harness.controllers.base import QPStatus, RobotState
+from balance_harness.controllers.solve import SolvePolicy, SolverConfig
 from balance_harness.controllers.tsid import TSIDConfig, TSIDController
 from balance_harness.models.inertial import InertialErrors, LinkError
 from balance_harness.trial.loop import reach_task, run_trial
@@ -159,6 +160,11 @@ def test_fall_is_detected(nom):
     assert r["max_cp_violation_real_mm"] > 0.0
 
 
+def _cfg(**solver):
+    """The default TSID parameters with the solver table's ``solver`` keys."""
+    return TSIDConfig(solver=SolverConfig(**solver))
+
+
 def _feasible(qp, max_iter=10000):
     """An independent verdict: DAQP, a dual active-set solver whose infeasibility detection is exact, cold."""
     import daqp
@@ -184,19 +190,19 @@ def test_failure_mode_gives_up_only_on_infeasible_qps(monkeypatch, solver):
     """
     hard: list[bool] = []
     relaxed: list[bool] = []
-    solve = TSIDController._solve
+    solve = SolvePolicy.solve
 
-    def checking_solve(self):
-        failing = self._last_status != QPStatus.SOLVED
-        result = solve(self)
-        if failing and result[0] != QPStatus.SOLVED and len(hard) < 30:
-            hard.append(_feasible(self.blocks.qp))
-        if result[0] == QPStatus.HELD and len(relaxed) < 30:
-            relaxed.append(_feasible(self.blocks.relaxed_qp))
+    def checking_solve(self, problem):
+        failing = self.last != QPStatus.SOLVED
+        result = solve(self, problem)
+        if failing and result.status != QPStatus.SOLVED and len(hard) < 30:
+            hard.append(_feasible(problem.qp))
+        if result.status == QPStatus.HELD and len(relaxed) < 30:
+            relaxed.append(_feasible(problem.relaxed_qp))
         return result
 
-    monkeypatch.setattr(TSIDController, "_solve", checking_solve)
-    sc = load("scenarios/reach_fast.toml", ["duration=1.0", f"controllers.classic.qp_solver={solver}"])
+    monkeypatch.setattr(SolvePolicy, "solve", checking_solve)
+    sc = load("scenarios/reach_fast.toml", ["duration=1.0", f"controllers.classic.solver.name={solver}"])
     e = InertialErrors({"torso_2_link": LinkError(1.9, (0.25, 0.0, 0.0))})
     r = run_trial(TrialSpec(sc, "classic", 0.0, 0.0, errors=e))
     assert r["qp_relaxed"] > 30
@@ -221,7 +227,7 @@ def test_held_steps_hold_the_previous_torques(monkeypatch):
         # the hard QP fails at once (a new array: the block's own aliases the cached nominal model's limits)
         limits = c.blocks.block("torque_limits")
         limits.tau_max = np.full_like(limits.tau_max, 1e-3)
-        hard_solve = c.solver.solve
+        hard_solve = c.policy.full.solve
 
         def hard(qp, budget=False, warm=None):
             budgets["hard"].append(budget)
@@ -231,8 +237,8 @@ def test_held_steps_hold_the_previous_torques(monkeypatch):
             budgets["relaxed"].append(budget)
             return False
 
-        monkeypatch.setattr(c.solver, "solve", hard)
-        monkeypatch.setattr(c.relaxed_solver, "solve", relaxed)
+        monkeypatch.setattr(c.policy.full, "solve", hard)
+        monkeypatch.setattr(c.policy.relaxed, "solve", relaxed)
         made.append(c)
         return c
 
@@ -250,11 +256,11 @@ def test_held_steps_hold_the_previous_torques(monkeypatch):
 def test_equality_elimination_is_daqps_setting_only(nom):
     """Off by default (with the diagonal Hessian it costs more than it saves); on, it reaches DAQP's
     settings; proxsuite (no such setting) builds either way."""
-    assert not TSIDConfig().qp_eq_reduction and TSIDConfig().qp_diagonal_hessian
-    on = TSIDController(nom, TSIDConfig(qp_solver="daqp", qp_eq_reduction=True))
-    assert on.solver.settings.eq_reduction and on.relaxed_solver.settings.eq_reduction
-    assert not TSIDController(nom, TSIDConfig(qp_solver="daqp")).solver.settings.eq_reduction
-    TSIDController(nom, TSIDConfig(qp_solver="proxsuite", qp_eq_reduction=True))  # builds
+    assert not SolverConfig().eq_reduction and SolverConfig().diagonal_hessian
+    on = TSIDController(nom, _cfg(name="daqp", eq_reduction=True))
+    assert on.policy.full.settings.eq_reduction and on.policy.relaxed.settings.eq_reduction
+    assert not TSIDController(nom, _cfg(name="daqp")).policy.full.settings.eq_reduction
+    TSIDController(nom, _cfg(name="proxsuite", eq_reduction=True))  # builds
 
 
 def _replayed_torques(nom, cfg, states, scale_tau_max=1.0):
@@ -279,17 +285,17 @@ def reach_states(nom):
 
 
 def test_screening_the_torque_rows_gives_the_same_torques_where_no_limit_binds(nom, reach_states):
-    base, st_base, _ = _replayed_torques(nom, TSIDConfig(qp_screen_lazy_rows=False), reach_states)
+    base, st_base, _ = _replayed_torques(nom, _cfg(screen_lazy_rows=False), reach_states)
     scr, st_scr, c = _replayed_torques(nom, TSIDConfig(), reach_states)  # screened by default
     assert c.blocks.n_lazy == 30 and c.blocks.screened_qp.C.shape == (70, c.blocks.n)
     assert st_base == st_scr == [QPStatus.SOLVED] * len(reach_states)
     np.testing.assert_array_equal(scr, base)  # bit for bit: the same active constraints
-    assert c.solver._model is None  # the full QP was never needed
+    assert c.policy.full._model is None  # the full QP was never needed
 
 
 def test_screening_falls_back_to_the_full_qp_where_a_limit_binds(nom, reach_states):
     """With limits at 40 % some torques bind: the screened solution violates them and the full QP decides."""
-    base, st_base, _ = _replayed_torques(nom, TSIDConfig(qp_screen_lazy_rows=False), reach_states, 0.4)
+    base, st_base, _ = _replayed_torques(nom, _cfg(screen_lazy_rows=False), reach_states, 0.4)
     scr, st_scr, c = _replayed_torques(nom, TSIDConfig(), reach_states, 0.4)
     tau_max = c.blocks.block("torque_limits").tau_max
     binding = np.isclose(np.abs(base), tau_max, rtol=0, atol=1e-6).any(axis=1)
@@ -301,15 +307,15 @@ def test_screening_falls_back_to_the_full_qp_where_a_limit_binds(nom, reach_stat
 
 
 def test_the_reach_error_form_is_the_same_qp_with_a_diagonal_hessian(nom, reach_states):
-    """``qp_diagonal_hessian``: the reach task's error as 3 variables. The Hessian is diagonal (and the
+    """``solver.diagonal_hessian``: the reach task's error as 3 variables. The Hessian is diagonal (and the
     same every tick), and the torques are the reach cost's, to rounding, with and without DAQP's equality
     elimination, and with proxsuite (to its tolerance); so are the wrenches and accelerations."""
-    cost = TSIDConfig(qp_diagonal_hessian=False, qp_eq_reduction=True)  # the reach task as a cost
+    cost = _cfg(diagonal_hessian=False, eq_reduction=True)  # the reach task as a cost
     base, st_base, c0 = _replayed_torques(nom, cost, reach_states)
     for cfg, tol in (
-        (TSIDConfig(qp_diagonal_hessian=True, qp_eq_reduction=False), 1e-9),
-        (TSIDConfig(qp_diagonal_hessian=True), 1e-9),
-        (TSIDConfig(qp_diagonal_hessian=True, qp_solver="proxsuite"), 1e-3),
+        (_cfg(diagonal_hessian=True, eq_reduction=False), 1e-9),
+        (_cfg(diagonal_hessian=True), 1e-9),
+        (_cfg(diagonal_hessian=True, name="proxsuite"), 1e-3),
     ):
         states = reach_states if tol < 1e-6 else reach_states[:60]
         tau, st, c = _replayed_torques(nom, cfg, states)

@@ -451,7 +451,7 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
                     else value
                 )
             out[parts[0]] = value
-        elif parts[0] == "controllers" and len(parts) == 3:
+        elif parts[0] == "controllers" and len(parts) >= 3:
             cur = out.get("controllers", list(DEFAULT_CONTROLLERS))
             tables = _controller_tables(cur)
             if parts[1] not in tables:
@@ -459,7 +459,14 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
                     f"--set {key}: controller {parts[1]!r} is not among the scenario's controllers "
                     f"({', '.join(tables)})"
                 )
-            tables[parts[1]][parts[2]] = value
+            table = tables[parts[1]]
+            for sub in parts[2:-1]:  # a sub-table: controllers.<name>.solver.max_iter
+                inner = table.get(sub, {})
+                if not isinstance(inner, Mapping):
+                    raise ScenarioError(f"--set {key}: controllers.{parts[1]}.{sub} is not a table")
+                table[sub] = dict(inner)
+                table = table[sub]
+            table[parts[-1]] = value
             out["controllers"] = tables
         elif parts[0] == "disturbance" and len(parts) == 3:
             dist = [dict(d) for d in out.get("disturbance", [])]
@@ -478,8 +485,8 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
                 out = migrate(out)
         else:
             raise ScenarioError(
-                f"--set {key}: keys are 'field', 'table.field', 'controllers.<name>.field' or "
-                "'disturbance.<index>.field'"
+                f"--set {key}: keys are 'field', 'table.field', 'controllers.<name>.field' (or "
+                "'controllers.<name>.solver.field') or 'disturbance.<index>.field'"
             )
     return out
 
@@ -608,17 +615,13 @@ def schema_markdown() -> str:
     rows += [
         "",
         "Parameters of the built-in TSID controllers, `[controllers.classic]`, `[controllers.robust]` and "
-        "`[controllers.robust_plus]` (`controllers.<name>.<key>`; `bound`: the robust ones only):",
+        "`[controllers.robust_plus]` (`controllers.<name>.<key>`; `bound`: the robust ones only; "
+        "`solver.<key>`: the `[controllers.<name>.solver]` table, the solver and the numerics):",
         "",
         *head,
     ]
-    add(schema_rows(TSIDConfig, "controllers.<name>."))
-    tsid_keys = {f.name for f in dataclasses.fields(TSIDConfig)}
-    add(
-        [
-            r
-            for r in schema_rows(RobustConfig, "controllers.<name>.")
-            if r[0].rsplit(".", 1)[1] not in tsid_keys
-        ]
-    )
+    tsid = schema_rows(TSIDConfig, "controllers.<name>.")
+    add(tsid)
+    tsid_keys = {r[0] for r in tsid}
+    add([r for r in schema_rows(RobustConfig, "controllers.<name>.") if r[0] not in tsid_keys])
     return "\n".join(rows) + "\n"
