@@ -25,6 +25,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -126,19 +128,48 @@ def record(scenario_path: str, cells: list[int], trials: int, ticks: int, contro
     return len(metas)
 
 
-def dump(states: Path, controllers: list[str], out: Path) -> int:
-    """Replay the recorded states through ``controllers`` and write what they and the harness computed.
+@dataclass(frozen=True)
+class ReplayedStep:
+    """One recorded state run through a controller (:func:`replay`).
 
-    Returns:
-        The number of steps replayed (trials × controllers × ticks).
+    Attributes:
+        trial: the trial's index in the states file.
+        tick: the control tick.
+        meta: the trial's scenario text, controller, cell and seed.
+        controller: the controller, after its ``compute`` at this state.
+        state: the state given to it.
+        out: its output.
+        true: the harness's true quantities at the state (``TrueRobot.update_true_quantities``).
+        nominal: the nominal model.
+        scenario: the trial's scenario.
+        task: the reach task the controller was reset with.
+        q0: the state the controller was reset at (Pinocchio ``q``).  # (nq,)
+    """
+
+    trial: int
+    tick: int
+    meta: dict[str, Any]
+    controller: Any
+    state: Any
+    out: Any
+    true: Any
+    nominal: Any
+    scenario: Any
+    task: Any
+    q0: np.ndarray
+
+
+def replay(states: Path, controllers: list[str]) -> Iterator[ReplayedStep]:
+    """The recorded states through ``controllers``, tick by tick, one controller after the other.
+
+    Each controller is reset at the trial's first state, as the trial loop does, and sees the trial's
+    states in order, so that its warm starts and fallbacks see the trial's history.
     """
     from balance_harness.controllers.base import ControlOutput, RobotState
     from balance_harness.trial.loop import make_controller, reach_task
 
     rec = np.load(states)
     metas = json.loads(str(rec["meta"]))
-    res: dict[str, Any] = {}  # (savez's keyword arguments)
-    steps = 0
     for i, meta in enumerate(metas):
         sc, nom, sim = _trial_sim(meta)
         qs, vs = rec[f"{i}/q"], rec[f"{i}/v"]
@@ -148,40 +179,64 @@ def dump(states: Path, controllers: list[str], out: Path) -> int:
             task = reach_task(sc, nom, s0.q.copy())
             ctrl = make_controller(name, nom, sc, meta["mass_error_pct"], meta["com_error_mm"], task)
             ctrl.reset(RobotState(s0.q.copy(), s0.v.copy()), task)
-            acc: dict[str, list[np.ndarray]] = {}
             for tick in range(len(qs)):
                 sim.set_state(qs[tick], vs[tick])
                 state = sim.read_state()
                 tq = sim.update_true_quantities()
-                out_ = ctrl.compute(tick * sc.control_period, state)
-                out_ = out_ if isinstance(out_, ControlOutput) else ControlOutput(np.asarray(out_))
-                row: dict[str, Any] = {"tau": out_.tau}
-                for f in TRUE_FIELDS:
-                    row[f"true_{f}"] = getattr(tq, f)
-                B, b = tq.B.copy(), tq.b.copy()  # the polygon's rows in use only
-                B[tq.ns :], b[tq.ns :] = 0.0, 0.0
-                row["true_B"], row["true_b"] = B, b
-                row["true_scalars"] = [tq.ns, tq.base_tilt, tq.sole_tilt, tq.sole_lift]
-                blocks = getattr(ctrl, "blocks", None)
-                if blocks is not None:
-                    order = _inequality_rows_by_block(blocks)
-                    for f in QP_FIELDS:
-                        x = getattr(blocks.qp, f)
-                        row[f"qp_{f}"] = x[order] if f in ("C", "lo", "up") else x
-                d = out_.diagnostics
-                if d is not None:
-                    row["status"] = -1 if d.qp_status is None else int(d.qp_status)
-                    for fld in dataclasses.fields(d):
-                        x = getattr(d, fld.name)
-                        if isinstance(x, np.ndarray):
-                            if fld.name in _PADDED:
-                                x = np.concatenate([x, np.zeros((POLYGON_ROWS - len(x), *x.shape[1:]))])
-                            row[f"diag_{fld.name}"] = x
-                for key, x in row.items():
-                    acc.setdefault(key, []).append(np.array(x, dtype=float, copy=True))
+                out = ctrl.compute(tick * sc.control_period, state)
+                out = out if isinstance(out, ControlOutput) else ControlOutput(np.asarray(out))
+                yield ReplayedStep(i, tick, {**meta, "controller": name}, ctrl, state, out, tq, nom, sc, task,
+                                   s0.q.copy())  # fmt: skip
+
+
+def dump(states: Path, controllers: list[str], out: Path) -> int:
+    """Replay the recorded states through ``controllers`` and write what they and the harness computed.
+
+    Returns:
+        The number of steps replayed (trials × controllers × ticks).
+    """
+    res: dict[str, Any] = {}  # (savez's keyword arguments)
+    acc: dict[str, list[np.ndarray]] = {}
+    key_of: tuple[int, str] | None = None
+    steps = 0
+
+    def flush() -> None:
+        if key_of is not None:
             for key, xs in acc.items():
-                res[f"{i}/{name}/{key}"] = np.array(xs)
-            steps += len(qs)
+                res[f"{key_of[0]}/{key_of[1]}/{key}"] = np.array(xs)
+        acc.clear()
+
+    for step in replay(states, controllers):
+        if key_of != (step.trial, step.meta["controller"]):
+            flush()
+            key_of = (step.trial, step.meta["controller"])
+        ctrl, out_, tq = step.controller, step.out, step.true
+        row: dict[str, Any] = {"tau": out_.tau}
+        for f in TRUE_FIELDS:
+            row[f"true_{f}"] = getattr(tq, f)
+        B, b = tq.B.copy(), tq.b.copy()  # the polygon's rows in use only
+        B[tq.ns :], b[tq.ns :] = 0.0, 0.0
+        row["true_B"], row["true_b"] = B, b
+        row["true_scalars"] = [tq.ns, tq.base_tilt, tq.sole_tilt, tq.sole_lift]
+        blocks = getattr(ctrl, "blocks", None)
+        if blocks is not None:
+            order = _inequality_rows_by_block(blocks)
+            for f in QP_FIELDS:
+                x = getattr(blocks.qp, f)
+                row[f"qp_{f}"] = x[order] if f in ("C", "lo", "up") else x
+        d = out_.diagnostics
+        if d is not None:
+            row["status"] = -1 if d.qp_status is None else int(d.qp_status)
+            for fld in dataclasses.fields(d):
+                x = getattr(d, fld.name)
+                if isinstance(x, np.ndarray):
+                    if fld.name in _PADDED:
+                        x = np.concatenate([x, np.zeros((POLYGON_ROWS - len(x), *x.shape[1:]))])
+                    row[f"diag_{fld.name}"] = x
+        for key, x in row.items():
+            acc.setdefault(key, []).append(np.array(x, dtype=float, copy=True))
+        steps += 1
+    flush()
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(out, **res)
     return steps
