@@ -22,6 +22,8 @@ choose (not reproducible). Import ``proxsuite`` from here, before anything else 
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import os
 import sys
 import types
@@ -36,18 +38,37 @@ QP_SOLVERS = ("proxsuite", "daqp")
 
 
 def _import_proxsuite_sse() -> types.ModuleType:
+    """``proxsuite``, its SSE build loaded (unless ``BALANCE_HARNESS_PROXSUITE=native``, or already imported).
+
+    proxsuite's ``__init__`` loads the widest build whose check in its own ``proxsuite.instructionset``
+    extension passes. That extension is imported here first, from proxsuite's package, and its two
+    checks (``has_AVX512F``, ``has_AVX2``) are made to answer no before the package's ``__init__`` runs:
+    proxsuite's own dispatch then loads ``proxsuite_pywrap``, the SSE build. Only one build can be loaded
+    in a process (a second one aborts it: both register the same types), so once ``proxsuite`` is
+    imported it is used as it is.
+    """
     if os.environ.get("BALANCE_HARNESS_PROXSUITE", "sse") == "native" or "proxsuite" in sys.modules:
         import proxsuite as native
 
         return native
-    fake = types.ModuleType("proxsuite.instructionset")
-    fake.has_AVX512F = fake.has_AVX2 = lambda: False  # type: ignore[attr-defined]
-    sys.modules["proxsuite.instructionset"] = fake
+    spec = importlib.util.find_spec("proxsuite")  # finds the package without running its __init__
+    if spec is None or spec.loader is None or not spec.submodule_search_locations:
+        raise ImportError("proxsuite is not installed")
+    package = importlib.util.module_from_spec(spec)
+    sys.modules["proxsuite"] = package
     try:
-        import proxsuite as sse
-    finally:
-        del sys.modules["proxsuite.instructionset"]
-    return sse
+        checks = importlib.import_module("proxsuite.instructionset")
+        saved = checks.has_AVX512F, checks.has_AVX2
+        checks.has_AVX512F = checks.has_AVX2 = lambda: False
+        try:
+            spec.loader.exec_module(package)
+        finally:
+            checks.has_AVX512F, checks.has_AVX2 = saved
+    except BaseException:
+        for name in [n for n in sys.modules if n == "proxsuite" or n.startswith("proxsuite.")]:
+            del sys.modules[name]
+        raise
+    return package
 
 
 proxsuite = _import_proxsuite_sse()
@@ -77,18 +98,22 @@ class Settings(Protocol):
     def eps_abs(self) -> float:
         """Absolute tolerance."""
         ...
+
     @property
     def max_iter(self) -> int:
         """Iteration limit of a normal solve."""
         ...
+
     @property
     def max_iter_failing(self) -> int:
         """Iteration limit under the budget."""
         ...
+
     @property
     def eps_inf_failing(self) -> float:
         """The infeasibility thresholds of proxsuite under the budget."""
         ...
+
     @property
     def eq_reduction(self) -> bool:
         """DAQP eliminates the equality rows."""
