@@ -356,10 +356,8 @@ def joint_acceleration_bounds(q, dq, q_min, q_max, v_max, a_max, dt, lo, up):  #
     already past one), both are set to the one of larger magnitude, so that they never cross: such a
     joint is braked as hard as its limit needs, which can exceed ``a_max`` (``a_max`` is the
     controller's setting; the position limit is the robot's, and its torque limits say what it can do).
-    This treats the two limits alike: mirroring a joint (``q → −q``) mirrors its bounds. (Until
-    2026-12-22 the lower bound was always lowered to the upper one, so a joint heading for its lower
-    limit got ``+a_max`` where its mirror image got the deceleration it needed, docs/performance.md.) A
-    row with equal bounds fixes that joint's acceleration; with many such rows a hard QP can still be
+    This treats the two limits alike: mirroring a joint (``q → −q``) mirrors its bounds. A row with
+    equal bounds fixes that joint's acceleration; with many such rows a hard QP can still be
     infeasible.
 
     Args:
