@@ -1,11 +1,10 @@
-"""QP solvers behind one interface (``balance.qp_solver``): DAQP (the default) and proxsuite.
+"""QP solvers behind one interface (``solver.name``): DAQP (the default) and proxsuite.
 
 DAQP is the default because, on this controller's QPs, it is both faster and exact where proxsuite is
 not (docs/performance.md): the two agree on the solution (forces to 1e-6 N, tests/test_qp_backend.py), but
 proxsuite reports some feasible QPs as failed (a warm start that stalls, or its infeasibility thresholds
-under the failure-mode budget), which sends a step to the relaxed QP. On 20 Test-1 classic trials at
-20 % / 40 mm, proxsuite relaxed 1249 steps and DAQP 410; in one of them, proxsuite's one false failure put
-the controller in failure mode for 598 steps and the robot fell, while with DAQP it stood.
+under the failure-mode budget), which sends a step to the relaxed QP, and a false failure can keep the
+controller in failure mode long enough for a robot to fall that stands with DAQP.
 
 Both solve ``min ½ xᵀHx + gᵀx  s.t.  A x = b,  lo ≤ C x ≤ up``
 (:class:`balance_harness.controllers.qp.QPData`), keep their workspace between ticks (warm start) and take a
@@ -13,10 +12,10 @@ small *budget* while a failure persists (:meth:`QPSolver.solve`'s ``budget``): a
 robot meets when it tips, must not run to the iteration limit every tick.
 
 proxsuite is pinned to its SSE build so that the same QP gives the same solution, bit for bit: proxsuite
-ships SSE, AVX2 and AVX-512 builds and loads the widest one the CPU supports; measured here
-(docs/performance.md), the AVX2/AVX-512 builds return one of two solutions, about 1e-12 apart, for
-bit-identical QP data, depending on where proxsuite's own heap buffers land, and near a fall that
-difference grows into different trial metrics. Set ``BALANCE_HARNESS_PROXSUITE=native`` to let proxsuite
+ships SSE, AVX2 and AVX-512 builds and loads the widest one the CPU supports; its AVX2/AVX-512 builds
+return one of two solutions, about 1e-12 apart, for bit-identical QP data, depending on where proxsuite's
+own heap buffers land (docs/performance.md), and near a fall that difference grows into different trial
+metrics. Set ``BALANCE_HARNESS_PROXSUITE=native`` to let proxsuite
 choose (not reproducible). Import ``proxsuite`` from here, before anything else imports it.
 """
 
