@@ -185,8 +185,19 @@ def replay(states: Path, controllers: list[str]) -> Iterator[ReplayedStep]:
                 tq = sim.update_true_quantities()
                 out = ctrl.compute(tick * sc.control_period, state)
                 out = out if isinstance(out, ControlOutput) else ControlOutput(np.asarray(out))
-                yield ReplayedStep(i, tick, {**meta, "controller": name}, ctrl, state, out, tq, nom, sc, task,
-                                   s0.q.copy())  # fmt: skip
+                yield ReplayedStep(
+                    trial=i,
+                    tick=tick,
+                    meta={**meta, "controller": name},
+                    controller=ctrl,
+                    state=state,
+                    out=out,
+                    true=tq,
+                    nominal=nom,
+                    scenario=sc,
+                    task=task,
+                    q0=s0.q.copy(),
+                )
 
 
 def dump(states: Path, controllers: list[str], out: Path) -> int:
