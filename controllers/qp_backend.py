@@ -56,7 +56,7 @@ def _import_proxsuite_sse() -> types.ModuleType:
     package = importlib.util.module_from_spec(spec)
     sys.modules["proxsuite"] = package
     try:
-        checks = importlib.import_module("proxsuite.instructionset")
+        checks: Any = importlib.import_module("proxsuite.instructionset")  # a compiled module
         saved = checks.has_AVX512F, checks.has_AVX2
         checks.has_AVX512F = checks.has_AVX2 = lambda: False
         try:
