@@ -46,11 +46,19 @@ _log = logging.getLogger("balance_harness")
 
 def _load_extension() -> tuple[ModuleType | None, str]:
     """The compiled extension if it can be used with the installed Pinocchio, else None; and why."""
+    import importlib.util
+
+    name = "balance_harness.controllers._model_terms"
+    if importlib.util.find_spec(name) is None:
+        return None, (
+            f"the compiled extension {name} is not built (installed with BALANCE_HARNESS_NO_EXTENSION=1, or "
+            "its build failed: reinstall with a C++17 compiler to build it)"
+        )
     try:
         from balance_harness.controllers import _model_terms
-    except ImportError as exc:  # not built (or not loadable, e.g. built against another libpinocchio)
+    except ImportError as exc:  # built, but not loadable (e.g. against another libpinocchio)
         why = " ".join(str(exc).split())
-        return None, f"the compiled extension balance_harness.controllers._model_terms is not built ({why})"
+        return None, f"the compiled extension {name} does not load ({why})"
     if _model_terms.PINOCCHIO_VERSION != pin.__version__:
         return None, (
             f"the compiled extension balance_harness.controllers._model_terms was built against Pinocchio "
