@@ -290,7 +290,7 @@ def test_screening_the_torque_rows_gives_the_same_torques_where_no_limit_binds(n
     assert c.blocks.n_lazy == 30 and c.blocks.screened_qp.C.shape == (70, c.blocks.n)
     assert st_base == st_scr == [QPStatus.SOLVED] * len(reach_states)
     np.testing.assert_array_equal(scr, base)  # bit for bit: the same active constraints
-    assert c.policy.full._model is None  # the full QP was never needed
+    assert c.policy.full.iterations == 0  # the full QP was never needed
 
 
 def test_screening_falls_back_to_the_full_qp_where_a_limit_binds(nom, reach_states):
