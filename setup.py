@@ -1,4 +1,4 @@
-"""Build of the optional compiled extension, ``balance_harness.controllers._model_terms`` (the rest: pyproject).
+"""The build of the optional compiled extension ``balance_harness.controllers._model_terms``.
 
 It is compiled against the Pinocchio of the build environment (``pin``, pinned in ``pyproject.toml``'s
 ``build-system`` to the version of ``constraints.txt``) and links its ``libpinocchio_default``; at run time

@@ -406,7 +406,7 @@ def _missing(*modules):
     return ", ".join(m for m in modules if importlib.util.find_spec(m) is None)
 
 
-_LOOP = ("balance_harness.trial.loop", "balance_harness.logs.mcap_log", "balance_harness.controllers.tsid")
+_LOOP = ("balance_harness.trial.loop", "balance_harness.logs.writer", "balance_harness.controllers.tsid")
 
 
 @pytest.mark.parametrize(
@@ -477,7 +477,7 @@ def test_ablation_switches_reach_the_trial(tmp_path):
     """rotor_inertia = false and uncertainty.exact_com_links go through a real (short) batch: the rows'
     errors hash is the batch's (the trial sampled the same errors), and the true robot of the log has no
     armature."""
-    from balance_harness.logs.mcap_log import read_trial
+    from balance_harness.logs.reader import read_trial
     from balance_harness.trial.loop import run_trial
 
     s = scen(

@@ -2,7 +2,7 @@
 
 import json
 
-from balance_harness.analysis import report
+from balance_harness.analysis import summary, tables
 from balance_harness.analysis.compare import side_by_side_markdown
 from balance_harness.cli.main import main
 
@@ -24,7 +24,7 @@ def _rows(falls_by_ctrl, n, cell=0, m=10.0, c=20.0):
 def test_side_by_side_has_both_counts_and_intervals(tmp_path, capsys):
     a = _rows({"classic": 3, "robust": 0}, 10)
     b = _rows({"classic": 1, "robust": 0, "robust_plus": 0}, 20)
-    md = side_by_side_markdown(report.summarize(a), report.summarize(b), "old", "new")
+    md = side_by_side_markdown(summary.summarize(a), summary.summarize(b), "old", "new")
     lines = [ln for ln in md.splitlines() if ln.startswith("| 10 |")]
     assert len(lines) == 2  # robust_plus is only in b
     assert "| classic | 3/10 (10.8–60.3) | 1/20 (0.9–23.6) | 14.5 | 19.5 |" in lines[0]
@@ -33,7 +33,7 @@ def test_side_by_side_has_both_counts_and_intervals(tmp_path, capsys):
         (tmp_path / d / "results.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
     assert main(["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "c.md")]) == 0
     assert (tmp_path / "c.md").read_text() == side_by_side_markdown(
-        report.summarize(a), report.summarize(b), "a", "b"
+        summary.summarize(a), summary.summarize(b), "a", "b"
     )
     assert main(["compare", str(tmp_path / "a"), str(tmp_path / "nope")]) == 2
     assert "no results.jsonl" in capsys.readouterr().err
@@ -41,7 +41,7 @@ def test_side_by_side_has_both_counts_and_intervals(tmp_path, capsys):
 
 def test_every_pair_of_controllers_is_counted():
     rows = _rows({"classic": 4, "robust": 1, "robust_plus": 0}, 10)
-    (s,) = report.summarize(rows)
+    (s,) = summary.summarize(rows)
     assert [(p.a, p.b) for p in s.pairs] == [
         ("classic", "robust"),
         ("classic", "robust_plus"),
@@ -50,7 +50,7 @@ def test_every_pair_of_controllers_is_counted():
     p = s.pairs[0]
     assert (p.n_pairs, p.a_only, p.b_only, p.both) == (10, 3, 0, 1)
     assert s.paired is s.pairs[0]
-    md = report.pairs_markdown([s])
+    md = tables.pairs_markdown([s])
     assert "| 10 | 20 | robust | robust_plus | 10 | 1 | 0 | 0 | 1 |" in md
 
 
@@ -69,7 +69,7 @@ def test_paired_keeps_the_shared_trials_and_counts_discordant_pairs(tmp_path, ca
     pairs = discordant_pairs(a, b)
     c = pairs[(10.0, 20.0, "classic")]
     assert (c.n_pairs, c.a_only, c.b_only, c.both) == (6, 0, 3, 2)
-    assert c.p_value == report.mcnemar_exact_p(0, 3) == 0.25
+    assert c.p_value == summary.mcnemar_exact_p(0, 3) == 0.25
     assert pairs[(10.0, 20.0, "robust")].n_pairs == 5
     for d, rows in (("base", base), ("abl", abl)):
         (tmp_path / d).mkdir()

@@ -8,14 +8,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-from balance_harness.logs.mcap_log import TrialRecorder, read_trial
+from balance_harness.logs.reader import read_trial
+from balance_harness.logs.writer import TrialRecorder
 from balance_harness.models.nominal import nominal
 from balance_harness.pictures import derive
 from balance_harness.pictures.geometry import halfplane_polygon, support_values
 from balance_harness.trial.loop import run_trial
 from balance_harness.trial.scenario import load
 from balance_harness.trial.spec import TrialSpec
-from tests.test_mcap_log import synthetic_trial, write_log
+from tests.test_writer import synthetic_trial, write_log
 
 
 class Tee:

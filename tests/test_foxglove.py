@@ -12,11 +12,11 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from balance_harness.cli.main import main
-from balance_harness.logs.mcap_log import read_trial, step_messages
+from balance_harness.logs.reader import read_trial, step_messages
 from balance_harness.models.nominal import nominal
 from balance_harness.pictures import derive
 from balance_harness.pictures.foxglove import export_foxglove, export_steps
-from tests.test_mcap_log import synthetic_trial, write_log
+from tests.test_writer import synthetic_trial, write_log
 
 N = 60
 

@@ -260,7 +260,7 @@ def test_an_outside_controller_runs_through_batch_on_two_workers(outside, tmp_pa
 
 
 def test_the_outside_controllers_trial_replays(outside, tmp_path, capsys):
-    from balance_harness.logs.mcap_log import read_trial
+    from balance_harness.logs.reader import read_trial
     from tests.test_replay import _rrd_rows
 
     sp = tmp_path / "outside.toml"

@@ -118,7 +118,7 @@ def test_real_trial_batch_same_results_as_local_pool(tmp_path, capsys):
     """A small real batch (two cells' worth of paired trials, 25 control steps, logs on) on the local pool,
     on Ray with 1 worker (logs gathered on the driver) and on Ray with 2 workers (shared filesystem): the
     rows are identical but for the wall-clock fields, and every log is a readable MCAP file."""
-    from balance_harness.logs.mcap_log import read_trial
+    from balance_harness.logs.reader import read_trial
 
     sp = tmp_path / "s.toml"
     sp.write_text(SCENARIO_TOML)

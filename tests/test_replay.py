@@ -11,7 +11,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from balance_harness.cli.main import main
-from balance_harness.logs.mcap_log import read_trial
+from balance_harness.logs.reader import read_trial
 from balance_harness.models.nominal import nominal
 from balance_harness.pictures import derive
 from balance_harness.pictures.replay import (
@@ -22,7 +22,8 @@ from balance_harness.pictures.replay import (
     build_blueprint,
     urdf_visuals,
 )
-from tests.test_mcap_log import f32, synthetic_trial, write_log, write_v1_log
+from tests.test_reader import write_v1_log
+from tests.test_writer import f32, synthetic_trial, write_log
 
 N = 120
 
@@ -321,7 +322,7 @@ def test_urdf_visuals_resolve_every_talos_mesh() -> None:
 def test_real_short_trial_logs_and_replays(tmp_path: Path) -> None:
     """The 500 Hz loop (trial.loop) writes the log through TrialRecorder; it reads and replays."""
     pytest.importorskip("balance_harness.trial.loop")
-    from balance_harness.logs.mcap_log import TRIAL_KEYS
+    from balance_harness.logs.metadata import TRIAL_KEYS
     from balance_harness.trial.loop import run_trial
     from balance_harness.trial.scenario import Scenario
     from balance_harness.trial.spec import TrialSpec

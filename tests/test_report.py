@@ -1,19 +1,19 @@
 import csv
 import io
 import json
-import math
 from pathlib import Path
 
 import pytest
 
-from balance_harness.analysis import report
+from balance_harness.analysis import com_shift, report
 from balance_harness.analysis.paper_tables import PAPER_TABLES, TABLE_2, TABLE_3
-from balance_harness.analysis.report import mcnemar_exact_p, read_results, wilson_interval
+from balance_harness.analysis.summary import mcnemar_exact_p
 from balance_harness.batches import batch
 from balance_harness.batches.batch import run_batch, serial_executor
 from balance_harness.cli.main import main
 from balance_harness.trial.scenario import loads
 from tests.fake_trial import fake_trial
+from tests.test_summary import hand_wilson
 
 SCENARIO_TOML = """\
 name = "fake-report"
@@ -24,51 +24,6 @@ com_error_mm = [10.0, 40.0]
 trials = 25
 seed = 3
 """
-
-
-def hand_wilson(k, n, z=1.96):
-    """Wilson's formula written out independently (z = 1.96 as in the textbooks)."""
-    p = k / n
-    centre = p + z * z / (2 * n)
-    spread = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return (centre - spread) / (1 + z * z / n), (centre + spread) / (1 + z * z / n)
-
-
-@pytest.mark.parametrize(
-    "k,n,published",
-    [
-        (0, 10, (0.0, 0.2775)),  # Newcombe (1998), Stat. Med. 17:857, Table I
-        (5, 10, (0.2366, 0.7634)),
-        (10, 10, (0.7225, 1.0)),
-        (31, 100, (0.2278, 0.4063)),
-        (1, 100, (0.0018, 0.0545)),
-    ],
-)
-def test_wilson_interval_known_values(k, n, published):
-    lo, hi = wilson_interval(k, n)
-    assert lo == pytest.approx(published[0], abs=6e-5) and hi == pytest.approx(published[1], abs=6e-5)
-    hlo, hhi = hand_wilson(k, n)
-    assert lo == pytest.approx(max(0.0, hlo), abs=1e-4) and hi == pytest.approx(min(1.0, hhi), abs=1e-4)
-    scipy_stats = pytest.importorskip("scipy.stats")
-    ci = scipy_stats.binomtest(k, n).proportion_ci(method="wilson")
-    assert (lo, hi) == pytest.approx((ci.low, ci.high), abs=1e-12)
-
-
-def test_wilson_edge_cases():
-    assert all(math.isnan(x) for x in wilson_interval(0, 0))
-    assert wilson_interval(0, 5)[0] == 0.0 and wilson_interval(5, 5)[1] == 1.0
-    with pytest.raises(ValueError, match="need 0 <= k <= n"):
-        wilson_interval(6, 5)
-
-
-@pytest.mark.parametrize("b,c", [(0, 0), (0, 1), (7, 0), (3, 9), (12, 12), (30, 5), (0, 60)])
-def test_mcnemar_exact_against_binomial_test(b, c):
-    p = mcnemar_exact_p(b, c)
-    if b + c == 0:
-        assert p == 1.0
-        return
-    scipy_stats = pytest.importorskip("scipy.stats")
-    assert p == pytest.approx(scipy_stats.binomtest(b, b + c, 0.5).pvalue, rel=1e-12)
 
 
 def test_paper_tables_are_the_papers():
@@ -88,23 +43,6 @@ def test_paper_tables_are_the_papers():
     assert TABLE_3.row(10, 10).results["classic"].task_time_s == 3.94
     assert [r.results["robust"].falls_pct for r in TABLE_3.rows] == [0, 2, 0, 0, 0, 0]
     assert TABLE_3.row(30, 10) is None
-
-
-def test_read_results_tolerates_only_a_truncated_tail(tmp_path):
-    p = tmp_path / "results.jsonl"
-    good = [{"cell": 0, "trial": k, "controller": "classic", "status": "ok"} for k in range(3)]
-    text = "".join(json.dumps(r) + "\n" for r in good)
-    p.write_text(text + json.dumps(good[0]) + "\n" + '{"cell": 0, "trial": 3, "contr')
-    rf = read_results(p)
-    assert rf.rows == good and rf.duplicates == 1 and rf.dropped_tail
-    assert rf.keep_bytes == len((text + json.dumps(good[0]) + "\n").encode()) and not rf.needs_newline
-    p.write_text(text.rstrip("\n"))
-    rf = read_results(p)
-    assert rf.rows == good and rf.needs_newline and not rf.dropped_tail
-    p.write_text('{"cell": 0}\n' + text)
-    with pytest.raises(report.ResultsError, match=r":1: not a valid result row"):
-        read_results(p)
-    assert read_results(tmp_path / "missing.jsonl").rows == []
 
 
 @pytest.fixture(scope="module")
@@ -278,7 +216,7 @@ def test_falls_against_com_shift_recomputed_with_independent_models(batch_dir):
     nom = nominal("talos")
     c0 = pin.centerOfMass(nom.model, nom.model.createData(), nom.q_ref).copy()
     want: dict[tuple[float, float, str], list[int]] = {}
-    edges = report.SHIFT_EDGES_MM
+    edges = com_shift.SHIFT_EDGES_MM
     shift_of_seed: dict[int, float] = {}
     for r in rows:
         if r["status"] != "ok":

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from balance_harness.analysis import report
+from balance_harness.analysis import results, summary
 
 
 def pair_rows(
@@ -42,7 +42,7 @@ def pair_rows(
 
 def discordant_pairs(
     a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]]
-) -> dict[tuple, report.PairedStats]:
+) -> dict[tuple, summary.PairedStats]:
     """Per (mass, CoM, controller): how often a trial fell in one batch only, and McNemar's exact p.
 
     Args:
@@ -54,7 +54,7 @@ def discordant_pairs(
         if ra.get("status") == "ok" and rb.get("status") == "ok":
             k = (ra["mass_error_pct"], ra["com_error_mm"], ra["controller"])
             groups.setdefault(k, []).append((ra, rb))
-    return {k: report.paired_stats(g, "A", "B") for k, g in groups.items()}
+    return {k: summary.paired_stats(g, "A", "B") for k, g in groups.items()}
 
 
 def errors_note(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]]) -> str:
@@ -73,16 +73,16 @@ def errors_note(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]]) -> str
 
 
 def side_by_side_markdown(
-    a: Sequence[report.CellSummary],
-    b: Sequence[report.CellSummary],
+    a: Sequence[summary.CellSummary],
+    b: Sequence[summary.CellSummary],
     label_a: str,
     label_b: str,
-    pairs: dict[tuple, report.PairedStats] | None = None,
+    pairs: dict[tuple, summary.PairedStats] | None = None,
 ) -> str:
     """The Markdown table of two batches' summaries (cells and controllers present in both).
 
     Args:
-        a: the first batch's cell summaries (:func:`balance_harness.analysis.report.summarize`).
+        a: the first batch's cell summaries (:func:`balance_harness.analysis.summary.summarize`).
         b: the second batch's.
         label_a: the first batch's column label.
         label_b: the second's.
@@ -130,8 +130,8 @@ def side_by_side_markdown(
     return "\n".join(lines) + "\n"
 
 
-def _falls(c: report.ControllerStats) -> str:
-    lo, hi = report.wilson_interval(c.falls, c.n)
+def _falls(c: summary.ControllerStats) -> str:
+    lo, hi = summary.wilson_interval(c.falls, c.n)
     return f"{c.falls}/{c.n} ({100 * lo:.1f}–{100 * hi:.1f})"
 
 
@@ -145,12 +145,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     rows = []
     for d in (args.dir_a, args.dir_b):
-        path = Path(d) / report.RESULTS_FILE
+        path = Path(d) / results.RESULTS_FILE
         if not path.exists():
-            raise UsageError(f"no {report.RESULTS_FILE} in '{d}'")
+            raise UsageError(f"no {results.RESULTS_FILE} in '{d}'")
         try:
-            rf = report.read_results(path)
-        except report.ResultsError as exc:
+            rf = results.read_results(path)
+        except results.ResultsError as exc:
             raise UsageError(str(exc)) from exc
         if not rf.rows:
             raise UsageError(f"'{path}' has no result rows")
@@ -165,7 +165,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
             )
         pairs = discordant_pairs(rows[0], rows[1])
     label_a, label_b = args.labels or (Path(args.dir_a).name, Path(args.dir_b).name)
-    md = side_by_side_markdown(report.summarize(rows[0]), report.summarize(rows[1]), label_a, label_b, pairs)
+    md = side_by_side_markdown(
+        summary.summarize(rows[0]), summary.summarize(rows[1]), label_a, label_b, pairs
+    )
     if args.paired:
         md += "\n" + errors_note(rows[0], rows[1]) + "\n"
     print(md)

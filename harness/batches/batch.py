@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from balance_harness.analysis import report
+from balance_harness.analysis import report, results, tables
 from balance_harness.analysis.paper_tables import TABLE_2, TABLE_3, PaperTable
 from balance_harness.batches.jobs import (
     BatchError,
@@ -62,7 +62,7 @@ __all__ = [
 
 #: test-only: ``module:function`` of a fake trial function used instead of the real loop
 FAKE_TRIAL_ENV = "BALANCE_HARNESS_FAKE_TRIAL"
-RESULTS_FILE = report.RESULTS_FILE
+RESULTS_FILE = results.RESULTS_FILE
 SCENARIO_FILE = report.SCENARIO_FILE
 LOCK_FILE = ".batch.lock"
 #: the batch's numerical stack (:func:`numerics_versions`), stored beside its rows
@@ -272,7 +272,7 @@ def _write_text_atomic(path: Path, text: str) -> None:
 def numerics_versions() -> dict[str, str]:
     """Versions of :data:`NUMERICS_PACKAGES` and the proxsuite build in use (SSE unless overridden)."""
     from balance_harness.controllers.qp_backend import build_name
-    from balance_harness.logs.mcap_log import distribution_version
+    from balance_harness.logs.metadata import distribution_version
 
     out = {name: distribution_version(name) for name in NUMERICS_PACKAGES}
     out["proxsuite build"] = build_name()
@@ -370,8 +370,8 @@ class ResultsWriter:
             UsageError: the file is corrupt before its last line.
         """
         try:
-            rf = report.read_results(path)
-        except report.ResultsError as exc:
+            rf = results.read_results(path)
+        except results.ResultsError as exc:
             raise UsageError(str(exc)) from exc
         self.existing = rf
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
@@ -495,7 +495,7 @@ def _run(
     from tqdm import tqdm
 
     keys = {j.key for j in jobs}
-    done = {report.row_key(r): r for r in writer.existing.rows if report.row_key(r) in keys}
+    done = {results.row_key(r): r for r in writer.existing.rows if results.row_key(r) in keys}
     pending = [j for j in jobs if j.key not in done]
     res = BatchResult(out, total=len(jobs), skipped=len(done), dropped_tail=writer.existing.dropped_tail)
     res.falls = dict.fromkeys(scenario.controllers, 0)
@@ -642,7 +642,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
     if args.demo:
         rep = report.write_report(out)
         print()
-        print(report.tables_markdown(rep.summaries))
+        print(tables.tables_markdown(rep.summaries))
         print(f"report: {out / 'summary.md'}")
     return 1 if res.errors else 0
 
@@ -664,7 +664,7 @@ def reproduce_markdown(out: Path, parts: Sequence[tuple[PaperTable, Scenario, re
     for table, scenario, rep in parts:
         md.append(f"\n## {table.test}: {table.caption} — `{table.scenario}` vs paper Table {table.number}\n")
         md.append(f"{rep.n_rows} trial rows in `{rep.directory}`; scenario `{scenario.name}`.\n")
-        md.append(report.tables_markdown(rep.summaries, table))
+        md.append(tables.tables_markdown(rep.summaries, table))
         if rep.shift_markdown:
             md.append(rep.shift_markdown)
         md.append(
@@ -672,7 +672,7 @@ def reproduce_markdown(out: Path, parts: Sequence[tuple[PaperTable, Scenario, re
             + (f", `{table.scenario}/falls_vs_com_shift.png`" if rep.shift_bins else "")
             + ".\n"
         )
-    md.append("\n" + report.DEFINITIONS)
+    md.append("\n" + tables.DEFINITIONS)
     return "\n".join(md)
 
 

@@ -50,7 +50,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     true_model = None
     if args.from_log:
-        from balance_harness.logs.mcap_log import read_trial
+        from balance_harness.logs.reader import read_trial
 
         log = read_trial(Path(args.from_log))
         meta = log.metadata.get("trial", {})
@@ -111,8 +111,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_plot_cp(args: argparse.Namespace) -> int:
     """Draw one trial's real and estimated capture points over the support polygon."""
-    from balance_harness.analysis.report import plot_capture_points
-    from balance_harness.logs.mcap_log import read_trial
+    from balance_harness.analysis.plots import plot_capture_points
+    from balance_harness.logs.reader import read_trial
 
     log = read_trial(Path(args.log))
     out = Path(args.out) if args.out else Path(args.log).with_suffix(".cp.png")

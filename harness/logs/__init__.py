@@ -1,1 +1,1 @@
-"""Logs: the recorder interface the loop writes to, the MCAP format, its reader and its protobuf schemas."""
+"""Logs: the loop's recorder interface, the MCAP log (metadata, writer and reader), its protobuf schemas."""

@@ -1,6 +1,6 @@
-"""The interface between the trial loop and whatever records its steps (``mcap_log.TrialRecorder``).
+"""The interface between the trial loop and whatever records its steps (``writer.TrialRecorder``).
 
-Kept apart from :mod:`balance_harness.logs.mcap_log` so that the loop can name the type without importing
+Kept apart from :mod:`balance_harness.logs.writer` so that the loop can name the type without importing
 the MCAP and protobuf libraries (an unlogged trial never imports them).
 """
 

@@ -2,7 +2,7 @@
 
 Body poses, contact points, support polygon, margins, capture-point polytope and robust polygon.
 
-A log (:mod:`balance_harness.logs.mcap_log`) records what each control step computed and measured; everything
+A log (:mod:`balance_harness.logs.writer`) records what each control step computed and measured; everything
 drawn is computed here, at replay or export time, from the logged state ``q`` and the log's metadata:
 
 - body poses: forward kinematics of the simulated robot (the attached ``true_robot.xml``; the
@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from balance_harness.logs.mcap_log import TrialLog
+from balance_harness.logs.reader import TrialLog
 from balance_harness.pictures.geometry import (
     capture_point_margin,
     drop_collinear,
@@ -112,12 +112,12 @@ def kinematics(log: TrialLog, steps: Steps = None) -> Kinematics:
     loop), the robot description's zero-error MJCF (the same kinematics).
 
     Raises:
-        balance_harness.logs.mcap_log.LogError: the attachment does not compile, or its joints do not match
+        balance_harness.logs.metadata.LogError: the attachment does not compile, or its joints do not match
             the robot.
     """
     import mujoco
 
-    from balance_harness.logs.mcap_log import LogError
+    from balance_harness.logs.metadata import LogError
     from balance_harness.models.bridge import BridgeError, StateBridge
     from balance_harness.models.nominal import nominal
 

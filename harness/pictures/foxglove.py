@@ -1,7 +1,7 @@
 """``balance-harness export-foxglove``: a trial log as an MCAP file laid out for Foxglove's 3D panel.
 
 A trial log holds only ``/steps`` (what each step computed and measured, one message per flush,
-:mod:`balance_harness.logs.mcap_log`). Foxglove opens it as it is; its plots need one message per step and its
+:mod:`balance_harness.logs.writer`). Foxglove opens it as it is; its plots need one message per step and its
 3D panel frames and primitives, which this command derives offline, from the log and the attached MJCF
 (:mod:`balance_harness.pictures.derive`)::
 
@@ -10,7 +10,7 @@ A trial log holds only ``/steps`` (what each step computed and measured, one mes
 The export holds, besides the log's metadata records and attachments:
 
 - ``/step`` (``balance_harness.Step``): one message per control step, at 500 Hz
-  (:func:`balance_harness.logs.mcap_log.step_messages`; the plots read ``/step.q[7]``, ``/step.cp_real[0]``,
+  (:func:`balance_harness.logs.reader.step_messages`; the plots read ``/step.q[7]``, ``/step.cp_real[0]``,
   ...);
 
 - ``/tf`` (``foxglove.FrameTransforms``): every body's pose, parent ``world``, child = body name;
@@ -39,18 +39,10 @@ from typing import Any
 
 import numpy as np
 
-from balance_harness.logs.mcap_log import (
-    MD_RESULT,
-    TOPIC_STEP,
-    LogError,
-    TrialLog,
-    attachment_media_type,
-    chunk_compression,
-    read_metadata,
-    read_trial,
-    step_messages,
-)
+from balance_harness.logs.metadata import MD_RESULT, TOPIC_STEP, LogError, attachment_media_type
 from balance_harness.logs.proto.step import Step
+from balance_harness.logs.reader import TrialLog, read_metadata, read_trial, step_messages
+from balance_harness.logs.writer import chunk_compression
 from balance_harness.pictures import derive
 from balance_harness.pictures.geometry import arrow_quaternions, matrix_to_quat_xyzw
 

@@ -3,7 +3,7 @@
 Used by the replay (:mod:`balance_harness.pictures.replay`), the Foxglove export
 (:mod:`balance_harness.pictures.foxglove`), the derivation of a log's pictures
 (:mod:`balance_harness.pictures.derive`) and the capture-point plot
-(:func:`balance_harness.analysis.report.plot_capture_points`). numpy only.
+(:func:`balance_harness.analysis.plots.plot_capture_points`). numpy only.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """``balance-harness replay``: a trial's MCAP log in the rerun viewer (or an ``.rrd`` file).
 
 ``replay TRIAL.mcap [--save OUT.rrd | --serve]`` reads the log
-(:func:`balance_harness.logs.mcap_log.read_trial`), derives its pictures
+(:func:`balance_harness.logs.reader.read_trial`), derives its pictures
 (:mod:`balance_harness.pictures.derive`: body poses from the logged ``q``, support polygon, capture-point
 polytope and robust polygon for the robust controllers) and sends everything to rerun column by column
 (``rr.send_columns``, one call per entity for the whole trial) on the ``sim_time`` timeline, with an embedded
@@ -43,14 +43,8 @@ from typing import Any
 
 import numpy as np
 
-from balance_harness.logs.mcap_log import (
-    MD_RESULT,
-    LogError,
-    TrialLog,
-    decode_result,
-    read_metadata,
-    read_trial,
-)
+from balance_harness.logs.metadata import MD_RESULT, LogError, decode_result
+from balance_harness.logs.reader import TrialLog, read_metadata, read_trial
 from balance_harness.pictures import derive
 from balance_harness.pictures.geometry import matrix_to_quat_xyzw
 from balance_harness.pictures.visuals import robot_visuals, urdf_visuals

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from balance_harness.logs.mcap_log import TrialLog
+from balance_harness.logs.reader import TrialLog
 from balance_harness.models.inertial import rpy_to_matrix
 
 

@@ -1,31 +1,16 @@
-"""MCAP trial logs: :class:`TrialRecorder` writes one trial, :func:`read_trial` reads it back.
+"""MCAP trial logs read back: :func:`read_trial` reads one into arrays (:class:`TrialLog`).
 
-A log (format :data:`FORMAT`) is a chunked, indexed MCAP file (zstd-compressed chunks) with one channel,
-``/steps`` (``balance_harness.StepBlock``, protobuf, :mod:`balance_harness.logs.proto.step`): one message
-per flush holding what its control steps computed and measured, field by field. It records, it does not draw:
-the body poses, support polygon, capture-point polytope and robust polygon are derived from it at
-replay or export time (:mod:`balance_harness.pictures.derive`; ``balance-harness replay``, ``balance-harness
-export-foxglove``). A message's ``log_time`` is the simulation time of its first step in nanoseconds.
-See ``docs/log-format.md``.
-
-Metadata records: ``trial`` (the recorder's ``metadata`` argument: scenario TOML, controller, cell, trial,
-seed, bounds, errors JSON, robot), ``versions`` (package versions), ``layout`` (format, sizes and joint
-names, written with the first chunk) and ``result`` (the trial's result row, JSON-encoded values, written
-by :meth:`TrialRecorder.close`). Attachments: whatever the caller passes (the trial loop passes
-``true_robot.xml``, the full-precision MJCF the trial simulated, and ``errors.json``).
-
-Encoding: every message is a ``StepBlock`` built with the protobuf runtime's message class and
-``SerializeToString()``; nothing here writes wire bytes by hand. :meth:`TrialRecorder.record` only copies
-the step into numpy buffers; :meth:`TrialRecorder.flush` builds the buffered steps' message and writes
-it as one chunk. :func:`step_messages` cuts a log back into one ``Step`` per control step (the Foxglove
-export's ``/step``, for plots over time).
+:func:`read_trial` reads a log that :class:`balance_harness.logs.writer.TrialRecorder` wrote (format
+:data:`balance_harness.logs.metadata.FORMAT`, one ``StepBlock`` message per flush on ``/steps``), via its
+summary and indexes, or linearly; :func:`read_metadata` reads only its metadata records;
+:func:`step_messages` cuts a log back into one ``Step`` per control step (the Foxglove export's ``/step``,
+for plots over time). See ``docs/log-format.md``.
 
 Logs of the second format (``balance-harness-trial/2``: the same fields, one ``Step`` message per control
 step on ``/step``) are read into the same arrays.
 
-Crash safety: :meth:`TrialRecorder.flush` closes the current chunk and flushes the file, so a trial that
-crashes or is killed leaves a file readable up to its last flush; :func:`read_trial` reads such a file
-linearly and sets ``truncated``.
+Crash safety: a trial that crashes or is killed leaves a file readable up to its last flush;
+:func:`read_trial` reads such a file linearly and sets ``truncated``.
 
 Logs of the first format (``balance-harness-trial/1``: per-step ``Step`` messages of another schema,
 plus ``/tf``, ``/joint_states`` and ``/scene``) are still read: their ``/step`` fields are mapped onto
@@ -34,519 +19,42 @@ this format's (:func:`read_trial`); their other channels are ignored, as this fo
 
 from __future__ import annotations
 
-import functools
-import importlib.metadata
 import io
 import itertools
 import json
 import math
 import struct
-import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 from mcap_protobuf.decoder import DecoderFactory
-from mcap_protobuf.schema import build_file_descriptor_set
 
-from balance_harness.logs.proto.step import STEP_FIELDS, Step, StepBlock, StepField
+from balance_harness.logs.metadata import (
+    FORMAT_V1,
+    MD_LAYOUT,
+    MD_RESULT,
+    MD_TRIAL,
+    MD_VERSIONS,
+    READABLE_FORMATS,
+    TOPIC_STEP,
+    TOPIC_STEPS,
+    LogError,
+    decode_result,
+    distribution_version,
+)
+from balance_harness.logs.proto.step import STEP_FIELDS, Step, StepField
 
-#: value of ``layout["format"]``; bumped when a field or the layout changes meaning
-FORMAT = "balance-harness-trial/3"
-#: the second format (one ``Step`` message per control step on ``/step``), still read
-FORMAT_V2 = "balance-harness-trial/2"
-#: the first format (per-step Step with 29 fields, /tf, /joint_states, /scene), still read
-FORMAT_V1 = "balance-harness-trial/1"
-#: formats :func:`read_trial` reads
-READABLE_FORMATS = (FORMAT_V1, FORMAT_V2, FORMAT)
-#: the log's channel: one ``StepBlock`` message per flush (format 3)
-TOPIC_STEPS = "/steps"
-#: one ``Step`` message per control step: the logs of formats 1 and 2, and the Foxglove export
-TOPIC_STEP = "/step"
-#: metadata record names
-MD_TRIAL, MD_VERSIONS, MD_LAYOUT, MD_RESULT = "trial", "versions", "layout", "result"
-#: metadata record of the recorder's own cost, written by close()
-MD_RECORDER = "recorder"
-#: keys the trial loop is expected to put into the ``trial`` metadata record
-TRIAL_KEYS = (
-    "scenario",
-    "controller",
-    "cell",
-    "trial",
-    "seed",
-    "mass_error_pct",
-    "com_error_mm",
-    "errors",
-    "robot",
-)
-#: distributions whose versions go into the ``versions`` metadata record
-VERSION_PACKAGES = (
-    "balance-harness",
-    "mujoco",
-    "pin",
-    "proxsuite",
-    "numpy",
-    "example-robot-data",
-    "rerun-sdk",
-    "mcap",
-    "mcap-protobuf-support",
-    "foxglove-schemas-protobuf",
-    "protobuf",
-)
-#: default number of control steps per flush (one chunk each: 0.5 s of simulation at 500 Hz)
-FLUSH_EVERY = 250
-#: largest number of rows of an ``ns`` field (the hull of 8 sole corners has at most 8 edges)
-MAX_ROWS = 8
-#: upper bound of a chunk [bytes]; chunks are normally closed by flush()
-CHUNK_SIZE = 16 * 1024 * 1024
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _OP_FOOTER = 0x02
 _OP_METADATA = 0x0C
 _FOOTER_RECORD = 9 + 20  # opcode, length, summary_start, summary_offset_start, summary_crc [bytes]
-
-#: the harness arrays, in table order: the order :meth:`TrialRecorder.record` receives them (``q, v``,
-#: ``out.tau``, ``com, com_vel, cp, target, hand, disturbance``)
-_HARNESS_ARGS = tuple(f.name for f in STEP_FIELDS if f.group == "harness" and f.kind == "floats")
-if _HARNESS_ARGS != (
-    "q",
-    "v",
-    "tau",
-    "com_real",
-    "com_vel_real",
-    "cp_real",
-    "hand_target",
-    "hand_pos",
-    "disturbance_forces",
-):
-    raise ImportError(
-        f"balance_harness.logs.mcap_log: record()'s arguments are not the harness fields {_HARNESS_ARGS}"
-    )
-
-
-class LogError(ValueError):
-    """A trial log that cannot be written or read: not an MCAP file, not a trial log, corrupt, bad input."""
-
-
-@functools.cache
-def distribution_version(name: str) -> str:
-    """Installed version of the distribution ``name`` (``"not installed"`` when it is missing).
-
-    Read once per process: each reading parses the distribution's metadata file (about 0.7 ms, 14 ms of
-    a log's creation before), and a process reports the versions of the code it imported.
-    """
-    try:
-        return importlib.metadata.version(name)
-    except importlib.metadata.PackageNotFoundError:
-        return "not installed"
-
-
-def package_versions() -> dict[str, str]:
-    """Installed versions of :data:`VERSION_PACKAGES` (``"not installed"`` for a missing one)."""
-    return {name: distribution_version(name) for name in VERSION_PACKAGES}
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    return repr(o)
-
-
-def encode_result(summary: Mapping[str, Any]) -> dict[str, str]:
-    """A result row as MCAP metadata: each value JSON-encoded (numpy scalars as Python numbers)."""
-    return {str(k): json.dumps(v, default=_json_default) for k, v in summary.items()}
-
-
-def decode_result(md: Mapping[str, str]) -> dict[str, Any]:
-    """Inverse of :func:`encode_result` (a value that is not JSON is kept as its text)."""
-    out: dict[str, Any] = {}
-    for k, v in md.items():
-        try:
-            out[k] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k] = v
-    return out
-
-
-# ---------------------------------------------------------------------------------------------------------
-# writer
-
-
-class _Column:
-    """The buffered values of one controller field of ``Step`` over a flush block.
-
-    A ``floats`` field is a (cap, width) float64 array (``width`` = the product of its shape; for an
-    ``ns`` field, :data:`MAX_ROWS` rows of the rest) with the number of values of each step in ``count``
-    (0: absent); ``view`` is the same memory in the field's logical shape, (cap, *shape) or (cap,
-    MAX_ROWS, *rest). A scalar is a (cap,) float64 array, NaN where absent. A controller field's width
-    is fixed by its first present value.
-    """
-
-    def __init__(self, f: StepField, cap: int, shape: tuple[int, ...] | None) -> None:
-        self.f = f
-        self.name = f.name
-        self.repeated = f.kind == "floats"
-        self.variable = f.variable
-        self.read = f.reader()
-        self.shape: tuple[int, ...] | None = None
-        self.width = self.row_width = 0
-        self._set_shape(shape)
-        self.count = np.zeros(cap, dtype=np.int64)
-        self.data, self.view = self._alloc(cap)
-
-    def _set_shape(self, shape: tuple[int, ...] | None) -> None:
-        """One step's logical shape (:data:`MAX_ROWS` rows for an ``ns`` field); None: not yet known."""
-        self.shape = shape
-        self.width = math.prod(shape) if shape is not None else 0  # values per step
-        self.row_width = (math.prod(shape[1:]) if self.variable else self.width) if shape is not None else 0
-
-    def _alloc(self, cap: int) -> tuple[np.ndarray, np.ndarray]:
-        if not self.repeated:
-            a = np.full(cap, np.nan)
-            return a, a
-        a = np.zeros((cap, self.width))
-        return a, a.reshape(cap, *(self.shape or (0,)))
-
-    def grow(self, cap: int) -> None:
-        old, oldc = self.data, self.count
-        self.data, self.view = self._alloc(cap)
-        self.data[: len(old)] = old
-        self.count = np.zeros(cap, dtype=np.int64)
-        self.count[: len(oldc)] = oldc
-
-    def present(self, n: int) -> np.ndarray:
-        """The values of the first ``n`` steps laid end to end, the absent ones left out.
-
-        A step's values are the first ``count`` of its row (row-major); integer kinds as int64.
-        """
-        if not self.repeated:
-            vals = self.data[:n][self.count[:n] > 0]
-            return vals if self.f.kind == "float" else vals.astype(np.int64)
-        return self.data[:n][np.arange(self.width) < self.count[:n, None]]
-
-    def put(self, i: int, value: Any) -> None:
-        """Store ``value`` (None: absent) as step ``i`` of the block.
-
-        Raises:
-            ValueError: the value's shape differs from the first one's (more than :data:`MAX_ROWS` rows).
-        """
-        if value is None:
-            self.count[i] = 0
-            if not self.repeated:
-                self.data[i] = np.nan
-            return
-        if not self.repeated:
-            self.data[i] = value
-            self.count[i] = 1
-            return
-        if self.shape is None:
-            first = np.shape(value)
-            self._set_shape((MAX_ROWS, *first[1:]) if self.variable else first)
-            self.data, self.view = self._alloc(len(self.count))
-        if self.variable:
-            n = len(value)
-            if n > MAX_ROWS:
-                raise ValueError(f"{self.name}: {n} rows, more than {MAX_ROWS}")
-            self.view[i, :n] = value
-            self.count[i] = n * self.row_width
-        else:
-            self.view[i] = value
-            self.count[i] = self.width
-
-
-class TrialRecorder:
-    """Writes one trial's MCAP log (implements :class:`balance_harness.logs.recorder.StepRecorder`).
-
-    Args:
-        path: output ``.mcap`` file (parent directories are created).
-        metadata: the ``trial`` metadata record (string values), see :data:`TRIAL_KEYS`.
-        attachments: ``{name: bytes}`` written right after the header (e.g. ``true_robot.xml``).
-        joint_names: actuated joint names, Pinocchio order (``layout["joint_names"]``; default
-            ``joint_<k>``).
-        n_steps_hint: planned number of steps (sizes the first buffers; ``layout["n_steps_hint"]``).
-        flush_every: steps per flush, i.e. per chunk (the trial loop flushes at this period).
-
-    Raises:
-        LogError: the file cannot be created.
-    """
-
-    def __init__(
-        self,
-        path: Path | str,
-        *,
-        metadata: Mapping[str, str],
-        attachments: Mapping[str, bytes] | None = None,
-        joint_names: list[str] | None = None,
-        n_steps_hint: int = 0,
-        flush_every: int = FLUSH_EVERY,
-    ) -> None:
-        t0 = time.perf_counter()
-        self.path = Path(path)
-        self.flush_every = max(1, int(flush_every))
-        self.n_steps_hint = int(n_steps_hint)
-        self._meta = {str(k): str(v) for k, v in metadata.items()}
-        self._joint_names = list(joint_names) if joint_names is not None else None
-        self._cap = max(
-            1, min(self.flush_every, self.n_steps_hint) if self.n_steps_hint > 0 else self.flush_every
-        )
-        self._n = 0  # steps in the current block
-        self._total = 0  # steps flushed before the current block
-        self._closed = False
-        self._layout_written = False
-        #: the harness values of each buffered step in one row, [t, q, v, tau, ...] (the _HARNESS_ARGS
-        #: laid end to end, at _slices), allocated at the first step
-        self._hbuf = np.zeros((self._cap, 0))
-        self._slices: list[tuple[str, int, int]] | None = None
-        self._ctrl = [_Column(f, self._cap, None) for f in STEP_FIELDS if f.optional]
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 (closed by close())
-        except OSError as exc:
-            raise LogError(f"cannot create log '{self.path}': {exc.strerror}") from exc
-        self._writer = Writer(
-            self._file,
-            chunk_size=CHUNK_SIZE,
-            compression=chunk_compression(),
-            index_types=IndexType.ALL,
-            use_chunking=True,
-        )
-        version = distribution_version("balance-harness")
-        self._writer.start(profile="", library=f"balance-harness/{version} {LIBRARY_IDENTIFIER}")
-        self._writer.add_metadata(MD_TRIAL, self._meta)
-        self._writer.add_metadata(MD_VERSIONS, package_versions())
-        for name, data in (attachments or {}).items():
-            self._writer.add_attachment(
-                create_time=0, log_time=0, name=name, media_type=attachment_media_type(name), data=bytes(data)
-            )
-        sid = self._writer.register_schema(
-            name=StepBlock.DESCRIPTOR.full_name,
-            encoding=SchemaEncoding.Protobuf,
-            data=build_file_descriptor_set(StepBlock).SerializeToString(),
-        )
-        self._channel = self._writer.register_channel(
-            topic=TOPIC_STEPS, message_encoding=MessageEncoding.Protobuf, schema_id=sid
-        )
-        self._file.flush()
-        #: wall time spent in the recorder so far: creating it (with its metadata and attachments), in
-        #: record() and in flush() [s]
-        self.busy_s = {"init": time.perf_counter() - t0, "record": 0.0, "flush": 0.0}
-
-    @property
-    def steps_recorded(self) -> int:
-        """Steps recorded so far (flushed or buffered)."""
-        return self._total + self._n
-
-    # -- hot path ------------------------------------------------------------------------------------------
-
-    def record(
-        self,
-        t: float,
-        q: np.ndarray,
-        v: np.ndarray,
-        out: Any,
-        com: np.ndarray,
-        com_vel: np.ndarray,
-        cp: np.ndarray,
-        target: np.ndarray,
-        hand: np.ndarray,
-        disturbance: np.ndarray,
-        /,
-    ) -> None:
-        """Copy one control step into the buffers (no encoding, no I/O).
-
-        Args:
-            t: simulation time [s].
-            q: measured configuration, Pinocchio conventions.  # (nq,)
-            v: measured velocity, Pinocchio conventions.  # (nv,)
-            out: the controller's output: ``out.tau`` [N·m] (na,) is required, the diagnostics of
-                :data:`balance_harness.logs.proto.step.STEP_FIELDS` are read from it when present.
-            com: true CoM [m].  # (3,)
-            com_vel: true CoM velocity [m/s].  # (3,)
-            cp: true capture point [m].  # (2,)
-            target: hand target [m].  # (3,)
-            hand: true hand position [m].  # (3,)
-            disturbance: the force of each disturbance applied, world frame [N], flattened.  # (3 nd,)
-
-        Raises:
-            LogError: the recorder is closed, or an array's size differs from the first step's (or an
-                ``ns`` field has more than :data:`MAX_ROWS` rows).
-        """
-        t0 = time.perf_counter()
-        if self._closed:
-            raise LogError(f"record() on the closed log '{self.path}'")
-        i = self._n
-        if i == self._cap:
-            self._grow()
-        values = (q, v, out.tau, com, com_vel, cp, target, hand, disturbance)
-        if self._slices is None:
-            self._allocate(values)
-        name = "t"
-        try:
-            row = self._hbuf[i]
-            row[0] = t
-            row[1:] = np.concatenate(values)
-            for c in self._ctrl:
-                name = c.name
-                c.put(i, c.read(out))
-        except (ValueError, IndexError, TypeError) as exc:
-            if name == "t":  # which harness array does not fit?
-                assert self._slices is not None
-                bad = [n for (n, a, b), x in zip(self._slices, values, strict=True) if np.size(x) != b - a]
-                name = bad[0] if bad else ", ".join(_HARNESS_ARGS)
-            raise LogError(
-                f"record() at t={t}: {name} does not fit the log's fixed sizes (those of the first step; "
-                f"≤ {MAX_ROWS} rows): {exc}"
-            ) from exc
-        self._n = i + 1
-        self.busy_s["record"] += time.perf_counter() - t0
-
-    def _allocate(self, values: tuple[np.ndarray, ...]) -> None:
-        """Lay the harness arrays out at the first step (their sizes are the log's)."""
-        slices, a = [], 1
-        for name, val in zip(_HARNESS_ARGS, values, strict=True):
-            slices.append((name, a, a + int(np.size(val))))
-            a += int(np.size(val))
-        self._slices = slices
-        self._hbuf = np.zeros((self._cap, a))
-
-    def _grow(self) -> None:
-        """Double the buffers (the caller flushes later than ``flush_every``)."""
-        cap = 2 * self._cap
-        h = np.zeros((cap, self._hbuf.shape[1]))
-        h[: self._cap] = self._hbuf
-        self._hbuf = h
-        for c in self._ctrl:
-            c.grow(cap)
-        self._cap = cap
-
-    # -- encoding and I/O ----------------------------------------------------------------------------------
-
-    def flush(self) -> None:
-        """Build the buffered steps' ``StepBlock`` message, write it as one chunk and flush the file.
-
-        Raises:
-            LogError: the recorder is closed, or an integer field is out of its protobuf range.
-        """
-        t0 = time.perf_counter()
-        try:
-            self._flush()
-        finally:
-            self.busy_s["flush"] += time.perf_counter() - t0
-
-    def _flush(self) -> None:
-        if self._closed:
-            raise LogError(f"flush() on the closed log '{self.path}'")
-        n, slices = self._n, self._slices
-        if n == 0 or slices is None:
-            self._writer.flush()
-            return
-        if not self._layout_written:
-            self._write_layout(slices)
-        h = self._hbuf[:n]
-        try:
-            block = StepBlock(t=h[:, 0].tolist(), step=range(self._total, self._total + n))
-            for name, a, b in slices:
-                getattr(block, name).extend(h[:, a:b].ravel().tolist())
-            for c in self._ctrl:
-                count = c.count[:n]
-                getattr(block, c.name).extend(c.present(n).tolist())
-                getattr(block, f"{c.name}_count").extend(count.tolist())
-        except ValueError as exc:  # e.g. a negative or huge uint32
-            raise LogError(
-                f"flush() of '{self.path}': a value does not fit its protobuf field: {exc}"
-            ) from exc
-        lt = round(h[0, 0] * 1e9)
-        self._writer.add_message(self._channel, lt, block.SerializeToString(), lt, sequence=self._total)
-        self._writer.flush()  # closes the chunk, writes it with its message index, flushes the file
-        self._total += n
-        self._n = 0
-
-    def _write_layout(self, slices: list[tuple[str, int, int]]) -> None:
-        w = {name: b - a for name, a, b in slices}
-        na = w["tau"]
-        joints = self._joint_names if self._joint_names and len(self._joint_names) == na else None
-        forces = next(c for c in self._ctrl if c.name == "contact_forces")
-        layout = {
-            "format": FORMAT,
-            "joint_names": json.dumps(joints or [f"joint_{j}" for j in range(na)]),
-            "nq": str(w["q"]),
-            "nv": str(w["v"]),
-            "na": str(na),
-            "nc": str(forces.width // 3),
-            "nd": str(w["disturbance_forces"] // 3),
-            "max_rows": str(MAX_ROWS),
-            "n_steps_hint": str(self.n_steps_hint),
-            "flush_every": str(self.flush_every),
-        }
-        self._writer.add_metadata(MD_LAYOUT, layout)
-        self._layout_written = True
-
-    def close(self, summary: Mapping[str, Any] | None = None, /) -> None:
-        """Flush the last steps, write the ``result`` metadata (if ``summary``), finish and close the file.
-
-        A second call does nothing. Never raises from the file's finishing once the data is flushed
-        (the loop calls it while handling the trial's own exception).
-
-        Args:
-            summary: the trial's result row; each value is JSON-encoded (numpy scalars allowed).
-        """
-        if self._closed:
-            return
-        try:
-            self.flush()
-            if summary is not None:
-                self._writer.add_metadata(MD_RESULT, encode_result(summary))
-            cost = {k: repr(v) for k, v in self.busy_s.items()}
-            cost["steps"] = str(self.steps_recorded)
-            self._writer.add_metadata(MD_RECORDER, cost)
-            self._writer.finish()
-        finally:
-            self._closed = True
-            self._file.close()
-
-    def __enter__(self) -> TrialRecorder:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-def chunk_compression() -> CompressionType:
-    """Chunk compression of the logs: zstd, else lz4, else none (whichever is installed)."""
-    try:
-        import zstandard  # noqa: F401
-
-        return CompressionType.ZSTD
-    except ImportError:
-        try:
-            import lz4.frame  # noqa: F401
-
-            return CompressionType.LZ4
-        except ImportError:
-            return CompressionType.NONE
-
-
-def attachment_media_type(name: str) -> str:
-    """Media type of an attachment from its file name's extension."""
-    ext = name.rsplit(".", 1)[-1].lower()
-    return {"xml": "application/xml", "json": "application/json", "toml": "application/toml"}.get(
-        ext, "application/octet-stream"
-    )
-
-
-# ---------------------------------------------------------------------------------------------------------
-# reader
 
 
 @dataclass
@@ -1131,20 +639,7 @@ def read_metadata(path: Path | str) -> tuple[dict[str, dict[str, str]], bool]:
 
 
 __all__ = [
-    "FORMAT",
-    "FORMAT_V1",
-    "FORMAT_V2",
-    "LogError",
-    "MD_RECORDER",
-    "READABLE_FORMATS",
-    "TOPIC_STEP",
-    "TOPIC_STEPS",
     "TrialLog",
-    "TrialRecorder",
-    "decode_result",
-    "distribution_version",
-    "encode_result",
-    "package_versions",
     "read_metadata",
     "read_trial",
     "step_messages",
