@@ -1,5 +1,6 @@
 """The bench command runs and writes every key (it never asserts a speed)."""
 
+import argparse
 import json
 import math
 from types import SimpleNamespace
@@ -43,9 +44,11 @@ def stood_of(cost):
 def test_bench_writes_every_key(tmp_path, capsys):
     out = tmp_path / "bench.json"
     args = ["bench", "--ticks", "50", "--trial-duration", "0.2", "--log-duration", "0.2"]
-    args += ["--fall-trials", "2", "--fall-repeats", "2", "--json", str(out)]
+    args += ["--fall-trials", "2", "--fall-repeats", "2", "--one-time-repeats", "0", "--json", str(out)]
     assert main(args) == 0
     r = json.loads(out.read_text())
+    assert "one_time" not in r  # 0 repeats: not measured (test_bench_json_holds_the_loop_and_one_time_costs)
+    assert set(r["loop_cost"]) == {"duration_s", *bench.LOOP_CONTROLLERS}
     for k in KEYS:
         for stat in ("median", "p90"):
             x = r[k][stat]
@@ -118,16 +121,99 @@ def test_bench_set_overrides_reach_the_timed_controllers(monkeypatch):
     real = bench._time_controller
 
     def spy(nom, scenario, controller, rec, ticks):
-        seen.append(scenario.params_of(controller).get("qp_diagonal_hessian"))
+        seen.append(scenario.params_of(controller)["solver"]["diagonal_hessian"])
         return real(nom, scenario, controller, rec, ticks)
 
     monkeypatch.setattr(bench, "_time_controller", spy)
     monkeypatch.setattr(bench, "log_bench", lambda *a, **k: {})  # not this test's subject
     monkeypatch.setattr(bench, "_trial_rtf", lambda *a, **k: 1.0)
     monkeypatch.setattr(bench, "check_targets", lambda r: {})
-    sets = [f"controllers.{c}.qp_diagonal_hessian=true" for c in ("classic", "robust", "robust_plus")]
-    r = bench.run_bench(bench.DEFAULT_SCENARIO, 5, 0.02, overrides=sets)
+    sets = [f"controllers.{c}.solver.diagonal_hessian=true" for c in ("classic", "robust", "robust_plus")]
+    r = bench.run_bench(bench.DEFAULT_SCENARIO, 5, 0.02, overrides=sets, one_time_repeats=0)
     assert r["set"] == sets and seen and all(x is True for x in seen)
+
+
+def _positive(x):
+    return isinstance(x, float) and math.isfinite(x) and x > 0.0
+
+
+def test_bench_json_holds_the_loop_and_one_time_costs(monkeypatch):
+    """The loop's own cost per tick next to MuJoCo's, from the same trials, and the one-time costs of fresh
+    processes: in the report, positive, adding up (a short bench: 20 ms trials, one probe of each kind)."""
+    monkeypatch.setattr(bench, "LOOP_CONTROLLERS", ("classic", "robust"))
+    monkeypatch.setattr(bench, "log_bench", lambda *a, **k: {})  # not this test's subject
+    monkeypatch.setattr(bench, "_trial_rtf", lambda *a, **k: 1.0)
+    monkeypatch.setattr(bench, "one_time_costs", _one_time_of_classic := _only_classic(bench.one_time_costs))
+    r = json.loads(
+        json.dumps(bench.run_bench(bench.DEFAULT_SCENARIO, 5, 0.02, fall_trials=0, one_time_repeats=1))
+    )
+    assert _one_time_of_classic.calls == [1]
+    lc = r["loop_cost"]
+    assert lc["duration_s"] == 0.02 and set(lc) == {"duration_s", "classic", "robust"}
+    for name in ("classic", "robust"):
+        c = lc[name]
+        assert c["steps"] == 10
+        for part in ("tick_us", "controller_us", "mujoco_us", "loop_own_us"):
+            assert c[part]["n"] == 10 and all(_positive(c[part][k]) for k in ("median", "p90", "mean")), part
+        # tick by tick the parts add up to the tick: so do their means
+        parts = sum(c[p]["mean"] for p in ("controller_us", "mujoco_us", "loop_own_us"))
+        assert parts == pytest.approx(c["tick_us"]["mean"], rel=1e-9)
+        assert c["tick_us"]["median"] > max(
+            c[p]["median"] for p in ("controller_us", "mujoco_us", "loop_own_us")
+        )
+        assert c["own_to_mujoco"] == pytest.approx(c["loop_own_us"]["median"] / c["mujoco_us"]["median"])
+        # the trial's wall time: its ticks, and its set-up outside them
+        assert 0.0 < c["outside_ticks_s"] < c["wall_s"]
+    assert r["loop_own_to_mujoco_ratio"] == max(lc[c]["own_to_mujoco"] for c in ("classic", "robust"))
+    t = r["targets"]["loop_own_to_mujoco_ratio"]
+    assert t["bound"] == "max" and t["target"] == 0.5 and t["value"] == r["loop_own_to_mujoco_ratio"]
+    ot = r["one_time"]
+    assert ot["repeats"] == 1 and set(ot["probe"]) == {"classic"} and len(ot["probe"]["classic"]) == 1
+    for k in ("python_startup_s", "import_loop_s", "first_kernel_s", "run_command_s"):
+        assert _positive(ot[k]), k
+    assert ot["scipy_linalg_import_s"] is None or _positive(ot["scipy_linalg_import_s"])
+    (probe,) = ot["probe"]["classic"]
+    phases = ("import_loop_s", "first_kernel_s", "scenario_s", "nominal_s", "true_robot_s")
+    assert all(_positive(probe[k]) for k in (*phases, "controller_build_s", "first_compute_s"))
+    assert ot["first_controller_s"]["classic"] == probe["controller_build_s"] + probe["first_compute_s"]
+    # a warm compute pays no kernel load; the whole command pays at least the import and the first kernel
+    assert probe["second_compute_s"] < probe["first_compute_s"]
+    assert ot["run_command_s"] > ot["import_loop_s"] + ot["first_kernel_s"]
+    assert ot["run_command"]["argv"] == ["balance-harness", *bench.RUN_COMMAND]
+    table = "\n".join(bench._loop_cost_lines(lc, "reach_fast") + [bench._one_time_line(ot)])
+    assert "own / MuJoCo" in table and "robust" in table and "import balance_harness.trial.loop" in table
+
+
+def test_a_command_imports_its_own_module_alone():
+    """A one-time cost of every command: ``run`` builds its parser without the batch, replay, log or bench
+    modules; the whole parser (``--help``) checks that COMMAND_MODULES names each module's commands."""
+    import subprocess
+    import sys
+
+    from balance_harness.cli.main import COMMAND_MODULES, build_parser
+
+    code = (
+        "import sys; from balance_harness.cli.main import build_parser; build_parser('run'); "
+        "print(' '.join(m for m in sys.modules if m.startswith('balance_harness')))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    mods = done.stdout.split()
+    assert "balance_harness.cli.commands" in mods
+    heavy = ("balance_harness.batches", "balance_harness.pictures", "balance_harness.logs.")
+    assert not [m for m in mods if m.startswith(heavy) or m.startswith("balance_harness.measure")]
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(sub.choices) == {"export-mjcf", *(c for names in COMMAND_MODULES.values() for c in names)}
+
+
+def _only_classic(one_time_costs):
+    """``one_time_costs`` probing the classic controller alone (each probe is a fresh process)."""
+
+    def probe(scenario_path, controllers, repeats, overrides=None):
+        probe.calls.append(repeats)
+        return one_time_costs(scenario_path, ("classic",), repeats, overrides)
+
+    probe.calls = []
+    return probe
 
 
 def test_fall_bench_compares_the_trials_that_fell_with_those_that_stood(monkeypatch):
@@ -242,13 +328,12 @@ def test_bench_rejects_bad_ticks(capsys):
         assert f"{flag} {value}: must be" in capsys.readouterr().err
 
 
-# Pins proxsuite's SSE build (its AVX2/AVX-512 builds give results that depend on the alignment of
-# proxsuite's own heap buffers; docs/performance.md) and runs seed 5, then seed 6, then seed 5 again.
+# proxsuite's SSE build, as the harness loads it (its AVX2/AVX-512 builds give results that depend on the
+# alignment of proxsuite's own heap buffers; docs/performance.md) and runs seed 5, then seed 6, then seed 5
+# again.
 _BACK_TO_BACK = r"""
-import json, sys, types
-fake = types.ModuleType("proxsuite.instructionset")
-fake.has_AVX512F = fake.has_AVX2 = lambda: False
-sys.modules["proxsuite.instructionset"] = fake
+import json, sys
+from balance_harness.controllers import qp_backend  # first: it loads proxsuite's SSE build
 import proxsuite
 from balance_harness.trial.loop import run_trial
 from balance_harness.trial.scenario import load

@@ -162,3 +162,26 @@ def test_sense_then_step_is_mj_step_bit_for_bit(nom, true_zero):
         np.testing.assert_array_equal(a.data.qpos, b.data.qpos)
         np.testing.assert_array_equal(a.data.qvel, b.data.qvel)
     assert a.data.time == b.data.time == pytest.approx(20 * 2 * true_zero.model.opt.timestep)
+
+
+def test_a_timed_trial_is_the_same_trial_and_its_ticks_hold_their_parts():
+    """``run_trial(timer=)`` times every tick, its controller and its MuJoCo substeps (the bench's loop cost)
+    and changes nothing else: the same row, to the bit, as the untimed trial."""
+    from balance_harness.trial.loop import TickTimer
+    from balance_harness.trial.spec import TIMING_FIELDS
+
+    sc = load("scenarios/reach_fast.toml", ["duration=0.1"])
+    spec = TrialSpec(sc, "classic", 10.0, 20.0, seed=3)
+    timer = TickTimer()
+    timed, plain = run_trial(spec, timer=timer), run_trial(spec)
+    assert {k: v for k, v in timed.items() if k not in TIMING_FIELDS} == {
+        k: v for k, v in plain.items() if k not in TIMING_FIELDS
+    }
+    n = timed["steps"]
+    assert n == 50 and timer.tick.shape == timer.controller.shape == timer.mujoco.shape == (n,)
+    assert timer.controller.sum() == timed["control_time_s"]
+    assert (timer.controller > 0.0).all() and (timer.mujoco > 0.0).all()
+    # the controller's and MuJoCo's intervals lie inside the tick, apart: the loop's own time is the rest
+    own = timer.own()
+    assert (own > 0.0).all() and np.array_equal(own, timer.tick - timer.controller - timer.mujoco)
+    assert timer.tick.sum() < timed["wall_time_s"]  # the set-up is outside every tick

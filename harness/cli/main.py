@@ -59,8 +59,18 @@ def _add_error_args(p: argparse.ArgumentParser, required_seed: bool = False) -> 
     p.add_argument("--errors-file", help="JSON errors file (overrides sampling)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of every sub-command."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser of every sub-command, or only of the module registering ``command``.
+
+    Args:
+        command: a sub-command: only its module (:data:`COMMAND_MODULES`) is imported, so that a command
+            pays for its own module's imports alone (``run`` imports no batch, replay or log module); None,
+            or a name no module registers: every sub-command (the top-level help, the usage error).
+
+    Raises:
+        RuntimeError: (every sub-command) a module registers other commands than :data:`COMMAND_MODULES`
+            says.
+    """
     parser = argparse.ArgumentParser(
         prog="balance-harness",
         description="Evaluate balance controllers under inertial-parameter errors (Giftsun et al. 2017).",
@@ -75,26 +85,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--errors-out", help="also write the errors as JSON")
     p.set_defaults(func=cmd_export_mjcf)
 
-    for module in COMMAND_MODULES:
+    if command == "export-mjcf":
+        return parser
+    owners = [m for m, names in COMMAND_MODULES.items() if command in names]
+    for module in owners or COMMAND_MODULES:
+        before = set(sub.choices)
         importlib.import_module(module).register(sub)
+        added = tuple(sorted(set(sub.choices) - before))
+        if not owners and added != tuple(sorted(COMMAND_MODULES[module])):
+            raise RuntimeError(
+                f"{module} registers the commands {added}; COMMAND_MODULES says {COMMAND_MODULES[module]}"
+            )
     return parser
 
 
-# Each module registers its own sub-commands with ``register(subparsers)``.
-COMMAND_MODULES = (
-    "balance_harness.cli.commands",
-    "balance_harness.batches.batch",
-    "balance_harness.pictures.replay",
-    "balance_harness.pictures.foxglove",
-    "balance_harness.measure.bench",
-    "balance_harness.analysis.compare",
-    "balance_harness.measure.gate",
-)
+#: each module registering sub-commands with ``register(subparsers)``, and the commands it registers (a
+#: command's module is the only one its command line imports; :func:`build_parser` checks the names)
+COMMAND_MODULES: dict[str, tuple[str, ...]] = {
+    "balance_harness.cli.commands": ("list", "plot-cp", "run"),
+    "balance_harness.batches.batch": ("batch", "report", "reproduce"),
+    "balance_harness.pictures.replay": ("replay",),
+    "balance_harness.pictures.foxglove": ("export-foxglove",),
+    "balance_harness.measure.bench": ("bench",),
+    "balance_harness.analysis.compare": ("compare",),
+    "balance_harness.measure.gate": ("gate",),
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``balance-harness`` console script."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # the sub-command is the first argument (the top level has no option but --help)
+    parser = build_parser(argv[0] if argv and not argv[0].startswith("-") else None)
     args = parser.parse_args(argv)
     try:
         rc = int(args.func(args))
@@ -120,7 +142,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     except ImportError:
         pass
     try:
-        from balance_harness.logs.mcap_log import LogError
+        from balance_harness.logs.metadata import LogError
 
         errs.append(LogError)
     except ImportError:

@@ -13,15 +13,15 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
   and ``robust_link_placements_us``: :meth:`balance_harness.controllers.kinematics.LinkKinematics.update`
   (their input);
 * ``*_other_solver_us``: the classic and robust steps and the robust solve with the other QP solver than
-  the scenario's (``qp_solver``: the scenario's, DAQP by default; the other: proxsuite);
+  the scenario's (``solver.name``: the scenario's, DAQP by default; the other: proxsuite);
 * ``*_eq_reduction_us``: the classic and robust steps and the robust solve with DAQP's elimination of the
-  equality rows (``qp_eq_reduction``, off by default), timed interleaved with it off, tick by tick, and
+  equality rows (``solver.eq_reduction``, off by default), timed interleaved with it off, tick by tick, and
   ``eq_reduction_step_ratio``: the median of their per-tick ratio (on / off) for each controller;
 * ``*_step_screened_us``: the classic and robust steps with the torque-limit rows screened
-  (``qp_screen_lazy_rows``, on by default: solved without them first), interleaved with it off, and
+  (``solver.screen_lazy_rows``, on by default: solved without them first), interleaved with it off, and
   ``screened_step_ratio`` the median of their per-tick ratio (on / off);
 * ``*_step_diagonal_us``: the classic and robust steps with the reach task's error as variables
-  (``qp_diagonal_hessian``: a diagonal Hessian) and DAQP's equality elimination off, interleaved with the
+  (``solver.diagonal_hessian``: a diagonal Hessian) and DAQP's equality elimination off, interleaved with the
   reach task as a cost and the elimination on (each formulation with the setting that makes it faster),
   and ``diagonal_step_ratio`` the median of their per-tick ratio;
 * ``qp_solve_us``: the time around the QP solve (``ControlOutput.qp_solve_time``), robust
@@ -37,7 +37,7 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
   ``step_us / reference_us``: compare it with itself, run to run or version to version.
 
 ``--set KEY=VALUE`` overrides fields of both scenarios (the timed one and the logging bench's), as in
-``batch``: e.g. ``--set controllers.classic.qp_diagonal_hessian=true`` times that variant everywhere,
+``batch``: e.g. ``--set controllers.classic.solver.diagonal_hessian=true`` times that variant everywhere,
 the TSID comparison included.
 
 Whole trials (robust controller, ``--trial-duration``): ``trial_realtime_factor`` (simulated time / wall
@@ -45,7 +45,7 @@ time, no log) and ``trial_realtime_factor_logged`` (with the MCAP log of ``Trial
 the median of ``TRIAL_REPEATS`` runs, the two kinds alternating (every run in
 ``trial_realtime_factor_runs``): one run of a 5 s trial moved by 2× on a shared machine. The log's
 modules (mcap, protobuf: 0.08 s) are imported before the first run, as :func:`log_bench` does and as a
-batch worker imports them once for all its trials (until 2026-12-18 the first logged run paid for them).
+batch worker imports them once for all its trials.
 
 Logging (:func:`log_bench`, on ``--log-scenario``, reach_far by default: the robust controller at 20 % /
 20 mm, seed 0, 5 s): ``log_size_mb`` (the trial's MCAP log), ``logged_wall_ratio`` (wall time of the
@@ -72,6 +72,23 @@ inertia, the study's ablation, in which the controllers hold steps: their relaxe
 held at least one step against those that stood; ``holding_step_cost_ratio`` is its per-step ratio.
 ``by_status`` breaks each kind's steps down by the QP status the controller reports (solved, relaxed,
 held): a step's wall time, its QP solves and the rest, from one more run of each trial with a recorder.
+
+The loop's own cost (:func:`loop_cost`, ``loop_cost``): one whole zero-error trial of the timed scenario
+per controller (``--trial-duration``, at least ``--ticks`` ticks), every tick timed by
+:class:`balance_harness.trial.loop.TickTimer`: the tick's wall time, the controller's ``compute`` and
+MuJoCo's step functions (the tick's two substeps) in it; the loop's own time is the tick's minus those two,
+tick by tick (the state bridge, the true quantities, the pushes, the metrics, the fall checks). Per
+controller: each part's median, p90 and mean [µs] and ``own_to_mujoco``, the loop's own median over
+MuJoCo's, both from the same trial; ``loop_own_to_mujoco_ratio`` is the largest of them. A normal trial
+times none of this (``run_trial``'s ``timer`` is None).
+
+One-time costs (:func:`one_time_costs`, ``one_time``; ``--one-time-repeats`` runs, medians): what a fresh
+process (every ``run``, ``replay`` and batch worker) pays before its first tick, each in its own fresh
+process: ``import balance_harness.trial.loop`` (``import_loop_s``), numba's first cached kernel
+(``first_kernel_s``: numba's typing and lowering set-up, which imports ``scipy.linalg`` to probe for a
+BLAS when scipy is installed; ``scipy_linalg_import_s`` is that import alone), each controller's build and
+first ``compute`` (``first_controller_s``: its kernels' first loads), the phases of a trial's set-up
+(``probe``), and the wall time of the whole command :data:`RUN_COMMAND` (``run_command_s``).
 
 ``targets`` compares the report with the project's speed targets (:data:`TARGETS`): it says whether each
 is met on this machine; nothing fails when one is not.
@@ -114,6 +131,7 @@ TARGETS: tuple[tuple[str, str, float], ...] = (
     ("tsid_ratio", "max", 0.8),
     ("falling_step_cost_ratio", "max", 1.0),
     ("holding_step_cost_ratio", "max", 1.0),
+    ("loop_own_to_mujoco_ratio", "max", 0.5),
 )
 #: scenario of the logging bench (a 5 s reach_far trial is the logging targets' reference)
 LOG_SCENARIO = "scenarios/reach_far.toml"
@@ -131,6 +149,12 @@ FALL_REPEATS = 3
 #: it holds steps (the study's rotor-inertia ablation: the nominal model without the rotors' inertia)
 HOLD_CONTROLLER = "robust"
 HOLD_SETTINGS = ("rotor_inertia=false",)
+#: the controllers of the loop-cost trials and of the one-time probes
+LOOP_CONTROLLERS = ("classic", "robust", "robust_plus")
+#: runs of each one-time probe (fresh processes; their medians are reported)
+ONE_TIME_REPEATS = 3
+#: the whole command timed by :func:`one_time_costs` (``balance-harness`` and these arguments)
+RUN_COMMAND = ("run", "reach_far", "--set", "duration=0.05")
 
 
 @dataclass
@@ -322,7 +346,7 @@ def _time_reference(nom: Any, calls: int = 1000) -> np.ndarray:
 
 def _trial_rtf(scenario: Any, duration: float, logged: bool) -> float:
     """Real-time factor (simulated / wall time) of one whole zero-error robust trial."""
-    import balance_harness.logs.mcap_log  # noqa: F401 (imported before timing, as a batch worker imports it once)
+    import balance_harness.logs.writer  # noqa: F401 (imported before timing, as a batch worker imports it once)
     from balance_harness.trial.loop import run_trial
     from balance_harness.trial.spec import TrialSpec
 
@@ -334,6 +358,194 @@ def _trial_rtf(scenario: Any, duration: float, logged: bool) -> float:
         wall = time.perf_counter() - t0
     simulated = r["steps"] * sc.control_period
     return simulated / wall
+
+
+def _us_stats(samples_s: np.ndarray) -> dict[str, float]:
+    """``duration_stats`` and the mean [µs] (means add up, medians do not)."""
+    return {**_stats(samples_s), "mean": float(np.mean(samples_s)) * 1e6 if len(samples_s) else math.nan}
+
+
+def loop_cost(
+    scenario: Any, controllers: tuple[str, ...] = LOOP_CONTROLLERS, duration: float = 5.0
+) -> dict[str, Any]:
+    """The trial loop's own cost per tick: one whole zero-error trial per controller, every tick timed.
+
+    Each trial runs with a :class:`balance_harness.trial.loop.TickTimer`: a tick's wall time (reading the
+    state to the end of its MuJoCo substeps), the controller's ``compute`` and MuJoCo's step functions in
+    it. The loop's own time is the tick's minus those two, tick by tick, in the same trial: the state
+    bridge, the true quantities, the pushes, the metrics and the fall checks. A 10-tick trial of each
+    controller runs first, so that no timed tick pays a kernel's first load.
+
+    Args:
+        scenario: the scenario (its duration replaced).
+        controllers: the controllers, one trial each.
+        duration: simulated duration of each trial [s].
+
+    Returns:
+        ``duration_s`` and, per controller: ``steps``, the per-tick ``tick_us``, ``controller_us``,
+        ``mujoco_us`` (the tick's substeps) and ``loop_own_us`` (``{median, p90, n, mean}`` [µs]; the
+        means add up to the tick's), ``own_to_mujoco`` (the loop's own median over MuJoCo's), ``wall_s``
+        (the trial's wall time) and ``outside_ticks_s`` (its set-up and end, outside every tick) [s].
+    """
+    from balance_harness.trial.loop import TickTimer, run_trial
+    from balance_harness.trial.spec import TrialSpec
+
+    warm = replace(scenario, duration=10 * scenario.control_period)
+    sc = replace(scenario, duration=duration)
+    out: dict[str, Any] = {"duration_s": duration}
+    for name in controllers:
+        run_trial(TrialSpec(warm, name, 0.0, 0.0))
+        timer = TickTimer()
+        r = run_trial(TrialSpec(sc, name, 0.0, 0.0), timer=timer)
+        own = timer.own()
+        mj = float(np.median(timer.mujoco)) if len(own) else math.nan
+        out[name] = {
+            "steps": int(r["steps"]),
+            "tick_us": _us_stats(timer.tick),
+            "controller_us": _us_stats(timer.controller),
+            "mujoco_us": _us_stats(timer.mujoco),
+            "loop_own_us": _us_stats(own),
+            "own_to_mujoco": float(np.median(own)) / mj if len(own) else math.nan,
+            "wall_s": float(r["wall_time_s"]),
+            "outside_ticks_s": float(r["wall_time_s"] - timer.tick.sum()),
+        }
+    return out
+
+
+# One fresh process's one-time costs (:func:`one_time_costs`): argv = scenario, controller, --set overrides.
+# numba's first cached kernel is called alone first (its target's set-up), then a trial's set-up follows.
+_ONE_TIME_PROBE = r"""
+import json, sys, time
+pc = time.perf_counter
+t0 = pc()
+import balance_harness.trial.loop as loop
+t1 = pc()
+import numpy as np
+from balance_harness.models.inertial import InertialErrors
+from balance_harness.models.mjcf import SimOptions, build_true_model
+from balance_harness.models.nominal import nominal
+from balance_harness.trial import scenario as sc_mod
+path, name, *sets = sys.argv[1:]
+scipy_before = "scipy.linalg" in sys.modules
+t2 = pc()
+loop.cp_violation(np.zeros((0, 2)), np.zeros(0), np.zeros(2))
+t3 = pc()
+scipy_by_numba = not scipy_before and "scipy.linalg" in sys.modules
+sc = sc_mod.load(path, [*sets, "controllers=" + json.dumps([name])])
+t4 = pc()
+nom = nominal(sc.robot, sc.rotor_inertia)
+t5 = pc()
+errors = InertialErrors.sample(nom.links, 0.0, 0.0, 0)
+true = build_true_model(nom.robot, errors, SimOptions(timestep=sc.sim.timestep, friction=sc.sim.friction))
+sim = loop.TrueRobot(true, nom, nom.robot.hand(sc.task.hand))
+sim.set_state(nom.q_ref, np.zeros(nom.nv))
+state = sim.read_state()
+sim.update_true_quantities()
+t6 = pc()
+task = loop.reach_task(sc, nom, state.q)
+ctrl = loop.make_controller(name, nom, sc, 0.0, 0.0, task)
+ctrl.reset(state, task)
+t7 = pc()
+ctrl.compute(0.0, state)
+t8 = pc()
+ctrl.compute(sc.control_period, state)
+t9 = pc()
+print(json.dumps({
+    "import_loop_s": t1 - t0, "first_kernel_s": t3 - t2, "first_kernel_imported_scipy": scipy_by_numba,
+    "scenario_s": t4 - t3, "nominal_s": t5 - t4, "true_robot_s": t6 - t5, "controller_build_s": t7 - t6,
+    "first_compute_s": t8 - t7, "second_compute_s": t9 - t8, "modules": len(sys.modules),
+}))
+"""
+
+
+def _python(code: list[str]) -> tuple[float, str]:
+    """Wall time [s] and standard output of ``python CODE…`` in a fresh process (this interpreter).
+
+    Raises:
+        RuntimeError: the process failed (its standard error's end in the message).
+    """
+    import subprocess
+
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, *code], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise RuntimeError(f"python {' '.join(code)[:80]}… failed: {done.stderr[-2000:]}")
+    return wall, done.stdout
+
+
+def one_time_costs(
+    scenario_path: str,
+    controllers: tuple[str, ...] = LOOP_CONTROLLERS,
+    repeats: int = ONE_TIME_REPEATS,
+    overrides: list[str] | None = None,
+) -> dict[str, Any]:
+    """What a fresh process pays once before its first tick, each measured in fresh processes.
+
+    Every ``run``, ``replay`` and batch worker pays these once: the interpreter's start-up, importing the
+    trial loop, numba's first cached kernel (its typing and lowering set-up, in which numba probes for a
+    BLAS by importing ``scipy.linalg`` when scipy is installed), a trial's set-up, the controller's build
+    and its first ``compute`` (its kernels' first loads), and a whole ``run`` command
+    (:data:`RUN_COMMAND`). Each is measured ``repeats`` times, the kinds alternating; the medians are
+    reported with every run.
+
+    Args:
+        scenario_path: the scenario of the probes (the run command runs :data:`RUN_COMMAND`'s).
+        controllers: the controllers probed, each in its own processes.
+        repeats: runs of each probe, ``≥ 1``.
+        overrides: ``--set`` overrides of the scenario (the run command's too).
+
+    Returns:
+        ``python_startup_s`` (``python -c pass``), ``scipy_linalg_import_s`` (``import scipy.linalg``
+        after numpy; None without scipy), ``run_command`` (``argv`` and each run's wall time ``s``
+        [s]), ``run_command_s`` (their median), and per controller ``probe`` (each run's phases [s]:
+        ``import_loop_s``, ``first_kernel_s``, ``scenario_s``, ``nominal_s``, ``true_robot_s``,
+        ``controller_build_s``, ``first_compute_s``, ``second_compute_s``) and the medians
+        ``import_loop_s``, ``first_kernel_s`` (over every probe) and ``first_controller_s`` (per controller:
+        its build and first compute).
+
+    Raises:
+        ValueError: ``repeats < 1``.
+        RuntimeError: a probe failed.
+    """
+    if repeats < 1:
+        raise ValueError(f"repeats = {repeats}: must be ≥ 1")
+    sets = list(overrides or [])
+    argv = [*RUN_COMMAND, *(x for o in sets for x in ("--set", o))]
+    probes: dict[str, list[dict[str, Any]]] = {c: [] for c in controllers}
+    startup: list[float] = []
+    scipy_s: list[float] = []
+    run_s: list[float] = []
+    scipy_probe = (
+        "import importlib.util, time\nimport numpy\nt = time.perf_counter()\n"
+        "if importlib.util.find_spec('scipy') is None:\n    print('none')\nelse:\n"
+        "    import scipy.linalg\n    print(time.perf_counter() - t)"
+    )
+    for _ in range(repeats):
+        startup.append(_python(["-c", "pass"])[0])
+        line = _python(["-c", scipy_probe])[1].split()[-1]
+        if line != "none":
+            scipy_s.append(float(line))
+        for c in controllers:
+            out = _python(["-c", _ONE_TIME_PROBE, scenario_path, c, *sets])[1]
+            probes[c].append(json.loads(out.splitlines()[-1]))
+        run_s.append(_python(["-m", "balance_harness", *argv])[0])
+    every = [p for runs in probes.values() for p in runs]
+    return {
+        "repeats": repeats,
+        "scenario": str(scenario_path),
+        "python_startup_s": float(np.median(startup)),
+        "scipy_linalg_import_s": float(np.median(scipy_s)) if scipy_s else None,
+        "run_command": {"argv": ["balance-harness", *argv], "s": run_s},
+        "run_command_s": float(np.median(run_s)),
+        "probe": probes,
+        "import_loop_s": float(np.median([p["import_loop_s"] for p in every])),
+        "first_kernel_s": float(np.median([p["first_kernel_s"] for p in every])),
+        "first_controller_s": {
+            c: float(np.median([p["controller_build_s"] + p["first_compute_s"] for p in runs]))
+            for c, runs in probes.items()
+        },
+    }
 
 
 class NondeterministicTrialError(RuntimeError):
@@ -578,7 +790,8 @@ def log_bench(
 
     import rerun  # noqa: F401 (imports paid before timing)
 
-    import balance_harness.logs.mcap_log
+    import balance_harness.logs.metadata
+    import balance_harness.logs.reader
     import balance_harness.pictures.foxglove
     import balance_harness.pictures.replay
     from balance_harness.trial import scenario as sc_mod
@@ -604,8 +817,8 @@ def log_bench(
                 cpus[kind].append(time.process_time() - c0)
                 steps = int(r["steps"])
                 if kind == "logged":  # the recorder's own time in this very run (its "recorder" record)
-                    rec = balance_harness.logs.mcap_log.read_metadata(log)[0][
-                        balance_harness.logs.mcap_log.MD_RECORDER
+                    rec = balance_harness.logs.reader.read_metadata(log)[0][
+                        balance_harness.logs.metadata.MD_RECORDER
                     ]
                     busy = sum(float(rec[k]) for k in ("init", "record", "flush"))
                     in_run.append(walls[kind][-1] / (walls[kind][-1] - busy))
@@ -654,7 +867,7 @@ def log_bench(
 def machine_info() -> dict[str, Any]:
     """CPU count, platform, Python, package versions and the proxsuite/BLAS variants in use."""
     from balance_harness.batches.batch import NUMERICS_PACKAGES
-    from balance_harness.logs.mcap_log import distribution_version
+    from balance_harness.logs.metadata import distribution_version
 
     versions = {p: distribution_version(p) for p in (*NUMERICS_PACKAGES, "balance-harness")}
     info: dict[str, Any] = {
@@ -665,7 +878,10 @@ def machine_info() -> dict[str, Any]:
         "processor": platform.processor() or _cpu_model(),
         "python": sys.version.split()[0],
         "packages": versions,
-        "env": {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")},
+        "env": {
+            k: os.environ.get(k)
+            for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "PYTHONDONTWRITEBYTECODE")
+        },
     }
     try:  # through qp_backend, which pins the SSE build before proxsuite is first imported
         from balance_harness.controllers.qp_backend import build_name
@@ -696,6 +912,7 @@ def run_bench(
     overrides: list[str] | None = None,
     fall_trials: int = FALL_TRIALS,
     fall_repeats: int = FALL_REPEATS,
+    one_time_repeats: int = ONE_TIME_REPEATS,
 ) -> dict[str, Any]:
     """Measure everything (see the module docstring).
 
@@ -710,6 +927,8 @@ def run_bench(
         fall_trials: trials of the falling-trial and of the holding-trial bench (:func:`fall_bench`; 0: not
             run).
         fall_repeats: runs of each of those trials (:func:`fall_bench`'s ``repeats``).
+        one_time_repeats: runs of each one-time probe in fresh processes (:func:`one_time_costs`; 0: not
+            measured).
 
     Returns:
         The bench report: per-tick quantities as ``{median, p90, n}`` [µs], real-time factors, machine
@@ -733,9 +952,9 @@ def run_bench(
     robust = _time_controller(nom, sc, "robust", rec_r, ticks)
     report["classic_step_us"] = _stats(classic["step"])
     report["robust_step_us"] = _stats(robust["step"])
-    solver = sc.params_of("classic").get("qp_solver", "daqp")
+    solver = sc.params_of("classic").get("solver", {}).get("name", "daqp")
     other = "proxsuite" if solver == "daqp" else "daqp"
-    sc_other = _with_params(sc, {"qp_solver": other})
+    sc_other = _with_params(sc, {"name": other})
     classic_o = _time_controller(nom, sc_other, "classic", rec_c, ticks)
     robust_o = _time_controller(nom, sc_other, "robust", rec_r, ticks)
     report["qp_solver"] = solver
@@ -744,16 +963,16 @@ def run_bench(
     report["qp_solve_other_solver_us"] = _stats(robust_o["solve"])
     recs = {"classic": rec_c, "robust": rec_r}
     if solver == "daqp":  # timed interleaved on / off, tick by tick: their ratio is the number
-        on, off = {"qp_eq_reduction": True}, {"qp_eq_reduction": False}
+        on, off = {"eq_reduction": True}, {"eq_reduction": False}
         red = _time_variant(nom, sc, on, off, recs, ticks, report, "eq_reduction")
         report["qp_solve_eq_reduction_us"] = _stats(red["robust"]["solve"])
     # the torque-limit rows screened (solved without them first), timed interleaved on / off
-    on, off = {"qp_screen_lazy_rows": True}, {"qp_screen_lazy_rows": False}
+    on, off = {"screen_lazy_rows": True}, {"screen_lazy_rows": False}
     _time_variant(nom, sc, on, off, recs, ticks, report, "screened")
     # the diagonal Hessian (without the equality elimination, which it makes a loss) against the reach
     # cost with the elimination
-    on = {"qp_diagonal_hessian": True, "qp_eq_reduction": False}
-    off = {"qp_diagonal_hessian": False, "qp_eq_reduction": True}
+    on = {"diagonal_hessian": True, "eq_reduction": False}
+    off = {"diagonal_hessian": False, "eq_reduction": True}
     diag = _time_variant(nom, sc, on, off, recs, ticks, report, "diagonal")
     report["qp_solve_diagonal_us"] = _stats(diag["robust"]["solve"])
     rec_p = _record_trial(sc, "robust_plus", ticks, trial_duration)
@@ -774,6 +993,12 @@ def run_bench(
     report["trial_realtime_factor"] = float(np.median(runs["unlogged"]))
     report["trial_realtime_factor_logged"] = float(np.median(runs["logged"]))
     report["trial_realtime_factor_runs"] = runs
+    report["loop_cost"] = loop_cost(sc, LOOP_CONTROLLERS, max(trial_duration, ticks * sc.control_period))
+    report["loop_own_to_mujoco_ratio"] = max(
+        report["loop_cost"][c]["own_to_mujoco"] for c in LOOP_CONTROLLERS
+    )
+    if one_time_repeats > 0:
+        report["one_time"] = one_time_costs(scenario_path, LOOP_CONTROLLERS, one_time_repeats, overrides)
     report.update(log_bench(log_scenario, log_duration, overrides=overrides))
     if fall_trials > 0:
         report["fall_cost"] = fall_bench(sc, fall_trials, repeats=fall_repeats)
@@ -838,11 +1063,13 @@ def _time_variant(
 
 
 def _with_params(sc: Any, params: dict[str, Any]) -> Any:
-    """The scenario with ``controllers.<name>.<key> = value`` of ``params`` for each timed TSID controller."""
+    """The scenario with ``controllers.<name>.solver.<key> = value`` of ``params``, each timed controller."""
     names = ("classic", "robust", "robust_plus")
-    return replace(
-        sc, controller_params={**sc.controller_params, **{n: {**sc.params_of(n), **params} for n in names}}
-    )
+    tables = {}
+    for n in names:
+        p = sc.params_of(n)
+        tables[n] = {**p, "solver": {**p.get("solver", {}), **params}}
+    return replace(sc, controller_params={**sc.controller_params, **tables})
 
 
 def check_targets(report: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -908,7 +1135,7 @@ def format_table(r: dict[str, Any]) -> str:
     for key, what in (
         ("screened", "the torque-limit rows screened"),
         ("eq_reduction", "the equality elimination"),
-        ("diagonal", "the diagonal Hessian (qp_diagonal_hessian, qp_eq_reduction off)"),
+        ("diagonal", "the diagonal Hessian (solver.diagonal_hessian, solver.eq_reduction off)"),
     ):
         if f"{key}_step_ratio" in r:
             lines.append(
@@ -920,6 +1147,10 @@ def format_table(r: dict[str, Any]) -> str:
         f"{r['trial_realtime_factor']:.2f} without log, {r['trial_realtime_factor_logged']:.2f} with MCAP "
         f"log (medians of {len(r['trial_realtime_factor_runs']['logged'])} runs each)"
     )
+    if "loop_cost" in r:
+        lines.extend(_loop_cost_lines(r["loop_cost"], Path(r["scenario"]).stem))
+    if "one_time" in r:
+        lines.append(_one_time_line(r["one_time"]))
     lt = r["log_trial"]
     lines.append(
         f"log of a {lt['simulated_s']:g} s {Path(lt['scenario']).stem} {lt['controller']} trial: "
@@ -958,6 +1189,39 @@ def format_table(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _loop_cost_lines(lc: dict[str, Any], scenario: str) -> list[str]:
+    """The loop-cost table: per controller, a tick's parts (medians, the loop's own p90 too) [µs]."""
+    lines = [
+        f"the loop's own cost per tick (a tick − its controller − its MuJoCo substeps, tick by tick, in one "
+        f"{lc['duration_s']:g} s zero-error {scenario} trial each; medians [µs]):",
+        f"  {'controller':<14}{'tick':>9}{'controller':>12}{'MuJoCo':>9}{'loop own':>10}{'(p90)':>9}"
+        f"{'own / MuJoCo':>14}",
+    ]
+    for name, c in lc.items():
+        if not isinstance(c, dict):
+            continue
+        lines.append(
+            f"  {name:<14}{c['tick_us']['median']:>9.1f}{c['controller_us']['median']:>12.1f}"
+            f"{c['mujoco_us']['median']:>9.1f}{c['loop_own_us']['median']:>10.1f}"
+            f"{c['loop_own_us']['p90']:>9.1f}{c['own_to_mujoco']:>14.2f}"
+        )
+    return lines
+
+
+def _one_time_line(ot: dict[str, Any]) -> str:
+    """The one-time costs of a fresh process, in one line (medians [s])."""
+    scipy = ot["scipy_linalg_import_s"]
+    return (
+        f"one-time costs (fresh processes, medians of {ot['repeats']}): python start-up "
+        f"{ot['python_startup_s']:.2f} s; import balance_harness.trial.loop {ot['import_loop_s']:.2f} s; "
+        f"numba's first cached kernel {ot['first_kernel_s']:.2f} s"
+        + (f" (import scipy.linalg alone: {scipy:.2f} s)" if scipy is not None else "")
+        + "; first build + compute "
+        + ", ".join(f"{c} {x:.2f} s" for c, x in ot["first_controller_s"].items())
+        + f"; `{' '.join(ot['run_command']['argv'])}` {ot['run_command_s']:.2f} s"
+    )
+
+
 def _status_line(costs: dict[str, dict[str, float]]) -> str:
     """``solved ×2499: 700 µs (its QP 140 µs in 1 iteration; outside it 560 µs); relaxed …``."""
     return "; ".join(
@@ -982,6 +1246,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         )
     if args.fall_repeats < 1:
         raise UsageError(f"--fall-repeats {args.fall_repeats}: must be ≥ 1")
+    if args.one_time_repeats < 0:
+        raise UsageError(f"--one-time-repeats {args.one_time_repeats}: must be ≥ 0 (0: not measured)")
     report = run_bench(
         args.scenario,
         args.ticks,
@@ -992,6 +1258,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         args.set or [],
         args.fall_trials,
         args.fall_repeats,
+        args.one_time_repeats,
     )
     print(format_table(report))
     if args.json:
@@ -1037,6 +1304,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=FALL_REPEATS,
         help=f"runs of each of those trials, the least wall time kept (default {FALL_REPEATS})",
+    )
+    p.add_argument(
+        "--one-time-repeats",
+        type=int,
+        default=ONE_TIME_REPEATS,
+        help="runs of each one-time probe (import, first kernel, first controller, a whole run command) in "
+        f"fresh processes, medians reported (default {ONE_TIME_REPEATS}; 0: not measured)",
     )
     p.add_argument(
         "--tsid",

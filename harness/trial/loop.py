@@ -62,6 +62,7 @@ from balance_harness.trial.scenario import DisturbanceConfig, Scenario
 from balance_harness.trial.spec import TrialSpec
 
 GRAVITY = 9.81  # [m/s²]
+_FLOAT64 = np.dtype(np.float64)
 
 
 @dataclass
@@ -94,6 +95,30 @@ class TrueQuantities:
     base_tilt: float = 0.0
     sole_tilt: float = 0.0
     sole_lift: float = 0.0
+
+
+class TickTimer:
+    """Where a trial's control ticks spend their wall time: :func:`run_trial`'s optional ``timer``.
+
+    Timed with ``time.perf_counter`` only when a timer is passed (the bench's loop cost; a normal trial
+    times nothing but its controller's steps). A tick runs from reading the state to the end of its MuJoCo
+    substeps; the trial's set-up and its final quantities are outside every tick.
+
+    Attributes:
+        tick: each completed tick's wall time [s].  # (steps,)
+        controller: its ``controller.compute`` [s] (the row's ``control_time_s`` is their sum).  # (steps,)
+        mujoco: its MuJoCo step functions (``mj_step1`` and ``mj_step2`` of the first substep, ``mj_step``
+            of the others) [s].  # (steps,)
+    """
+
+    def __init__(self) -> None:
+        self.tick = np.zeros(0)
+        self.controller = np.zeros(0)
+        self.mujoco = np.zeros(0)
+
+    def own(self) -> np.ndarray:
+        """The loop's own time of each tick, neither the controller's nor MuJoCo's [s]: ``(steps,)``."""
+        return self.tick - self.controller - self.mujoco
 
 
 class Pushes:
@@ -201,6 +226,10 @@ class TrueRobot:
         self.q = np.zeros(nom.nq)
         self.v = np.zeros(nom.nv)
         self._stepping = False  # :meth:`sense` began a step that :meth:`step` finishes
+        #: time MuJoCo's step functions in :meth:`sense` and :meth:`step` into :attr:`mj_seconds` (the
+        #: bench's :class:`TickTimer`; off in a normal trial)
+        self.timed = False
+        self.mj_seconds = 0.0  # [s], summed while :attr:`timed`
         npts = len(self.corners) * len(self.sole_bodies)
         self.tq = TrueQuantities(
             np.zeros(3),
@@ -239,7 +268,12 @@ class TrueRobot:
         are ``mj_step`` (the Euler integrator), so a tick computes the kinematics once, not twice. The
         quantities are :meth:`update_true_quantities`'s, to the bit.
         """
-        mujoco.mj_step1(self.model, self.data)
+        if self.timed:
+            t0 = time.perf_counter()
+            mujoco.mj_step1(self.model, self.data)
+            self.mj_seconds += time.perf_counter() - t0
+        else:
+            mujoco.mj_step1(self.model, self.data)
         self._stepping = True
         return self._true_quantities()
 
@@ -258,12 +292,15 @@ class TrueRobot:
     def step(self, tau: np.ndarray, substeps: int) -> None:
         """Hold ``tau`` (Pinocchio order) for ``substeps`` MuJoCo steps (the first begun by :meth:`sense`)."""
         self.bridge.torques_to_ctrl(tau, self.data.ctrl)
+        t0 = time.perf_counter() if self.timed else 0.0
         first = 0
         if self._stepping:
             mujoco.mj_step2(self.model, self.data)
             self._stepping, first = False, 1
         for _ in range(first, substeps):
             mujoco.mj_step(self.model, self.data)
+        if self.timed:
+            self.mj_seconds += time.perf_counter() - t0
 
 
 def reach_task(scenario: Scenario, nom: NominalModel, q0: np.ndarray) -> ReachTask:
@@ -344,16 +381,25 @@ def check_controllers(scenario: Scenario) -> None:
 
 def cp_violation(B: np.ndarray, b: np.ndarray, xi: np.ndarray) -> float:
     """How far ``xi`` lies outside ``B x ≤ b`` [m] (0 inside, or without rows)."""
-    return float(_cp_violation(B, b, xi))
+    return float(_cp_violation(B, b, b.shape[0], xi))
 
 
 @njit(cache=True)
-def _cp_violation(B, b, xi):  # type: ignore[no-untyped-def]
-    """:func:`cp_violation`, compiled: ``max(0, max_i (B_i · xi − b_i))``."""
+def _cp_violation(B, b, ns, xi):  # type: ignore[no-untyped-def]
+    """:func:`cp_violation` of the first ``ns`` rows, compiled: ``max(0, max_{i<ns} (B_i · xi − b_i))``."""
     worst = 0.0
-    for i in range(b.shape[0]):
+    for i in range(ns):
         worst = max(worst, B[i, 0] * xi[0] + B[i, 1] * xi[1] - b[i])
     return worst
+
+
+@njit(cache=True)
+def _all_finite(x):  # type: ignore[no-untyped-def]
+    """``np.isfinite(x).all()`` of a 1-D array, compiled (without numpy's two calls and temporary)."""
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            return False
+    return True
 
 
 def resolve_errors(spec: TrialSpec, nom: NominalModel) -> InertialErrors:
@@ -387,13 +433,18 @@ def _output(out: ControlOutput | np.ndarray, na: int, t: float, name: str) -> Co
             f"controller {name!r} returned torques of shape {np.shape(tau)} at t = {t:.3f} s; expected "
             f"({na},) (the actuated joints, Pinocchio order)"
         )
-    if not np.isfinite(tau).all():
+    # the compiled check for the float64 arrays controllers return; numpy's for any other array type
+    compiled = type(tau) is np.ndarray and tau.dtype is _FLOAT64
+    if not (_all_finite(tau) if compiled else np.isfinite(tau).all()):
         raise ControllerError(f"controller {name!r} returned non-finite torques at t = {t:.3f} s")
     return out
 
 
 def run_trial(
-    spec: TrialSpec, true_model: TrueModel | None = None, recorder: StepRecorder | None = None
+    spec: TrialSpec,
+    true_model: TrueModel | None = None,
+    recorder: StepRecorder | None = None,
+    timer: TickTimer | None = None,
 ) -> dict[str, Any]:
     """Run one trial (see the module docstring for the loop, the metrics and the fall criterion).
 
@@ -401,8 +452,10 @@ def run_trial(
         spec: the trial.
         true_model: an already built true robot (e.g. from a log); None: build it from the spec's errors.
         recorder: records every step (:class:`balance_harness.logs.recorder.StepRecorder`, e.g.
-            :class:`balance_harness.logs.mcap_log.TrialRecorder`); None: build one when ``spec.log_path`` is
+            :class:`balance_harness.logs.writer.TrialRecorder`); None: build one when ``spec.log_path`` is
             set.
+        timer: filled with each tick's wall time, the controller's and MuJoCo's in it (:class:`TickTimer`);
+            None: not timed.
 
     Returns:
         The result row (:data:`balance_harness.trial.spec.RESULT_FIELDS` plus ``fall_reason``,
@@ -439,6 +492,8 @@ def run_trial(
     tq0 = sim.update_true_quantities()
     com_z0 = float(tq0.com[2])
     fall_cfg = sc.fall
+    com_z_min = fall_cfg.com_height_ratio * com_z0
+    tip_lift = fall_cfg.tip_lift
     max_tilt = 0.0
     tip_tilt = math.radians(fall_cfg.tip_tilt_deg)
     fell = False
@@ -446,45 +501,64 @@ def run_trial(
     fall_reason = ""
     tip_time: float | None = None
     task_time: float | None = None
+    settle_tol = sc.task.settle_tol
+    # the hand is within ``settle_tol`` by numpy's norm; a plain sum of squares further than this from it
+    # cannot be (the two differ by a few ulps), so numpy is asked only near the tolerance
+    settle_screen = settle_tol * (1.0 + 1e-9)
+    tx, ty, tz = task.target
     max_viol_real = 0.0
     max_viol_est: float | None = None
     qp_held: int | None = None
     qp_relaxed: int | None = None
+    held, relaxed = QPStatus.HELD, QPStatus.RELAXED
     step_times = np.zeros(n_steps)
+    tick_times = np.zeros(n_steps if timer is not None else 0)
+    mj_times = np.zeros(n_steps if timer is not None else 0)
+    sim.timed = timer is not None
+    tick0 = 0.0
     steps = 0
     na = nom.na
+    dt = sc.control_period
+    name = spec.controller
+    pc = time.perf_counter
     t = 0.0
     try:
         for k in range(n_steps):
-            t = k * sc.control_period
+            if timer is not None:
+                tick0 = pc()
+                sim.mj_seconds = 0.0
+            t = k * dt
             state = sim.read_state()
             tq = sim.sense()
-            if not (np.isfinite(state.q).all() and np.isfinite(state.v).all()):
+            if not (_all_finite(state.q) and _all_finite(state.v)):
                 fell, fall_time, fall_reason = True, t, "non-finite state"
                 break
-            if tq.com[2] < fall_cfg.com_height_ratio * com_z0:
+            if tq.com[2] < com_z_min:
                 fell, fall_time, fall_reason = True, t, "com height"
                 break
             max_tilt = max(max_tilt, tq.base_tilt)
-            if tip_time is None and (tq.sole_tilt > tip_tilt or tq.sole_lift > fall_cfg.tip_lift):
+            if tip_time is None and (tq.sole_tilt > tip_tilt or tq.sole_lift > tip_lift):
                 tip_time = t
-            c0 = time.perf_counter()
+            c0 = pc()
             out = ctrl.compute(t, state)
-            step_times[k] = time.perf_counter() - c0
-            out = _output(out, na, t, spec.controller)
+            step_times[k] = pc() - c0
+            out = _output(out, na, t, name)
             diag = out.diagnostics
-            B, b = tq.B[: tq.ns], tq.b[: tq.ns]
-            max_viol_real = max(max_viol_real, cp_violation(B, b, tq.cp))
+            max_viol_real = max(max_viol_real, _cp_violation(tq.B, tq.b, tq.ns, tq.cp))
             if diag is not None:
                 if diag.qp_status is not None:
-                    qp_held = (qp_held or 0) + (diag.qp_status == QPStatus.HELD)
-                    qp_relaxed = (qp_relaxed or 0) + (diag.qp_status == QPStatus.RELAXED)
+                    qp_held = (qp_held or 0) + (diag.qp_status == held)
+                    qp_relaxed = (qp_relaxed or 0) + (diag.qp_status == relaxed)
                 if diag.capture_point is not None:
-                    max_viol_est = max(max_viol_est or 0.0, cp_violation(B, b, diag.capture_point))
+                    viol = _cp_violation(tq.B, tq.b, tq.ns, diag.capture_point)
+                    max_viol_est = max(max_viol_est or 0.0, viol)
             if task_time is None:
-                dh = tq.hand - target
-                if math.sqrt(dh.dot(dh)) <= sc.task.settle_tol:  # = np.linalg.norm, without its overhead
-                    task_time = t
+                hx, hy, hz = tq.hand.tolist()
+                hx, hy, hz = hx - tx, hy - ty, hz - tz
+                if math.sqrt(hx * hx + hy * hy + hz * hz) <= settle_screen:
+                    dh = tq.hand - target
+                    if math.sqrt(dh.dot(dh)) <= settle_tol:  # = np.linalg.norm, without its overhead
+                        task_time = t
             pushes.apply(k, sim.data)
             if recorder is not None:
                 recorder.record(
@@ -494,12 +568,19 @@ def run_trial(
                     recorder.flush()
             sim.step(out.tau, substeps)
             steps += 1
+            if timer is not None:
+                tick_times[k] = pc() - tick0
+                mj_times[k] = sim.mj_seconds
         else:
-            t = n_steps * sc.control_period
+            t = n_steps * dt
     except BaseException as exc:
         if recorder is not None:
             recorder.close({"status": "error", "error": repr(exc), "steps": steps})
         raise
+    finally:
+        sim.timed = False
+    if timer is not None:
+        timer.tick, timer.controller, timer.mujoco = tick_times[:steps], step_times[:steps], mj_times[:steps]
     tq = sim.update_true_quantities()
     result = {
         "controller": spec.controller,
@@ -535,7 +616,7 @@ def _make_recorder(
     spec: TrialSpec, sim: TrueRobot, nom: NominalModel, errors: InertialErrors, n_steps: int
 ) -> StepRecorder:
     """The MCAP recorder of a trial with its metadata and attachments."""
-    from balance_harness.logs.mcap_log import TrialRecorder
+    from balance_harness.logs.writer import TrialRecorder
 
     if spec.log_path is None:
         raise ValueError("no log path")
