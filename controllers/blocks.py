@@ -32,7 +32,7 @@ block                      kind      rows    math
 
 (All costs carry the ½ of the QP's ``½ xᵀHx + gᵀx``.) The reach task comes in one of two forms: a cost
 (:class:`ReachTask`), or with its error ``e`` as 3 variables of its own (:class:`ReachErrorTask`, the
-controllers' ``qp_diagonal_hessian``): the same QP once ``e`` is eliminated, with a diagonal Hessian.
+controllers' ``solver.diagonal_hessian``): the same QP once ``e`` is eliminated, with a diagonal Hessian.
 Each block's per-tick numbers come from a compiled kernel of :mod:`balance_harness.controllers.kernels`.
 """
 
@@ -264,7 +264,7 @@ class TorqueLimits(BlockBase):
 
     name = "torque_limits"
     kind = "ineq"
-    lazy = True  # rarely active: left out of the screened QP (``qp_screen_lazy_rows``)
+    lazy = True  # rarely active: left out of the screened QP (``solver.screen_lazy_rows``)
 
     def __init__(self, ia: np.ndarray, tau_max: np.ndarray) -> None:
         self.ia = np.ascontiguousarray(ia, dtype=np.int64)
