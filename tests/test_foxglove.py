@@ -12,10 +12,12 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from balance_harness.cli.main import main
-from balance_harness.logs.reader import read_trial, step_messages
+from balance_harness.logs.metadata import LogCorruptError
+from balance_harness.logs.reader import check_log, read_trial, step_messages
 from balance_harness.models.nominal import nominal
 from balance_harness.pictures import derive
 from balance_harness.pictures.foxglove import export_foxglove, export_steps
+from tests.test_reader import attachment_data_offset, flipped, records
 from tests.test_writer import synthetic_trial, write_log
 
 N = 60
@@ -200,3 +202,26 @@ def test_foxglove_js_stack_reads_log_and_export(logs: dict[str, Path], tmp_path:
     models = [m for e in r["messages"]["/robot"][0]["entities"] for m in e.get("models", [])]
     assert len(models) >= 30 and all(m["media_type"] == "model/stl" for m in models)
     assert len(r["messages"]["/tf"][0]["transforms"]) == len(derive.kinematics(log, [0]).body_names)
+
+
+def test_export_carries_its_crcs_and_refuses_a_corrupt_log(
+    logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The export is checked as a log is (data section's CRC written); a corrupt log exports nothing."""
+    out = tmp_path / "robust.foxglove.mcap"
+    export_foxglove(logs["robust"], out)
+    data = out.read_bytes()
+    (end,) = [pos for op, pos, _ in records(data) if op == 0x0F]
+    assert data[end + 9 : end + 13] != bytes(4)  # the data section's CRC is there
+    check = check_log(out)
+    assert check.faults == [] and not check.truncated
+    src = logs["robust"].read_bytes()
+    at, size = attachment_data_offset(src, "true_robot.xml")
+    bad = tmp_path / "robust-1.mcap"
+    bad.write_bytes(flipped(src, at + size // 3))
+    with pytest.raises(LogCorruptError, match="true_robot.xml"):
+        export_foxglove(bad, tmp_path / "bad.foxglove.mcap")
+    assert not (tmp_path / "bad.foxglove.mcap").exists()
+    assert main(["export-foxglove", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"'{bad}' is corrupt" in err and "attachment 'true_robot.xml'" in err

@@ -1,8 +1,11 @@
-"""MCAP trial logs read back (read_trial, read_metadata, step_messages): every format, truncated, corrupt."""
+"""MCAP trial logs read back (read_trial, read_metadata, check_log, step_messages): every format, truncated,
+corrupt (every CRC checked)."""
 
 from __future__ import annotations
 
 import json
+import struct
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -22,10 +25,18 @@ from balance_harness.logs.metadata import (
     MD_VERSIONS,
     TOPIC_STEP,
     TOPIC_STEPS,
+    LogCorruptError,
     LogError,
 )
 from balance_harness.logs.proto.step import STEP_FIELDS, Step
-from balance_harness.logs.reader import read_metadata, read_trial, step_messages
+from balance_harness.logs.reader import (
+    check_log,
+    read_metadata,
+    read_trial,
+    require_steps,
+    rerun_missing,
+    step_messages,
+)
 from balance_harness.models.nominal import nominal
 from tests import test_writer
 from tests.test_writer import f32, synthetic_trial
@@ -182,19 +193,153 @@ def test_a_later_format_is_refused_naming_the_formats_read(tmp_path: Path, trial
     assert all(f in msg for f in (FORMAT_V1, FORMAT_V2, FORMAT))
 
 
-def test_corrupt_chunk_after_steps_is_reported(log_path: Path, tmp_path: Path) -> None:
-    data = bytearray(log_path.read_bytes())
-    # zero bytes in the middle of the file, inside a chunk
-    mid = len(data) // 2
-    data[mid : mid + 64] = bytes(64)
-    c = tmp_path / "corrupt.mcap"
-    c.write_bytes(bytes(data))
-    try:
-        log = read_trial(c)
-    except LogError as exc:
-        assert "corrupt" in str(exc)
-    else:
-        assert log.truncated or log.n_steps == 120
+# ---------------------------------------------------------------------------------------------------------
+# integrity: the CRCs of the data section, of each attachment and of each chunk
+
+
+def records(data: bytes) -> list[tuple[int, int, int]]:
+    """``(opcode, offset, length)`` of a log's records up to its footer."""
+    out, pos = [], 8
+    while pos + 9 <= len(data):
+        op, length = struct.unpack_from("<BQ", data, pos)
+        out.append((op, pos, length))
+        if op == 0x02:
+            break
+        pos += 9 + length
+    return out
+
+
+def attachment_data_offset(data: bytes, name: str) -> tuple[int, int]:
+    """Where the data of the attachment ``name`` lies in a log's bytes: (offset, size)."""
+    for op, pos, _ in records(data):
+        if op != 0x09:
+            continue
+        at = pos + 9 + 16
+        (k,) = struct.unpack_from("<I", data, at)
+        if data[at + 4 : at + 4 + k].decode() == name:
+            at += 4 + k
+            (k,) = struct.unpack_from("<I", data, at)
+            at += 4 + k
+            (size,) = struct.unpack_from("<Q", data, at)
+            return at + 8, size
+    raise KeyError(name)
+
+
+def flipped(data: bytes, at: int, bit: int = 0) -> bytes:
+    """``data`` with one bit of byte ``at`` flipped."""
+    b = bytearray(data)
+    b[at] ^= 1 << bit
+    return bytes(b)
+
+
+def without_data_crc(data: bytes) -> bytes:
+    """A log as the versions before the CRC check wrote it: its DataEnd record's CRC 0 (not available)."""
+    (pos,) = [pos for op, pos, _ in records(data) if op == 0x0F]
+    b = bytearray(data)
+    b[pos + 9 : pos + 13] = bytes(4)
+    return bytes(b)
+
+
+def chunk_offsets(data: bytes) -> list[int]:
+    return [pos for op, pos, _ in records(data) if op == 0x06]
+
+
+def test_the_writer_writes_the_data_sections_crc(log_path: Path) -> None:
+    data = log_path.read_bytes()
+    (pos,) = [pos for op, pos, _ in records(data) if op == 0x0F]
+    (stored,) = struct.unpack_from("<I", data, pos + 9)
+    assert stored != 0 and stored == zlib.crc32(data[:pos])
+    check = check_log(log_path)
+    assert check.faults == [] and not check.truncated and check.metadata[MD_TRIAL]["trial"] == "7"
+
+
+@pytest.mark.parametrize("data_crc", [True, False], ids=["data-crc", "earlier-log"])
+@pytest.mark.parametrize("name", ["true_robot.xml", "errors.json"])
+def test_a_flipped_bit_in_an_attachment_is_refused_naming_it(
+    log_path: Path, tmp_path: Path, name: str, data_crc: bool
+) -> None:
+    data = log_path.read_bytes() if data_crc else without_data_crc(log_path.read_bytes())
+    at, size = attachment_data_offset(data, name)
+    assert read_trial(_write(tmp_path / "intact.mcap", data)).attachments[name] == data[at : at + size]
+    bad = _write(tmp_path / "bad.mcap", flipped(data, at + size // 2, bit=3))
+    with pytest.raises(LogCorruptError) as exc:
+        read_trial(bad)
+    msg = str(exc.value)
+    assert str(bad) in msg and f"attachment '{name}' fails its CRC" in msg and "\n" not in msg
+    assert isinstance(exc.value, LogError)  # the CLI's exit 2
+    check = check_log(bad)
+    assert len(check.faults) == 1 and name in check.faults[0] and not check.truncated
+
+
+@pytest.mark.parametrize("data_crc", [True, False], ids=["data-crc", "earlier-log"])
+def test_a_flipped_bit_in_a_chunk_is_refused_naming_it(
+    log_path: Path, tmp_path: Path, data_crc: bool
+) -> None:
+    data = log_path.read_bytes() if data_crc else without_data_crc(log_path.read_bytes())
+    second = chunk_offsets(data)[1]  # the steps 50-99, from t = 0.100 s
+    bad = _write(tmp_path / "bad.mcap", flipped(data, second + 400))
+    with pytest.raises(LogCorruptError, match=r"chunk of the messages from t = 0\.100 s") as exc:
+        read_trial(bad)
+    assert str(bad) in str(exc.value)
+    # zeroed bytes in the middle of the file (inside a chunk): refused, not read as truncated
+    mid = bytearray(data)
+    mid[len(mid) // 2 : len(mid) // 2 + 64] = bytes(64)
+    with pytest.raises(LogCorruptError, match="chunk"):
+        read_trial(_write(tmp_path / "zeroed.mcap", bytes(mid)))
+
+
+def test_a_damaged_record_length_or_metadata_record_is_refused(log_path: Path, tmp_path: Path) -> None:
+    data = log_path.read_bytes()
+    second = chunk_offsets(data)[1]
+    bad = _write(tmp_path / "length.mcap", flipped(data, second + 4, bit=7))  # its length, by 2^31+
+    with pytest.raises(LogCorruptError, match="records break off"):
+        read_trial(bad)
+    # a metadata record has no CRC of its own: the data section's catches it
+    (meta,) = [pos for op, pos, _ in records(data) if op == 0x0C][:1]
+    bad = _write(tmp_path / "meta.mcap", flipped(data, meta + 40))
+    with pytest.raises(LogCorruptError, match="data section fails its CRC"):
+        read_trial(bad)
+    # ... which an earlier log does not have: read as it was (nothing checks a metadata record there)
+    assert read_trial(_write(tmp_path / "meta-old.mcap", without_data_crc(flipped(data, meta + 40)))).n_steps
+
+
+def test_a_damaged_summary_reads_linearly(log_path: Path, tmp_path: Path) -> None:
+    """The summary (indexes) only speeds the read up: a damaged one is passed over, nothing is lost."""
+    data = log_path.read_bytes()
+    (end,) = [pos for op, pos, _ in records(data) if op == 0x0F]
+    bad = _write(tmp_path / "summary.mcap", flipped(data, end + 13 + 20))
+    log, full = read_trial(bad), read_trial(log_path)
+    assert not log.truncated and log.n_steps == full.n_steps and log.result == full.result
+    for name, arr in full.steps.items():
+        np.testing.assert_array_equal(log.steps[name], arr, err_msg=name)
+
+
+def test_a_truncated_log_is_not_corrupt(log_path: Path, tmp_path: Path) -> None:
+    data = log_path.read_bytes()
+    first = chunk_offsets(data)[0]
+    cut = _write(tmp_path / "cut.mcap", data[: first + 100])  # inside the first chunk
+    check = check_log(cut)
+    assert check.truncated and check.faults == [] and "incomplete record" in check.truncation
+    log = read_trial(cut)
+    assert log.n_steps == 0 and rerun_missing(log) == ""  # its trial is defined: run --from-log works
+    with pytest.raises(LogError, match="holds no control step, which replay needs") as exc:
+        require_steps(log, "replay")
+    assert "run --from-log" in str(exc.value) and "cut before its first chunk" in str(exc.value)
+    # cut inside the header's metadata: nothing to re-run from, and it says no more
+    head = read_trial(_write(tmp_path / "head.mcap", data[:200]))
+    assert "trial" in rerun_missing(head)
+    with pytest.raises(LogError) as exc:
+        require_steps(head, "plot-cp")
+    assert "run --from-log" not in str(exc.value)
+    # a corrupt record before the cut is refused all the same
+    at, size = attachment_data_offset(data, "true_robot.xml")
+    with pytest.raises(LogCorruptError, match="true_robot.xml"):
+        read_trial(_write(tmp_path / "cut-bad.mcap", flipped(data, at + 7)[: first + 100]))
+
+
+def _write(p: Path, data: bytes) -> Path:
+    p.write_bytes(data)
+    return p
 
 
 def test_a_block_whose_values_do_not_match_its_counts_is_refused(log_path: Path, tmp_path: Path) -> None:

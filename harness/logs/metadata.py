@@ -3,7 +3,8 @@
 The format identifiers (:data:`FORMAT`, and the earlier ones still read), the channel names, the metadata
 records and their encoding, the attachments' media types, the installed package versions a log records,
 and :class:`LogError`, which the writer (:mod:`balance_harness.logs.writer`) and the reader
-(:mod:`balance_harness.logs.reader`) raise. See ``docs/log-format.md``.
+(:mod:`balance_harness.logs.reader`) raise (:class:`LogCorruptError`: a log whose bytes fail their CRCs).
+See ``docs/log-format.md``.
 
 Metadata records: ``trial`` (the recorder's ``metadata`` argument: scenario TOML, controller, cell, trial,
 seed, bounds, errors JSON, robot), ``versions`` (package versions), ``layout`` (format, sizes and joint
@@ -37,6 +38,8 @@ TOPIC_STEPS = "/steps"
 TOPIC_STEP = "/step"
 #: metadata record names
 MD_TRIAL, MD_VERSIONS, MD_LAYOUT, MD_RESULT = "trial", "versions", "layout", "result"
+#: the trial loop's attachments: the true robot's full-precision MJCF and its inertial errors (JSON)
+ATTACHMENT_MJCF, ATTACHMENT_ERRORS = "true_robot.xml", "errors.json"
 #: metadata record of the recorder's own cost, written by close()
 MD_RECORDER = "recorder"
 #: keys the trial loop is expected to put into the ``trial`` metadata record
@@ -69,6 +72,14 @@ VERSION_PACKAGES = (
 
 class LogError(ValueError):
     """A trial log that cannot be written or read: not an MCAP file, not a trial log, corrupt, bad input."""
+
+
+class LogCorruptError(LogError):
+    """A trial log whose bytes are not those written: a record fails its CRC, or its records break off.
+
+    Its message names the file and the record (an attachment by its name, a chunk by the time of its first
+    message and its byte offset). A file cut short (a killed trial) is truncated, not corrupt.
+    """
 
 
 @functools.cache
@@ -124,9 +135,12 @@ def attachment_media_type(name: str) -> str:
 
 
 __all__ = [
+    "ATTACHMENT_ERRORS",
+    "ATTACHMENT_MJCF",
     "FORMAT",
     "FORMAT_V1",
     "FORMAT_V2",
+    "LogCorruptError",
     "LogError",
     "MD_RECORDER",
     "READABLE_FORMATS",

@@ -12,6 +12,10 @@ step on ``/step``) are read into the same arrays.
 Crash safety: a trial that crashes or is killed leaves a file readable up to its last flush;
 :func:`read_trial` reads such a file linearly and sets ``truncated``.
 
+Integrity: :func:`read_trial` checks the log's CRCs before decoding it and refuses a corrupt one
+(:class:`balance_harness.logs.metadata.LogCorruptError`, naming the attachment or chunk);
+:func:`check_log` makes the same check without decoding the steps (``replay DIR``'s listing).
+
 Logs of the first format (``balance-harness-trial/1``: per-step ``Step`` messages of another schema,
 plus ``/tf``, ``/joint_states`` and ``/scene``) are still read: their ``/step`` fields are mapped onto
 this format's (:func:`read_trial`); their other channels are ignored, as this format derives them.
@@ -24,6 +28,7 @@ import itertools
 import json
 import math
 import struct
+import zlib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,11 +37,12 @@ from typing import Any
 import numpy as np
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
 from mcap_protobuf.decoder import DecoderFactory
 
 from balance_harness.logs.metadata import (
+    ATTACHMENT_MJCF,
     FORMAT_V1,
     MD_LAYOUT,
     MD_RESULT,
@@ -45,6 +51,7 @@ from balance_harness.logs.metadata import (
     READABLE_FORMATS,
     TOPIC_STEP,
     TOPIC_STEPS,
+    LogCorruptError,
     LogError,
     decode_result,
     distribution_version,
@@ -53,7 +60,10 @@ from balance_harness.logs.proto.step import STEP_FIELDS, Step, StepField
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _OP_FOOTER = 0x02
+_OP_CHUNK = 0x06
+_OP_ATTACHMENT = 0x09
 _OP_METADATA = 0x0C
+_OP_DATA_END = 0x0F
 _FOOTER_RECORD = 9 + 20  # opcode, length, summary_start, summary_offset_start, summary_crc [bytes]
 
 
@@ -184,6 +194,9 @@ _SCHEMAS = {TOPIC_STEPS: "balance_harness.StepBlock", TOPIC_STEP: "balance_harne
 def read_trial(path: Path | str) -> TrialLog:
     """Read a trial log: via the summary and indexes if the file is complete, else linearly.
 
+    Its CRCs are checked first, in one linear pass (:func:`check_log`): the data section's if the log has
+    it, else every attachment's and chunk's; a log with a corrupt record is refused, naming it.
+
     Args:
         path: an ``.mcap`` file written by :class:`TrialRecorder` (format :data:`FORMAT`, or
             :data:`FORMAT_V2`, :data:`FORMAT_V1` by an earlier version), or its Foxglove export.
@@ -193,8 +206,10 @@ def read_trial(path: Path | str) -> TrialLog:
         chunks are returned).
 
     Raises:
-        LogError: unreadable, not an MCAP file, not a balance-harness trial log, of a format this version
-            does not read, or corrupt before its first control step.
+        LogError: unreadable, not an MCAP file, not a balance-harness trial log, or of a format this
+            version does not read.
+        LogCorruptError: a record fails its CRC (an attachment, named; a chunk, by its first message's
+            time), the records break off before the file's footer, or a complete record does not decode.
     """
     p = Path(path)
     col, truncated, reason = _collect(p)
@@ -248,13 +263,20 @@ def step_messages(log: TrialLog) -> Iterator[tuple[int, int, bytes]]:
 
 
 def _collect(p: Path) -> tuple[_Collector, bool, str]:
-    """Read the records of a log; return them, whether the file is truncated, and why."""
-    complete = _check_file(p)
+    """Read the records of a log, its CRCs checked; return them, whether the file is truncated, and why.
+
+    Raises:
+        LogError: unreadable, empty or not an MCAP file.
+        LogCorruptError: a record fails its CRC (:func:`_scan`).
+    """
+    data = _read_bytes(p)
+    scan = _scan(p, data)
+    scan.raise_faults()
     col: _Collector | None = None
     reason = ""
-    if complete:
+    if scan.complete and scan.summary_ok:
         try:
-            col = _read_indexed(p)
+            col = _read_indexed(data)
         except LogError:
             raise
         except Exception as exc:  # noqa: BLE001 (any failure of the indexed path: fall back)
@@ -262,9 +284,26 @@ def _collect(p: Path) -> tuple[_Collector, bool, str]:
             col = None
     truncated = False
     if col is None:
-        col, truncated, why = _read_linear(p)
-        reason = why if truncated else reason
+        col = _read_linear(p, data, scan)
+        truncated = not scan.complete
+        reason = scan.reason if truncated else reason
     return col, truncated, reason
+
+
+def _read_bytes(p: Path) -> bytes:
+    """The file's bytes, its leading magic checked.
+
+    Raises:
+        LogError: unreadable, empty, or not an MCAP file.
+    """
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise LogError(f"cannot read '{p}': {exc.strerror or exc}") from exc
+    if data[: len(MCAP_MAGIC)] != MCAP_MAGIC:
+        what = "an empty file" if not data else "not an MCAP file (bad magic bytes)"
+        raise LogError(f"'{p}' is {what}")
+    return data
 
 
 def _check_file(p: Path) -> bool:
@@ -286,29 +325,207 @@ def _check_file(p: Path) -> bool:
     if head != MCAP_MAGIC:
         what = "an empty file" if size == 0 else "not an MCAP file (bad magic bytes)"
         raise LogError(f"'{p}' is {what}")
+    return _is_footer(tail)
+
+
+def _is_footer(tail: bytes) -> bool:
+    """Whether ``tail`` (the file's last bytes) is a footer record and the closing magic."""
     return (
-        len(tail) == _FOOTER_RECORD + len(MCAP_MAGIC)
+        len(tail) >= _FOOTER_RECORD + len(MCAP_MAGIC)
         and tail[-len(MCAP_MAGIC) :] == MCAP_MAGIC
-        and tail[0] == _OP_FOOTER
-        and struct.unpack_from("<Q", tail, 1)[0] == _FOOTER_RECORD - 9
+        and tail[-_FOOTER_RECORD - len(MCAP_MAGIC)] == _OP_FOOTER
+        and struct.unpack_from("<Q", tail, len(tail) - _FOOTER_RECORD - len(MCAP_MAGIC) + 1)[0]
+        == _FOOTER_RECORD - 9
     )
 
 
-def _read_indexed(p: Path) -> _Collector:
+@dataclass
+class _Scan:
+    """One pass over a log's record headers, and what its CRCs say (:func:`_scan`).
+
+    Attributes:
+        end: the end of the complete records after the leading magic (of the data section and summary).
+        complete: the records end with a footer and the closing magic.
+        reason: why not complete ("" if it is).
+        faults: each corrupt record, named (an attachment by its name, a chunk by its offset and the
+            time of its first message).
+        summary_ok: the summary section (indexes) passes its CRC: the indexed read may use it.
+    """
+
+    path: Path
+    end: int
+    complete: bool
+    reason: str
+    faults: list[str] = field(default_factory=list)
+    summary_ok: bool = True
+
+    def raise_faults(self) -> None:
+        """Raise :class:`LogCorruptError` naming the file and every corrupt record, if any."""
+        if self.faults:
+            raise LogCorruptError(f"'{self.path}' is corrupt: {'; '.join(self.faults)}; refusing to use it")
+
+
+def _scan(p: Path, data: bytes) -> _Scan:
+    """Walk the records of ``data`` (a log's bytes) and check its CRCs, in one linear pass.
+
+    MCAP's CRC32s: the data section's (in its ``DataEnd`` record; :mod:`balance_harness.logs.writer`
+    writes it since the CRCs are checked, earlier logs have 0: not available), each attachment's (over
+    its fields) and each chunk's (over its uncompressed records). When the data section's CRC is there
+    and matches, every byte of it (header, metadata, attachments, chunks) is as written and nothing else
+    is checked; else each attachment and chunk is checked on its own (a chunk decompressed), which also
+    names the corrupt one. A data-section CRC that fails where no attachment or chunk does points at a
+    record without a CRC of its own (a metadata record, a message index). A file whose closing footer
+    and magic are there but whose records cannot be walked to them is corrupt too (a damaged record
+    length); a file that merely stops short (a killed trial) is truncated, not corrupt: its complete
+    records are checked. The summary's CRC (in the footer) only decides whether its indexes are used.
+    """
+    n = len(data)
+    pos = len(MCAP_MAGIC)
+    records: list[tuple[int, int, int]] = []  # (opcode, offset, length) of the data section's
+    data_end = -1
+    footer = -1
+    reason = ""
+    while True:
+        if pos == n:
+            reason = f"ends after {pos} bytes without a footer"
+            break
+        if pos + 9 > n:
+            reason = f"incomplete record header at byte {pos}"
+            break
+        opcode, length = struct.unpack_from("<BQ", data, pos)
+        end = pos + 9 + length
+        if end > n:
+            reason = f"incomplete record (opcode 0x{opcode:02x}, {length} bytes) at byte {pos}"
+            break
+        if opcode == _OP_FOOTER:
+            if data[end : end + len(MCAP_MAGIC)] == MCAP_MAGIC:
+                footer = pos
+                pos = end + len(MCAP_MAGIC)
+            else:
+                reason = f"footer at byte {pos} not followed by the closing magic"
+                pos = end
+            break
+        if data_end < 0:
+            if opcode == _OP_DATA_END:
+                data_end = pos
+            elif opcode in (_OP_ATTACHMENT, _OP_CHUNK):
+                records.append((opcode, pos, length))
+        pos = end
+    scan = _Scan(p, end=pos, complete=footer >= 0 and pos == n, reason=reason)
+    if footer >= 0 and pos != n:
+        scan.reason = f"{n - pos} bytes after the closing magic at byte {pos}"
+    if footer < 0 and _is_footer(data[-_FOOTER_RECORD - len(MCAP_MAGIC) :]):
+        # the file closes as an MCAP does, but its records do not lead there: a length was damaged
+        if data_end < 0:  # in the data section
+            scan.faults.append(
+                f"its records break off at byte {pos}, before its footer: {reason} (a damaged length)"
+            )
+            return scan
+        # in the summary: the data section is whole, read linearly (its CRC checked below)
+        scan.complete, scan.end, scan.reason, scan.summary_ok = True, n, "", False
+        footer = -1
+    stored = struct.unpack_from("<I", data, data_end + 9)[0] if data_end >= 0 else 0
+    if stored:
+        computed = zlib.crc32(memoryview(data)[:data_end])
+        if computed == stored:
+            scan.summary_ok = scan.summary_ok and (footer < 0 or _summary_ok(data, footer))
+            return scan
+    for opcode, at, length in records:
+        body = memoryview(data)[at + 9 : at + 9 + length]
+        fault = _attachment_fault(body) if opcode == _OP_ATTACHMENT else _chunk_fault(body)
+        if fault:
+            scan.faults.append(f"{fault} (at byte {at})")
+    if stored and not scan.faults:
+        scan.faults.append(
+            f"its data section fails its CRC (stored 0x{stored:08x}, computed 0x{computed:08x}) where no "
+            "attachment or chunk does: a record without a CRC of its own (metadata, message index) is damaged"
+        )
+    scan.summary_ok = scan.summary_ok and (footer < 0 or _summary_ok(data, footer))
+    return scan
+
+
+def _attachment_fault(body: memoryview) -> str:
+    """What is wrong with an attachment record's content (``body``: after opcode and length), "" if fine.
+
+    Its CRC covers every field before it (log and create times, name, media type, data).
+    """
+    name = "?"
+    try:
+        (k,) = struct.unpack_from("<I", body, 16)
+        name = bytes(body[20 : 20 + k]).decode("utf-8", "replace") if 20 + k <= len(body) else "?"
+        (stored,) = struct.unpack_from("<I", body, len(body) - 4)
+    except struct.error:
+        return "an attachment record too short for its fields"
+    if stored == 0:  # not computed by its writer
+        return ""
+    computed = zlib.crc32(body[:-4])
+    if computed != stored:
+        return f"its attachment '{name}' fails its CRC (stored 0x{stored:08x}, computed 0x{computed:08x})"
+    return ""
+
+
+#: the largest uncompressed chunk a log is believed to hold [bytes] (a damaged size is refused, not allocated)
+_MAX_CHUNK = 1 << 30
+
+
+def _chunk_fault(body: memoryview) -> str:
+    """What is wrong with a chunk record's content (``body``: after opcode and length), "" if fine.
+
+    Its CRC covers its records uncompressed: the chunk is decompressed to check it.
+    """
+    try:
+        start, _end_time, size, stored, k = struct.unpack_from("<QQQII", body, 0)
+        compression = bytes(body[32 : 32 + k]).decode("utf-8", "replace")
+        (clen,) = struct.unpack_from("<Q", body, 32 + k)
+    except struct.error:
+        return "a chunk record too short for its fields"
+    what = f"its chunk of the messages from t = {start / 1e9:.3f} s"
+    if 40 + k + clen != len(body) or size > _MAX_CHUNK:
+        return f"{what} has inconsistent sizes"
+    chunk = Chunk(
+        compression=compression,
+        data=bytes(body[40 + k :]),
+        message_end_time=_end_time,
+        message_start_time=start,
+        uncompressed_crc=stored,
+        uncompressed_size=size,
+    )
+    try:
+        get_chunk_data_stream(chunk, validate_crc=True)
+    except CRCValidationError as exc:
+        return f"{what} fails its CRC (stored 0x{exc.expected:08x}, computed 0x{exc.actual:08x})"
+    except Exception as exc:  # noqa: BLE001 (a damaged compressed stream, an unknown compression)
+        return f"{what} does not decompress ({type(exc).__name__}: {exc})"
+    return ""
+
+
+def _summary_ok(data: bytes, footer: int) -> bool:
+    """Whether the summary section and the footer's fields before its CRC pass the footer's CRC."""
+    summary_start, _offsets, stored = struct.unpack_from("<QQI", data, footer + 9)
+    if stored == 0:
+        return True
+    if summary_start == 0:  # no summary
+        return False
+    if not len(MCAP_MAGIC) <= summary_start <= footer:
+        return False
+    return zlib.crc32(memoryview(data)[summary_start : footer + 9 + 16]) == stored
+
+
+def _read_indexed(data: bytes) -> _Collector:
+    """The records through the summary's indexes (CRCs checked before, by :func:`_scan`)."""
     col = _Collector()
-    with open(p, "rb") as fh:
-        reader = make_reader(fh, validate_crcs=True)
-        summary = reader.get_summary()
-        if summary is None:
-            raise McapError("no summary section")
-        col.library = reader.get_header().library
-        for md in reader.iter_metadata():
-            col.metadata_record(md)
-        for att in reader.iter_attachments():
-            col.attachment(att)
-        col.topics = {c.topic for c in summary.channels.values()}
-        for schema, channel, msg in reader.iter_messages(topics=list(_SCHEMAS), log_time_order=False):
-            col.message(schema, channel, msg)
+    reader = make_reader(io.BytesIO(data), validate_crcs=False)
+    summary = reader.get_summary()
+    if summary is None:
+        raise McapError("no summary section")
+    col.library = reader.get_header().library
+    for md in reader.iter_metadata():
+        col.metadata_record(md)
+    for att in reader.iter_attachments():
+        col.attachment(att)
+    col.topics = {c.topic for c in summary.channels.values()}
+    for schema, channel, msg in reader.iter_messages(topics=list(_SCHEMAS), log_time_order=False):
+        col.message(schema, channel, msg)
     return col
 
 
@@ -331,17 +548,16 @@ def _record_spans(data: bytes) -> tuple[int, bool, str]:
         pos = end
 
 
-def _read_linear(p: Path) -> tuple[_Collector, bool, str]:
-    """Read records in file order, stopping at the first incomplete (or corrupt) record."""
-    try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise LogError(f"cannot read '{p}': {exc.strerror or exc}") from exc
-    end, complete, why = _record_spans(data)
+def _read_linear(p: Path, data: bytes, scan: _Scan) -> _Collector:
+    """Read the complete records in file order (CRCs checked before, by :func:`_scan`).
+
+    Raises:
+        LogCorruptError: a complete record does not decode (a damage no CRC covers).
+    """
     col = _Collector()
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
-    reader = StreamReader(io.BytesIO(memoryview(data)[:end]), skip_magic=False, validate_crcs=True)
+    reader = StreamReader(io.BytesIO(memoryview(data)[: scan.end]), skip_magic=False, validate_crcs=False)
     records: Iterator[Any] = iter(reader.records)
     try:
         for rec in records:
@@ -360,18 +576,17 @@ def _read_linear(p: Path) -> tuple[_Collector, bool, str]:
                 col.attachment(rec)
             elif isinstance(rec, Header):
                 col.library = rec.library
-            elif isinstance(rec, Footer):
-                break
+            elif isinstance(rec, DataEnd | Footer):
+                break  # the summary's records repeat the data section's
     except LogError:
         raise
     except Exception as exc:  # noqa: BLE001 (EndOfFile at the cut, or corruption)
-        if isinstance(exc, EndOfFile) and not complete:
-            pass  # the expected end of the complete records
-        elif col.n_steps:
-            return col, True, f"corrupt record after step {col.n_steps}: {exc}"
-        else:
-            raise LogError(f"'{p}' is corrupt: {type(exc).__name__}: {exc}") from exc
-    return col, not complete, why
+        if not (isinstance(exc, EndOfFile) and not scan.complete):  # else: the end of the complete records
+            raise LogCorruptError(
+                f"'{p}' is corrupt: a record after step {col.n_steps} does not decode "
+                f"({type(exc).__name__}: {exc}); refusing to use it"
+            ) from exc
+    return col
 
 
 def _assemble(p: Path, col: _Collector, truncated: bool, reason: str) -> TrialLog:
@@ -597,6 +812,8 @@ def _v1_cp_rows_slack(msgs: list[Any], sizes: Mapping[str, int]) -> tuple[np.nda
 def read_metadata(path: Path | str) -> tuple[dict[str, dict[str, str]], bool]:
     """Only the metadata records of a log (cheap for complete files: via the metadata index).
 
+    Checks no CRC (:func:`check_log` does, :func:`read_trial` too).
+
     Args:
         path: the ``.mcap`` file.
 
@@ -621,6 +838,11 @@ def read_metadata(path: Path | str) -> tuple[dict[str, dict[str, str]], bool]:
     except OSError as exc:
         raise LogError(f"cannot read '{p}': {exc.strerror or exc}") from exc
     end, complete, _ = _record_spans(data)
+    return _metadata_records(data, end), not complete
+
+
+def _metadata_records(data: bytes, end: int) -> dict[str, dict[str, str]]:
+    """The metadata records among the complete records of ``data[:end]``, in one walk of their headers."""
     out: dict[str, dict[str, str]] = {}
     pos = len(MCAP_MAGIC)
     while pos < end:
@@ -632,15 +854,105 @@ def read_metadata(path: Path | str) -> tuple[dict[str, dict[str, str]], bool]:
                 break
             if isinstance(rec, Metadata):
                 out[rec.name] = dict(rec.metadata)
-        elif opcode == _OP_FOOTER:
+        elif opcode in (_OP_FOOTER, _OP_DATA_END):
             break
         pos += 9 + length
-    return out, not complete
+    return out
+
+
+@dataclass
+class LogCheck:
+    """A log's integrity, without decoding its steps (:func:`check_log`).
+
+    Attributes:
+        path: the file.
+        metadata: its metadata records, as :func:`read_metadata` gives them.
+        truncated: the file lacks its footer (a killed trial, a cut file).
+        truncation: why it is considered truncated ("" if not).
+        faults: each corrupt record, named (empty: every CRC the log has passes); :func:`read_trial`
+            refuses a log with any.
+    """
+
+    path: Path
+    metadata: dict[str, dict[str, str]]
+    truncated: bool
+    truncation: str = ""
+    faults: list[str] = field(default_factory=list)
+
+
+def check_log(path: Path | str) -> LogCheck:
+    """Check a log's CRCs (every attachment's and chunk's, or the data section's) and read its metadata.
+
+    One linear pass over the file, the one :func:`read_trial` makes before decoding anything (chunks are
+    decompressed only in a log without the data section's CRC, one written before it was checked).
+
+    Raises:
+        LogError: unreadable, empty or not an MCAP file.
+    """
+    p = Path(path)
+    data = _read_bytes(p)
+    scan = _scan(p, data)
+    return LogCheck(
+        path=p,
+        metadata=_metadata_records(data, scan.end),
+        truncated=not scan.complete,
+        truncation="" if scan.complete else scan.reason,
+        faults=list(scan.faults),
+    )
+
+
+#: what ``run --from-log`` needs of a log: these ``trial`` metadata keys and the MJCF attachment
+RERUN_KEYS = ("scenario", "controller", "seed", "mass_error_pct", "com_error_mm", "errors")
+
+
+def rerun_missing(log: TrialLog) -> str:
+    """What a log lacks for ``run --from-log`` to re-run its trial ("" if nothing).
+
+    The trial is defined by its ``trial`` metadata (:data:`RERUN_KEYS`) and its ``true_robot.xml``
+    attachment (:data:`ATTACHMENT_MJCF`), both written before the first step: a log cut before its first
+    chunk ended still has them.
+    """
+    missing = [f"'{MD_TRIAL}' metadata key '{k}'" for k in RERUN_KEYS if k not in log.trial]
+    if MD_TRIAL not in log.metadata:
+        missing = [f"'{MD_TRIAL}' metadata record"]
+    if ATTACHMENT_MJCF not in log.attachments:
+        missing.append(f"{ATTACHMENT_MJCF} attachment")
+    return ", ".join(missing)
+
+
+def require_steps(log: TrialLog, command: str) -> None:
+    """Refuse a log without a control step, saying why, and whether ``run --from-log`` still works.
+
+    Args:
+        log: the log read.
+        command: what needs the steps (``replay``, ``export-foxglove``, ``plot-cp``).
+
+    Raises:
+        LogError: the log holds no control step.
+    """
+    if log.n_steps:
+        return
+    p = log.path
+    if log.truncated:
+        why = f"the file is cut before its first chunk of steps ends ({log.truncation})"
+    else:
+        why = "the trial stopped before its first flush"
+    rerun = ""
+    if not rerun_missing(log):
+        rerun = (
+            f"; its trial metadata and attachments are whole: `balance-harness run --from-log {p}` re-runs it"
+        )
+    raise LogError(f"'{p}' holds no control step, which {command} needs: {why}{rerun}")
 
 
 __all__ = [
+    "RERUN_KEYS",
+    "LogCheck",
     "TrialLog",
+    "check_log",
     "read_metadata",
     "read_trial",
+    "require_steps",
+    "rerun_missing",
     "step_messages",
 ]

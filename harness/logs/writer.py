@@ -213,6 +213,7 @@ class TrialRecorder:
             compression=chunk_compression(),
             index_types=IndexType.ALL,
             use_chunking=True,
+            enable_data_crcs=True,  # the data section's CRC32: the reader checks every byte of it
         )
         version = distribution_version("balance-harness")
         self._writer.start(profile="", library=f"balance-harness/{version} {LIBRARY_IDENTIFIER}")

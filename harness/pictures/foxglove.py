@@ -41,7 +41,7 @@ import numpy as np
 
 from balance_harness.logs.metadata import MD_RESULT, TOPIC_STEP, LogError, attachment_media_type
 from balance_harness.logs.proto.step import Step
-from balance_harness.logs.reader import TrialLog, read_metadata, read_trial, step_messages
+from balance_harness.logs.reader import TrialLog, read_trial, require_steps, step_messages
 from balance_harness.logs.writer import chunk_compression
 from balance_harness.pictures import derive
 from balance_harness.pictures.geometry import arrow_quaternions, matrix_to_quat_xyzw
@@ -78,12 +78,14 @@ class ExportStats:
         messages: messages per topic.
         bytes: file size [bytes].
         seconds: wall time [s].
+        truncated: the log was cut short, or has no ``result`` record (the trial did not finish).
     """
 
     path: Path
     messages: dict[str, int]
     bytes: int
     seconds: float
+    truncated: bool = False
 
 
 def export_steps(log: TrialLog, rate: float) -> np.ndarray:
@@ -112,14 +114,14 @@ def export_foxglove(src: Path, out: Path, rate: float = DEFAULT_RATE) -> ExportS
 
     Raises:
         LogError: the log cannot be read or holds no control step, or ``out`` cannot be written.
+        LogCorruptError: a record of the log fails its CRC (its attachment or chunk named).
     """
     from mcap.well_known import MessageEncoding, SchemaEncoding
     from mcap.writer import IndexType, Writer
 
     t0 = time.perf_counter()
     log = read_trial(src)
-    if log.n_steps == 0:
-        raise LogError(f"'{src}' holds no control step (the trial stopped before its first flush)")
+    require_steps(log, "export-foxglove")
     idx = export_steps(log, rate)
     pics = derive.pictures(log, idx)
     classes = _classes()
@@ -130,7 +132,7 @@ def export_foxglove(src: Path, out: Path, rate: float = DEFAULT_RATE) -> ExportS
     except OSError as exc:
         raise LogError(f"cannot create '{out}': {exc.strerror}") from exc
     with fh:
-        w = Writer(fh, compression=chunk_compression(), index_types=IndexType.ALL)
+        w = Writer(fh, compression=chunk_compression(), index_types=IndexType.ALL, enable_data_crcs=True)
         w.start(profile="", library="balance-harness export-foxglove")
         for name, md in log.metadata.items():
             w.add_metadata(name, md)
@@ -164,7 +166,8 @@ def export_foxglove(src: Path, out: Path, rate: float = DEFAULT_RATE) -> ExportS
             add(TOPIC_JOINTS, lt, _joints(log, k, lt, classes[TOPIC_JOINTS]), k)
             add(TOPIC_SCENE, lt, _scene(log, pics, i, k, lt, classes[TOPIC_SCENE]), k)
         w.finish()
-    return ExportStats(out, counts, out.stat().st_size, time.perf_counter() - t0)
+    cut = log.truncated or MD_RESULT not in log.metadata
+    return ExportStats(out, counts, out.stat().st_size, time.perf_counter() - t0, truncated=cut)
 
 
 def _classes() -> dict[str, Any]:
@@ -343,8 +346,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     if out.resolve() == src.resolve():
         raise LogError(f"--out {out}: would overwrite the log")
     stats = export_foxglove(src, out, rate=args.rate)
-    md, truncated = read_metadata(src)
-    note = " (log truncated)" if truncated or MD_RESULT not in md else ""
+    note = " (log truncated)" if stats.truncated else ""
     per = ", ".join(f"{t} {n}" for t, n in stats.messages.items())
     print(f"wrote {out}: {stats.bytes / 1e6:.2f} MB, {per}{note} ({stats.seconds:.2f} s)")
     return 0
