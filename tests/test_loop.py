@@ -15,6 +15,9 @@ def test_result_row_and_reproducibility():
     assert a["steps"] == 100
     for k in ("fell", "task_error_mm", "max_cp_violation_real_mm", "errors_hash", "qp_relaxed"):
         assert a[k] == b[k], k
+    # a standing trial: its capture points stay inside, the margins positive, the violations 0
+    assert a["min_cp_margin_real_mm"] > 0.0 and a["min_cp_margin_est_mm"] > 0.0
+    assert a["max_cp_violation_real_mm"] == a["max_cp_violation_est_mm"] == 0.0
     # the controller's steps summed: at least the median step's share, and a part of the trial's wall time
     assert a["steps"] * a["control_step_median_us"] * 1e-6 * 0.5 < a["control_time_s"] < a["wall_time_s"]
 
@@ -36,6 +39,73 @@ def test_cp_violation():
     b = np.array([0.1, 0.1])
     assert cp_violation(B, b, np.array([0.05, 0.0])) == 0.0
     assert abs(cp_violation(B, b, np.array([0.13, 0.0])) - 0.03) < 1e-12
+
+
+def test_cp_margin_is_the_signed_distance_to_the_nearest_edge():
+    from balance_harness.trial.loop import cp_margin
+
+    # the square [-0.1, 0.1]², unit outward normals
+    B = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+    b = np.full(4, 0.1)
+    assert cp_margin(B, b, np.array([0.0, 0.0])) == pytest.approx(0.1)
+    assert cp_margin(B, b, np.array([0.07, -0.02])) == pytest.approx(0.03)  # nearest edge x = 0.1
+    assert cp_margin(B, b, np.array([0.13, 0.0])) == pytest.approx(-0.03)  # outside, beside an edge
+    # beside a corner: minus the largest excess over an edge's line (0.05), not the distance (0.0707)
+    assert cp_margin(B, b, np.array([0.15, 0.15])) == pytest.approx(-0.05)
+    for xi in ([0.13, 0.0], [0.0, 0.05], [0.15, 0.15]):
+        assert cp_violation(B, b, np.array(xi)) == max(0.0, -cp_margin(B, b, np.array(xi)))
+    assert cp_margin(np.zeros((0, 2)), np.zeros(0), np.zeros(2)) is None  # no polygon
+
+
+class _CapturePoints:
+    """Records each step's state and capture points (true, and the controller's estimate)."""
+
+    flush_every = 10**9
+
+    def __init__(self):
+        self.q, self.cp, self.est = [], [], []
+
+    def record(self, t, q, v, out, com, com_vel, cp, target, hand, pushes):
+        self.q.append(q.copy())
+        self.cp.append(cp.copy())
+        self.est.append(np.array(out.diagnostics.capture_point))
+
+    def flush(self):
+        pass
+
+    def close(self, summary=None):
+        pass
+
+
+def test_the_row_holds_the_smallest_cp_margins_until_the_fall(nom):
+    """A falling trial (reach_far, m20_c40, trial 0, classic: falls at 1.66 s): the row's margins are the
+    smallest, over the steps before the fall, of the signed distance to a support polygon built here from
+    Pinocchio's sole poses and scipy's hull; the violations are exactly their negative parts."""
+    import pinocchio as pin
+    from scipy.spatial import ConvexHull
+
+    sc = load("scenarios/reach_far.toml")
+    spec = TrialSpec(sc, "classic", 20.0, 40.0, seed=trial_seed(sc.uncertainty.seed, 5, 0))
+    rec = _CapturePoints()
+    r = run_trial(spec, recorder=rec)
+    assert r["fell"] and len(rec.q) == r["steps"] > 100
+    data = nom.model.createData()
+    corners = nom.robot.sole_corners()
+    real, est = [], []
+    for q, cp, xi in zip(rec.q, rec.cp, rec.est, strict=True):
+        pin.framesForwardKinematics(nom.model, data, q)
+        pts = []
+        for link in nom.robot.sole_links:
+            m = data.oMf[nom.frame_id(link)]
+            pts += [m.translation + m.rotation @ c for c in corners]
+        eq = ConvexHull(np.array(pts)[:, :2]).equations  # n · x + d ≤ 0 inside, |n| = 1
+        real.append(float(np.min(-(eq[:, :2] @ cp + eq[:, 2]))))
+        est.append(float(np.min(-(eq[:, :2] @ xi + eq[:, 2]))))
+    assert r["min_cp_margin_real_mm"] == pytest.approx(1000.0 * min(real), abs=1e-6)
+    assert r["min_cp_margin_est_mm"] == pytest.approx(1000.0 * min(est), abs=1e-6)
+    assert r["min_cp_margin_real_mm"] < 0.0 < 1000.0 * max(real)  # it left the polygon before it fell
+    assert r["max_cp_violation_real_mm"] == max(0.0, -r["min_cp_margin_real_mm"])  # to the bit
+    assert r["max_cp_violation_est_mm"] == max(0.0, -r["min_cp_margin_est_mm"])
 
 
 class _Hands:

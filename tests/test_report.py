@@ -238,3 +238,152 @@ def test_falls_against_com_shift_recomputed_with_independent_models(batch_dir):
     assert len(rep.shift_bins) >= 3 and np.isfinite(list(shift_of_seed.values())).all()
     assert "Falls against the true robot's whole-body CoM shift" in (batch_dir / "summary.md").read_text()
     assert (batch_dir / "falls_vs_com_shift.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# --- how close it came, absent figures, the validated journal ----------------------------------------------
+
+
+def fake_trial_margins(spec):
+    """The fake trial with CP margins; robust_plus reports no QP status, classic no estimated CP."""
+    import random
+
+    from tests.fake_trial import outcome
+
+    row = fake_trial(spec)
+    fell, u = outcome(spec.seed, spec.controller)
+    rng = random.Random(f"{spec.seed}/{spec.controller}/margin")
+    row["min_cp_margin_real_mm"] = -80.0 * u if fell else 60.0 * rng.random() - 5.0
+    row["min_cp_margin_est_mm"] = None if spec.controller == "classic" else 70.0 * rng.random()
+    if spec.controller == "robust_plus":
+        row["qp_failures"] = row["qp_relaxed"] = None
+    return row
+
+
+def test_the_report_shows_the_cp_margins_beside_the_falls(tmp_path, capsys):
+    import numpy as np
+
+    s = loads(SCENARIO_TOML, ["uncertainty.trials=12", "uncertainty.mass_error_pct=[10.0]"])
+    run_batch(s, tmp_path, trial_fn=fake_trial_margins, executor=serial_executor, progress=False, log=False)
+    assert main(["report", str(tmp_path), "--no-plots"]) == 0
+    printed = capsys.readouterr().out
+    rows = [json.loads(line) for line in (tmp_path / "results.jsonl").read_text().splitlines()]
+    table = {int(t["cell"]): t for t in csv.DictReader(io.StringIO((tmp_path / "summary.csv").read_text()))}
+    md = (tmp_path / "summary.md").read_text()
+    for cell, (m, c) in enumerate(s.cells):
+        want = [f"{m:g}", f"{c:g}"]
+        for ctrl in s.controllers:
+            mine = [r for r in rows if r["cell"] == cell and r["controller"] == ctrl]
+            falls = sum(r["fell"] for r in mine)
+            real = [r["min_cp_margin_real_mm"] for r in mine]
+            est = [r["min_cp_margin_est_mm"] for r in mine if r["min_cp_margin_est_mm"] is not None]
+            t = table[cell]
+            assert int(t[f"{ctrl}_n_cp_margin_real"]) == len(real) == 12
+            assert float(t[f"{ctrl}_cp_margin_real_median_mm"]) == pytest.approx(np.median(real), abs=1e-9)
+            assert float(t[f"{ctrl}_cp_margin_real_p5_mm"]) == pytest.approx(np.percentile(real, 5), abs=1e-9)
+            cells = [f"{falls}/12", f"{np.median(real):.1f} ({np.percentile(real, 5):.1f})"]
+            if ctrl == "classic":  # no estimate reported
+                assert t["classic_n_cp_margin_est"] == "0" and t["classic_cp_margin_est_median_mm"] == ""
+                cells.append("—")
+            else:
+                assert float(t[f"{ctrl}_cp_margin_est_p5_mm"]) == pytest.approx(
+                    np.percentile(est, 5), abs=1e-9
+                )
+                cells.append(f"{np.median(est):.1f} ({np.percentile(est, 5):.1f})")
+            want += cells
+        line = "| " + " | ".join(want) + " |"
+        assert line in md and line in printed
+        # no QP status reported by robust_plus: "—", not 0; empty in the CSV
+        assert table[cell]["robust_plus_qp_failures"] == "" and table[cell]["robust_plus_qp_relaxed"] == ""
+        assert table[cell]["classic_qp_failures"] != ""
+    stats = [ln for ln in md.splitlines() if ln.startswith("| 10 | 10 |")]
+    assert len(stats) == 6  # the paper layout, the statistics, the margins, the three pairs
+    qp_col = 2 + 5 * list(s.controllers).index("robust_plus") + 3
+    assert [c.strip() for c in stats[1].strip("|").split("|")][qp_col] == "—"
+    assert "true CP margin [mm]" in md and "est. CP margin [mm]" in md
+
+
+def test_committed_rows_without_the_new_fields_report_absent_margins(tmp_path):
+    """Rows written before the CP margins (every committed row) load, and the margins read "—"."""
+    src = Path(__file__).resolve().parents[1] / "docs" / "results" / "study" / "grid" / "reach_far"
+    (tmp_path / "scenario.toml").write_bytes((src / "scenario.toml").read_bytes())
+    lines = (src / "results.jsonl").read_bytes().splitlines(keepends=True)
+    (tmp_path / "results.jsonl").write_bytes(b"".join(lines[:45]))
+    rep = report.build_report(tmp_path)
+    assert rep.n_rows == 45
+    margins = rep.markdown.split("How close it came")[1]
+    line = next(ln for ln in margins.splitlines() if ln.startswith("| 10 | 10 |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert len(cells) == 2 + 3 * 3  # falls/n, true and est. margins of three controllers
+    assert all(c == "—" for i, c in enumerate(cells[2:]) if i % 3 != 0)  # both margins of each controller
+    assert all("/" in c for i, c in enumerate(cells[2:]) if i % 3 == 0)  # the falls beside them
+    stats = rep.markdown.split("Statistics (not in the paper)")[1]
+    line = next(ln for ln in stats.splitlines() if ln.startswith("| 10 | 10 |"))
+    qp = [c.strip() for c in line.strip("|").split("|")][5:17:5]  # QP fallbacks of each controller
+    assert len(qp) == 3 and all(c.isdigit() for c in qp)  # reported (0 or more): a number, not "—"
+
+
+@pytest.mark.parametrize(
+    "edit,message",
+    [
+        ({"fell": "maybe"}, r"results.jsonl:5: not a valid result row: fell: str 'maybe' is not a bool"),
+        (
+            {"trial": 25},
+            r"results.jsonl:5: not a valid result row: trial: 25 is beyond the batch's 25 trials",
+        ),
+    ],
+)
+def test_report_refuses_a_row_that_breaks_the_schema(tmp_path, batch_dir, capsys, edit, message):
+    import re
+    import shutil
+
+    d = tmp_path / "b"
+    shutil.copytree(batch_dir, d)
+    lines = (d / "results.jsonl").read_text().splitlines(keepends=True)
+    r = json.loads(lines[4])
+    r.update(edit)
+    lines[4] = json.dumps(r) + "\n"
+    (d / "results.jsonl").write_text("".join(lines))
+    assert main(["report", str(d), "--no-plots"]) == 2
+    err = capsys.readouterr().err
+    assert re.search(message, err) and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_report_names_the_last_line_it_leaves_out(tmp_path, batch_dir, capsys):
+    import shutil
+
+    d = tmp_path / "b"
+    shutil.copytree(batch_dir, d)
+    data = (d / "results.jsonl").read_bytes()
+    n = data.count(b"\n")
+    (d / "results.jsonl").write_bytes(data + b'{"cell": 0, "trial": 3')
+    assert main(["report", str(d), "--no-plots"]) == 0
+    captured = capsys.readouterr()
+    path = d / "results.jsonl"
+    note = f"{path}:{n + 1}: the last line has no newline (a write that was interrupted): left out"
+    assert f"note: {note}" in captured.err
+    assert note in (d / "summary.md").read_text() and f"{n} trial rows" in (d / "summary.md").read_text()
+
+
+def test_compare_reads_the_journal_as_report_does(tmp_path, batch_dir, capsys):
+    """compare validates both journals with the same reader: a bad row is exit 2 naming its line, a last
+    line without its newline is left out with a note."""
+    import shutil
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    shutil.copytree(batch_dir, a)
+    shutil.copytree(batch_dir, b)
+    data = (b / "results.jsonl").read_bytes()
+    (b / "results.jsonl").write_bytes(data[:-10])
+    n = data.count(b"\n")
+    assert main(["compare", str(a), str(b)]) == 0
+    assert f"note: {b / 'results.jsonl'}:{n}: the last line has no newline" in capsys.readouterr().err
+    lines = (a / "results.jsonl").read_text().splitlines(keepends=True)
+    r = json.loads(lines[2])
+    r["trial"] = 99
+    lines[2] = json.dumps(r) + "\n"
+    (a / "results.jsonl").write_text("".join(lines))
+    assert main(["compare", str(a), str(b), "--paired"]) == 2
+    err = capsys.readouterr().err
+    assert (
+        f"{a / 'results.jsonl'}:3: not a valid result row: trial: 99 is beyond the batch's 25 trials" in err
+    )

@@ -50,3 +50,28 @@ def test_mcnemar_exact_against_binomial_test(b, c):
         return
     scipy_stats = pytest.importorskip("scipy.stats")
     assert p == pytest.approx(scipy_stats.binomtest(b, b + c, 0.5).pvalue, rel=1e-12)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 20, 101])
+def test_percentile_is_numpys_linear_one(n):
+    import random
+
+    np = pytest.importorskip("numpy")
+    from balance_harness.analysis.summary import Distribution, percentile
+
+    rng = random.Random(n)
+    xs = [rng.uniform(-100.0, 100.0) for _ in range(n)]
+    for q in (0.0, 5.0, 50.0, 95.0, 100.0):
+        assert percentile(xs, q) == pytest.approx(float(np.percentile(xs, q)), rel=1e-12, abs=1e-12)
+    d = Distribution.of(xs)
+    assert (d.n, d.min) == (n, min(xs))
+    assert d.median == pytest.approx(float(np.median(xs)), abs=1e-12)
+    assert d.p5 == pytest.approx(float(np.percentile(xs, 5)), abs=1e-12)
+
+
+def test_no_value_has_no_distribution():
+    from balance_harness.analysis.summary import Distribution, percentile
+
+    assert Distribution.of([]) == Distribution(0, None, None, None)
+    with pytest.raises(ValueError, match="percentile of no value"):
+        percentile([], 50.0)

@@ -18,17 +18,18 @@ module builds and writes the report of a batch directory and registers ``report`
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from balance_harness.analysis.com_shift import ShiftBin, shift_bins
 from balance_harness.analysis.paper_tables import PAPER_TABLES, PaperTable
 from balance_harness.analysis.plots import plot_fall_rates, plot_falls_vs_shift, plot_task_error
-from balance_harness.analysis.results import RESULTS_FILE, ResultsError, read_results
+from balance_harness.analysis.results import RESULTS_FILE, SCENARIO_FILE, ResultsError, read_results
 from balance_harness.analysis.summary import CellSummary, _controllers, summarize
 from balance_harness.analysis.tables import DEFINITIONS, shift_markdown, summary_csv, tables_markdown
 
-SCENARIO_FILE = "scenario.toml"
+__all__ = ["SCENARIO_FILE", "Report", "build_report", "write_report"]
 
 
 @dataclass
@@ -42,7 +43,7 @@ class Report:
         markdown: the content of ``summary.md``.
         csv: the content of ``summary.csv``.
         n_rows: result rows read.
-        dropped_tail: a truncated last line was ignored.
+        dropped_note: the sentence on a last line without its newline, left out ("" if none).
         shift_bins: falls per bin of the true CoM shift (empty without a stored scenario).
         shift_markdown: their table ("" without a stored scenario).
     """
@@ -53,7 +54,7 @@ class Report:
     markdown: str
     csv: str
     n_rows: int
-    dropped_tail: bool
+    dropped_note: str
     shift_bins: list[ShiftBin] = field(default_factory=list)
     shift_markdown: str = ""
 
@@ -78,8 +79,12 @@ def _scenario_info(directory: Path) -> tuple[str, list[str] | None, str | None, 
 def build_report(directory: str | Path, paper: PaperTable | None = None) -> Report:
     """Read ``DIR/results.jsonl`` and render the report (writes nothing).
 
+    The rows are validated against the result schema and the stored scenario
+    (:func:`balance_harness.analysis.results.read_results`).
+
     Raises:
-        ResultsError: no results file, no rows, or a corrupt line.
+        ResultsError: no results file, no rows, or a complete line that is not a valid row (naming the line
+            and the field).
     """
     d = Path(directory)
     path = d / RESULTS_FILE
@@ -99,8 +104,9 @@ def build_report(directory: str | Path, paper: PaperTable | None = None) -> Repo
             shift_md = shift_markdown(bins, ctrls, skipped)
     n_err = sum(1 for r in rf.rows if r["status"] == "error")
     md = [f"# {title}\n", f'{len(rf.rows)} trial rows from `{path}` ({n_err} with status "error").\n']
-    if rf.dropped_tail:
-        md.append("A truncated last line (batch interrupted mid-write) was ignored.\n")
+    note = rf.dropped_note(path)
+    if note:
+        md.append(f"Note: {note}.\n")
     md.append(tables_markdown(summaries, paper))
     if shift_md:
         md.append(shift_md)
@@ -109,7 +115,7 @@ def build_report(directory: str | Path, paper: PaperTable | None = None) -> Repo
     if shift_md:
         md.append("![falls against the true CoM shift](falls_vs_com_shift.png)\n")
     text, table = "\n".join(md), summary_csv(summaries)
-    return Report(d, title, summaries, text, table, len(rf.rows), rf.dropped_tail, bins, shift_md)
+    return Report(d, title, summaries, text, table, len(rf.rows), note, bins, shift_md)
 
 
 def write_report(directory: str | Path, paper: PaperTable | None = None, plots: bool = True) -> Report:
@@ -144,6 +150,8 @@ def cmd_report(args: argparse.Namespace) -> int:
         rep = write_report(args.dir, paper, plots=not args.no_plots)
     except ResultsError as exc:
         raise UsageError(str(exc)) from exc
+    if rep.dropped_note:
+        print(f"note: {rep.dropped_note}", file=sys.stderr)
     print(f"# {rep.title}\n")
     print(tables_markdown(rep.summaries, paper))
     if rep.shift_markdown:

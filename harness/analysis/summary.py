@@ -1,6 +1,7 @@
 """Per-cell, per-controller statistics of result rows (:func:`summarize`).
 
-For each cell and controller: falls, task time and task error, QP fallbacks and trial errors
+For each cell and controller: falls, task time and task error, the capture point's smallest margin in the
+support polygon (its distribution: :class:`Distribution`), QP fallbacks and trial errors
 (:class:`ControllerStats`); for every two controllers, the paired comparison on the same true robots
 (:class:`PairedStats`). And the two statistics they use: the Wilson score interval of a fall rate
 (:func:`wilson_interval`) and McNemar's exact test of the discordant pairs (:func:`mcnemar_exact_p`).
@@ -65,6 +66,50 @@ def mcnemar_exact_p(b: int, c: int) -> float:
     return min(1.0, 2 * tail / 2**n)
 
 
+def percentile(values: Sequence[float], q: float) -> float:
+    """The ``q``-th percentile of ``values``, linear between the closest ranks (numpy's default).
+
+    For the values sorted, ``x_0 ≤ … ≤ x_{n−1}``, and ``h = (n − 1) q / 100``: ``x_⌊h⌋ + (h − ⌊h⌋)
+    (x_⌊h⌋+1 − x_⌊h⌋)``; the median is ``q = 50``.
+
+    Raises:
+        ValueError: no value, or ``q`` outside [0, 100].
+    """
+    if not values:
+        raise ValueError("percentile of no value")
+    if not 0.0 <= q <= 100.0:
+        raise ValueError(f"percentile q = {q} is outside [0, 100]")
+    xs = sorted(values)
+    h = (len(xs) - 1) * q / 100.0
+    lo = math.floor(h)
+    hi = min(lo + 1, len(xs) - 1)
+    return xs[lo] + (h - lo) * (xs[hi] - xs[lo])
+
+
+@dataclass
+class Distribution:
+    """A per-trial figure over the trials of one cell and controller that report it.
+
+    Attributes:
+        n: the trials with a (finite) value.
+        median: their median (None without any).
+        p5: their 5th percentile (None without any).
+        min: their smallest value (None without any).
+    """
+
+    n: int = 0
+    median: float | None = None
+    p5: float | None = None
+    min: float | None = None
+
+    @classmethod
+    def of(cls, values: Sequence[float]) -> Distribution:
+        """The distribution of ``values`` (:func:`percentile`)."""
+        if not values:
+            return cls()
+        return cls(len(values), percentile(values, 50.0), percentile(values, 5.0), min(values))
+
+
 @dataclass
 class ControllerStats:
     """One controller in one cell.
@@ -79,8 +124,11 @@ class ControllerStats:
         task_error_mm: mean task error over the trials with one.
         task_error_sd_mm: sample standard deviation of the task error (None for fewer than 2).
         n_task_error: trials with a task error.
-        qp_failures: sum of ``qp_failures``.
-        qp_relaxed: sum of ``qp_relaxed``.
+        qp_failures: sum of ``qp_failures`` over the trials that report it (None: none does).
+        qp_relaxed: sum of ``qp_relaxed`` likewise.
+        cp_margin_real: ``min_cp_margin_real_mm`` over the trials that have one (rows written before it
+            existed have none).
+        cp_margin_est: ``min_cp_margin_est_mm`` likewise (a controller reporting no estimate has none).
     """
 
     controller: str
@@ -92,8 +140,10 @@ class ControllerStats:
     task_error_mm: float | None = None
     task_error_sd_mm: float | None = None
     n_task_error: int = 0
-    qp_failures: int = 0
-    qp_relaxed: int = 0
+    qp_failures: int | None = None
+    qp_relaxed: int | None = None
+    cp_margin_real: Distribution = field(default_factory=Distribution)
+    cp_margin_est: Distribution = field(default_factory=Distribution)
 
     @property
     def fall_pct(self) -> float:
@@ -107,9 +157,11 @@ class ControllerStats:
         return 100.0 * lo, 100.0 * hi
 
     @property
-    def qp_fallbacks(self) -> int:
-        """QP fallbacks: ``qp_failures + qp_relaxed``."""
-        return self.qp_failures + self.qp_relaxed
+    def qp_fallbacks(self) -> int | None:
+        """QP fallbacks: ``qp_failures + qp_relaxed`` (None: no trial reports either)."""
+        if self.qp_failures is None and self.qp_relaxed is None:
+            return None
+        return (self.qp_failures or 0) + (self.qp_relaxed or 0)
 
 
 @dataclass
@@ -195,6 +247,17 @@ def _num(v: Any) -> float | None:
     return f if math.isfinite(f) else None
 
 
+def _values(rows: Sequence[dict[str, Any]], key: str) -> list[float]:
+    """The finite values of a number field over the rows that have one."""
+    return [v for r in rows if (v := _num(r.get(key))) is not None]
+
+
+def _count_sum(rows: Sequence[dict[str, Any]], key: str) -> int | None:
+    """Sum of an integer field over the rows that report it (None: none does)."""
+    vals = [int(v) for r in rows if isinstance(v := r.get(key), int) and not isinstance(v, bool)]
+    return sum(vals) if vals else None
+
+
 def _mean_sd(vals: Sequence[float]) -> tuple[float | None, float | None]:
     if not vals:
         return None, None
@@ -245,8 +308,10 @@ def summarize(rows: Iterable[dict[str, Any]], controllers: Sequence[str] | None 
             st.n_task_time = len(times)
             st.task_error_mm, st.task_error_sd_mm = _mean_sd(errs)
             st.n_task_error = len(errs)
-            st.qp_failures = sum(int(r.get("qp_failures") or 0) for r in ok)
-            st.qp_relaxed = sum(int(r.get("qp_relaxed") or 0) for r in ok)
+            st.qp_failures = _count_sum(ok, "qp_failures")
+            st.qp_relaxed = _count_sum(ok, "qp_relaxed")
+            st.cp_margin_real = Distribution.of(_values(ok, "min_cp_margin_real_mm"))
+            st.cp_margin_est = Distribution.of(_values(ok, "min_cp_margin_est_mm"))
             errors.extend(
                 (c, int(r["trial"]), _last_line(r.get("error"))) for r in mine if r["status"] == "error"
             )

@@ -3,7 +3,9 @@
 From the cell summaries (:mod:`balance_harness.analysis.summary`): the paper's layout (Falls [%], Task
 Time [s], Task Error [mm] per controller and cell), with the paper's values beside ours when asked
 (:mod:`balance_harness.analysis.paper_tables`); the statistics the paper lacks (n, Wilson intervals, the
-paired comparison, QP fallbacks, errors); every pair of controllers; the errored trials; the falls against
+paired comparison, QP fallbacks, errors); how close the trials came to falling (the capture point's
+smallest margin in the support polygon, its median and 5th percentile, beside the falls); every pair of
+controllers; the errored trials; the falls against
 the true CoM shift (:mod:`balance_harness.analysis.com_shift`); ``summary.csv``; and the definitions
 printed under the tables.
 """
@@ -19,17 +21,27 @@ from typing import Any
 from balance_harness.analysis.com_shift import ShiftBin, _bin_label
 from balance_harness.analysis.paper_tables import PaperTable
 from balance_harness.analysis.results import RESULTS_FILE
-from balance_harness.analysis.summary import CellSummary, _controllers, wilson_interval
+from balance_harness.analysis.summary import CellSummary, Distribution, _controllers, wilson_interval
+
+#: a table's mark of a value that is absent: not reported, not defined, or no trial to compute it from
+ABSENT = "—"
 
 
 def _fmt(v: float | None, digits: int) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "–"
+        return ABSENT
     return f"{v:.{digits}f}"
 
 
 def _paper_fmt(v: float | None) -> str:
-    return "–" if v is None else f"{v:g}"
+    return ABSENT if v is None else f"{v:g}"
+
+
+def _dist_fmt(d: Distribution, digits: int = 1) -> str:
+    """``median (5th percentile)`` of a distribution, or the absent mark."""
+    if d.n == 0:
+        return ABSENT
+    return f"{_fmt(d.median, digits)} ({_fmt(d.p5, digits)})"
 
 
 def _md_table(header: Sequence[str], body: Sequence[Sequence[str]]) -> str:
@@ -59,7 +71,7 @@ def paper_layout_markdown(summaries: Sequence[CellSummary], paper: PaperTable | 
             ours = (
                 [_fmt(st.fall_pct, 1), _fmt(st.task_time_s, 2), _fmt(st.task_error_mm, 1)]
                 if st
-                else ["–"] * 3
+                else [ABSENT] * 3
             )
             if paper is not None:
                 pr = prow.results.get(c) if prow else None
@@ -91,21 +103,50 @@ def stats_markdown(summaries: Sequence[CellSummary]) -> str:
         for c in ctrls:
             st = s.stats.get(c)
             if st is None:
-                cells += ["–"] * 5
+                cells += [ABSENT] * 5
                 continue
             lo, hi = st.fall_ci_pct
-            ci = "–" if math.isnan(lo) else f"{lo:.1f}–{hi:.1f}"
+            ci = ABSENT if math.isnan(lo) else f"{lo:.1f}–{hi:.1f}"
+            qp = st.qp_fallbacks
             cells += [
                 f"{st.falls}/{st.n}",
                 ci,
                 f"{st.n_task_time}/{st.n}",
-                str(st.qp_fallbacks),
+                ABSENT if qp is None else str(qp),
                 str(st.errors),
             ]
         if pair:
             p = s.paired
             cells += (
-                [f"{p.a_only}/{p.n_pairs}", f"{p.b_only}/{p.n_pairs}", f"{p.p_value:.3g}"] if p else ["–"] * 3
+                [f"{p.a_only}/{p.n_pairs}", f"{p.b_only}/{p.n_pairs}", f"{p.p_value:.3g}"]
+                if p
+                else [ABSENT] * 3
+            )
+        body.append(cells)
+    return _md_table(header, body)
+
+
+def margin_markdown(summaries: Sequence[CellSummary]) -> str:
+    """How close the trials came, beside the falls: the capture point's smallest margin, per cell.
+
+    Per controller: falls/n, then the median and, in parentheses, the 5th percentile of
+    ``min_cp_margin_real_mm`` (the true capture point) and of ``min_cp_margin_est_mm`` (the controller's
+    estimate, against the same true polygon) over the trials without error; the absent mark where no trial
+    has the figure (rows written before it existed, a controller reporting no estimate).
+    """
+    ctrls = _controllers(summaries)
+    header = ["Max Mass Error [%]", "Max CoM Error [mm]"]
+    for c in ctrls:
+        header += [f"{c} falls/n", f"{c} true CP margin [mm]", f"{c} est. CP margin [mm]"]
+    body = []
+    for s in summaries:
+        cells = [f"{s.mass_error_pct:g}", f"{s.com_error_mm:g}"]
+        for c in ctrls:
+            st = s.stats.get(c)
+            cells += (
+                [ABSENT] * 3
+                if st is None
+                else [f"{st.falls}/{st.n}", _dist_fmt(st.cp_margin_real), _dist_fmt(st.cp_margin_est)]
             )
         body.append(cells)
     return _md_table(header, body)
@@ -151,6 +192,12 @@ def summary_csv(summaries: Sequence[CellSummary]) -> str:
         "qp_failures",
         "qp_relaxed",
         "errors",
+        "n_cp_margin_real",
+        "cp_margin_real_median_mm",
+        "cp_margin_real_p5_mm",
+        "n_cp_margin_est",
+        "cp_margin_est_median_mm",
+        "cp_margin_est_p5_mm",
     ]
     for c in ctrls:
         cols += [f"{c}_{k}" for k in stat_cols]
@@ -188,6 +235,12 @@ def summary_csv(summaries: Sequence[CellSummary]) -> str:
                 st.qp_failures,
                 st.qp_relaxed,
                 st.errors,
+                st.cp_margin_real.n,
+                st.cp_margin_real.median,
+                st.cp_margin_real.p5,
+                st.cp_margin_est.n,
+                st.cp_margin_est.median,
+                st.cp_margin_est.p5,
             ]
         if pair:
             p = s.paired
@@ -216,7 +269,7 @@ def shift_markdown(bins: Sequence[ShiftBin], controllers: Sequence[str], skipped
         for c in controllers:
             n, k = b.n.get(c, 0), b.falls.get(c, 0)
             lo, hi = wilson_interval(k, n)
-            cells.append(f"{k}/{n} ({100 * lo:.0f}–{100 * hi:.0f})" if n else "–")
+            cells.append(f"{k}/{n} ({100 * lo:.0f}–{100 * hi:.0f})" if n else ABSENT)
         body.append(cells)
     note = (
         "\nFalls against the true robot's whole-body CoM shift along x (forward), at the reference posture, "
@@ -238,6 +291,11 @@ def tables_markdown(summaries: Sequence[CellSummary], paper: PaperTable | None =
     parts.append(paper_layout_markdown(summaries, paper))
     parts.append("\nStatistics (not in the paper):\n")
     parts.append(stats_markdown(summaries))
+    parts.append(
+        "\nHow close it came: the capture point's smallest margin in the true support polygon over each "
+        "trial (until its fall), median (5th percentile):\n"
+    )
+    parts.append(margin_markdown(summaries))
     if any(len(s.pairs) > 1 for s in summaries):
         parts.append("\nEvery pair of controllers on the same true robots:\n")
         parts.append(pairs_markdown(summaries))
@@ -250,7 +308,10 @@ def tables_markdown(summaries: Sequence[CellSummary], paper: PaperTable | None =
 DEFINITIONS = """\
 Falls [%]: trials that fell / trials without error. Task Time [s]: mean over the trials with a task time.
 Task Error [mm]: mean over the trials with a task error. 95% CI: Wilson score interval. reached: trials
-with a task time. QP fallbacks: sum of qp_failures and qp_relaxed over the trials. Paired columns: trials
-(same seed, same true robot) where one controller fell and the other did not; McNemar p: exact two-sided
-binomial test of those two counts. See docs/batches.md.
+with a task time. QP fallbacks: sum of qp_failures and qp_relaxed over the trials (— for a controller that
+reports no QP status). Paired columns: trials (same seed, same true robot) where one controller fell and
+the other did not; McNemar p: exact two-sided binomial test of those two counts. CP margin: each trial's
+smallest signed distance of the capture point inside the true support polygon until its fall (negative:
+outside; true: the simulated robot's, est.: the controller's estimate), median and 5th percentile over
+the trials (— where no trial has it). See docs/batches.md.
 """

@@ -13,6 +13,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from balance_harness.trial.schema import row_problems
 from balance_harness.trial.spec import RESULT_FIELDS, TrialSpec
 
 #: a function running one trial (``balance_harness.trial.loop.run_trial`` or a test fake)
@@ -75,6 +76,17 @@ def _base_row(job: Job) -> dict[str, Any]:
     return row
 
 
+def _identity(job: Job) -> dict[str, Any]:
+    """The spec's controller, seed and bounds (an error row keeps them, whatever the trial returned)."""
+    s = job.spec
+    return {
+        "controller": s.controller,
+        "seed": s.seed,
+        "mass_error_pct": s.mass_error_pct,
+        "com_error_mm": s.com_error_mm,
+    }
+
+
 def _finish_row(job: Job, row: dict[str, Any], status: str, error: str | None) -> dict[str, Any]:
     s = job.spec
     row.update(
@@ -113,7 +125,9 @@ def run_job(trial_fn: TrialFn, job: Job) -> dict[str, Any]:
 
     A trial that raises is a row with ``status`` "error" and the traceback in ``error``. A trial whose row
     lacks a :data:`~balance_harness.trial.spec.RESULT_FIELDS` field, or contradicts its spec (controller,
-    seed, bounds, cell, trial, errors hash), is also an "error" row (keeping the metrics it returned).
+    seed, bounds, cell, trial, errors hash), or breaks the result schema
+    (:func:`balance_harness.trial.schema.row_problems`), is also an "error" row, keeping the metrics it
+    returned and the spec's identity.
     """
     t0 = time.perf_counter()
     try:
@@ -132,8 +146,14 @@ def run_job(trial_fn: TrialFn, job: Job) -> dict[str, Any]:
     row = _base_row(job)
     row.update(res)
     if problems:
+        row.update(_identity(job))
         return _finish_row(job, row, "error", "trial row contradicts its spec: " + "; ".join(problems))
-    return _finish_row(job, row, "ok", None)
+    row = _finish_row(job, row, "ok", None)
+    problems = row_problems(row)
+    if problems:  # never write a row the journal's readers refuse
+        row.update(_identity(job))
+        return _finish_row(job, row, "error", "trial row fails the result schema: " + "; ".join(problems))
+    return row
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -9,9 +9,10 @@ The harness owns the truth. Every metric comes from the simulated robot and the 
 controller's output: the task (:func:`reach_task`: the hand of ``task.hand``, its target = its initial
 position + ``task.target_offset``), the hand's true position, the true CoM and capture point, the
 **support polygon of the true contacts** (the registry's sole rectangle at each sole's pose in MuJoCo,
-the same polygon replay draws), the capture-point violations against it, tipping and falls. A controller's
-optional diagnostics (its estimated capture point, its QP status) add the metrics that need them
-(``max_cp_violation_est_mm`` against the true polygon, ``qp_failures``, ``qp_relaxed``; None when the
+the same polygon replay draws), the capture point's largest violation of it and its smallest signed margin
+inside it (:func:`cp_margin`), tipping and falls. A controller's optional diagnostics (its estimated
+capture point, its QP status) add the metrics that need them (``max_cp_violation_est_mm`` and
+``min_cp_margin_est_mm`` against the true polygon, ``qp_failures``, ``qp_relaxed``; None when the
 controller gives none).
 
 Pushes (``[[disturbance]]``): a constant force on a link, applied at the link's frame origin through
@@ -380,14 +381,28 @@ def check_controllers(scenario: Scenario) -> None:
 
 
 def cp_violation(B: np.ndarray, b: np.ndarray, xi: np.ndarray) -> float:
-    """How far ``xi`` lies outside ``B x ≤ b`` [m] (0 inside, or without rows)."""
-    return float(_cp_violation(B, b, b.shape[0], xi))
+    """How far ``xi`` lies outside ``B x ≤ b`` [m] (0 inside, or without rows): ``max(0, excess)``."""
+    return max(0.0, float(_cp_excess(B, b, b.shape[0], xi)))
+
+
+def cp_margin(B: np.ndarray, b: np.ndarray, xi: np.ndarray) -> float | None:
+    """The signed margin of ``xi`` inside ``B x ≤ b`` (unit-norm rows) [m]: ``min_i (b_i − B_i · xi)``.
+
+    Positive inside (the distance to the nearest edge), negative outside (minus the largest excess over an
+    edge's line); None without rows.
+    """
+    e = float(_cp_excess(B, b, b.shape[0], xi))
+    return None if e == -math.inf else -e
 
 
 @njit(cache=True)
-def _cp_violation(B, b, ns, xi):  # type: ignore[no-untyped-def]
-    """:func:`cp_violation` of the first ``ns`` rows, compiled: ``max(0, max_{i<ns} (B_i · xi − b_i))``."""
-    worst = 0.0
+def _cp_excess(B, b, ns, xi):  # type: ignore[no-untyped-def]
+    """The largest excess of ``xi`` over the first ``ns`` rows, compiled: ``max_{i<ns} (B_i · xi − b_i)``.
+
+    ``max(0, ·)`` of it is :func:`cp_violation`, its negative :func:`cp_margin` (``b_i − B_i · xi`` is the
+    exact negative of ``B_i · xi − b_i`` in floating point); ``−inf`` without rows.
+    """
+    worst = -math.inf
     for i in range(ns):
         worst = max(worst, B[i, 0] * xi[0] + B[i, 1] * xi[1] - b[i])
     return worst
@@ -400,6 +415,11 @@ def _all_finite(x):  # type: ignore[no-untyped-def]
         if not math.isfinite(x[i]):
             return False
     return True
+
+
+def _margin_mm(max_excess: float) -> float | None:
+    """The smallest signed margin of a trial [mm] from its largest excess [m]; None: never a polygon."""
+    return None if max_excess == -math.inf else -max_excess * 1000.0
 
 
 def resolve_errors(spec: TrialSpec, nom: NominalModel) -> InertialErrors:
@@ -459,8 +479,9 @@ def run_trial(
 
     Returns:
         The result row (:data:`balance_harness.trial.spec.RESULT_FIELDS` plus ``fall_reason``,
-        ``max_base_tilt_deg``, ``control_step_median_us``, ``control_time_s`` (the controller's steps summed
-        [s]; the rest of ``wall_time_s`` is the simulation, the harness and the set-up), ``cell``, ``trial``).
+        ``min_cp_margin_real_mm``, ``min_cp_margin_est_mm``, ``max_base_tilt_deg``,
+        ``control_step_median_us``, ``control_time_s`` (the controller's steps summed [s]; the rest of
+        ``wall_time_s`` is the simulation, the harness and the set-up), ``cell``, ``trial``).
 
     Raises:
         balance_harness.controllers.base.ControllerError: the controller cannot be built, or returned bad
@@ -506,8 +527,10 @@ def run_trial(
     # cannot be (the two differ by a few ulps), so numpy is asked only near the tolerance
     settle_screen = settle_tol * (1.0 + 1e-9)
     tx, ty, tz = task.target
-    max_viol_real = 0.0
-    max_viol_est: float | None = None
+    # the largest excess of the true / estimated capture point over the true polygon's edges, over the
+    # ticks: the violation is max(0, excess), the margin −excess (−inf: no polygon; None: no estimate)
+    max_exc_real = -math.inf
+    max_exc_est: float | None = None
     qp_held: int | None = None
     qp_relaxed: int | None = None
     held, relaxed = QPStatus.HELD, QPStatus.RELAXED
@@ -544,14 +567,14 @@ def run_trial(
             step_times[k] = pc() - c0
             out = _output(out, na, t, name)
             diag = out.diagnostics
-            max_viol_real = max(max_viol_real, _cp_violation(tq.B, tq.b, tq.ns, tq.cp))
+            max_exc_real = max(max_exc_real, _cp_excess(tq.B, tq.b, tq.ns, tq.cp))
             if diag is not None:
                 if diag.qp_status is not None:
                     qp_held = (qp_held or 0) + (diag.qp_status == held)
                     qp_relaxed = (qp_relaxed or 0) + (diag.qp_status == relaxed)
                 if diag.capture_point is not None:
-                    viol = _cp_violation(tq.B, tq.b, tq.ns, diag.capture_point)
-                    max_viol_est = max(max_viol_est or 0.0, viol)
+                    exc = _cp_excess(tq.B, tq.b, tq.ns, diag.capture_point)
+                    max_exc_est = exc if max_exc_est is None else max(max_exc_est, exc)
             if task_time is None:
                 hx, hy, hz = tq.hand.tolist()
                 hx, hy, hz = hx - tx, hy - ty, hz - tz
@@ -593,8 +616,10 @@ def run_trial(
         "tip_time_s": tip_time,
         "task_time_s": task_time,
         "task_error_mm": float(np.linalg.norm(tq.hand - target)) * 1000.0,
-        "max_cp_violation_real_mm": max_viol_real * 1000.0,
-        "max_cp_violation_est_mm": None if max_viol_est is None else max_viol_est * 1000.0,
+        "max_cp_violation_real_mm": max(0.0, max_exc_real) * 1000.0,
+        "max_cp_violation_est_mm": None if max_exc_est is None else max(0.0, max_exc_est) * 1000.0,
+        "min_cp_margin_real_mm": _margin_mm(max_exc_real),
+        "min_cp_margin_est_mm": None if max_exc_est is None else _margin_mm(max_exc_est),
         "max_base_tilt_deg": math.degrees(max_tilt),
         "qp_failures": qp_held,
         "qp_relaxed": qp_relaxed,
