@@ -272,6 +272,44 @@ def parse_params(resolved: Resolved, table: Mapping[str, Any] | None, prefix: st
     return build(schema, table, prefix)
 
 
+def parameter_lines(name: str, table: Mapping[str, Any] | None = None, where: str = "") -> list[str]:
+    """``balance-harness list controllers NAME [SCENARIO]``: a controller's parameters, one line each.
+
+    Args:
+        name: the controller.
+        table: its parameter table in a scenario (validated: every key, defaults included); None: the
+            schema's defaults alone.
+        where: the scenario's name, for the heading.
+
+    Returns:
+        A heading, then per parameter ``key = value  (default …; allowed)  meaning``: the scenario's value
+        beside the schema's default (``the default`` where they agree); without a table, the default.
+
+    Raises:
+        UnknownControllerError, ControllerError: as :func:`resolve`.
+    """
+    from balance_harness.controllers.params import schema_rows
+
+    res = resolve(name)
+    lines = [f"{res.name} ({res.source}): {res.plugin.description}"]
+    schema = res.plugin.params
+    if schema is None:
+        return [*lines, "  no parameters"]
+    if table is not None:
+        lines.append(f"  values of scenario {where!r} beside the schema's defaults:")
+    prefix = f"controllers.{toml_key(res.name)}."
+    for key, default, allowed, doc in schema_rows(schema, prefix):
+        if table is None:
+            lines.append(f"  {key} = {default!r}  ({allowed})  {doc}")
+            continue
+        value: Any = table
+        for part in key[len(prefix) :].split("."):
+            value = value.get(part, default) if isinstance(value, Mapping) else default
+        said = "the default" if value == default else f"default {default!r}"
+        lines.append(f"  {key} = {value!r}  ({said}; {allowed})  {doc}")
+    return lines
+
+
 def params_table(params: Any) -> dict[str, Any]:
     """A validated parameter object as a plain table (every key, defaults included); {} for None."""
     return {} if params is None else to_table(params)

@@ -182,17 +182,127 @@ def test_truncated_last_line_is_cut_and_rerun(tmp_path):
     assert len(lines) == 6
     path.write_bytes(b"".join(lines[:4]) + lines[4][:37])  # killed in the middle of writing row 5
     res = run_batch(s, tmp_path, **kw)
-    assert (res.skipped, res.ran, res.dropped_tail) == (4, 2, True)
+    assert (res.skipped, res.ran, res.dropped_line) == (4, 2, 5)
     assert path.read_bytes() == full  # deterministic fake: same bytes, each key once
-    # a complete last row that lost only its newline is kept, and the newline restored
+    # a last row without its newline is a write that did not finish (its fsync neither): cut and re-run
     path.write_bytes(full.rstrip(b"\n"))
     res = run_batch(s, tmp_path, **kw)
-    assert (res.skipped, res.ran) == (6, 0)
+    assert (res.skipped, res.ran, res.dropped_line) == (5, 1, 6)
     assert path.read_bytes() == full
     # a corrupt line that is not the last is refused, not silently dropped
     path.write_bytes(lines[0] + b'{"cell": 0, "tri\n' + b"".join(lines[1:]))
-    with pytest.raises(UsageError, match=r"results.jsonl:2: not a valid result row"):
+    with pytest.raises(UsageError, match=r"results.jsonl:2: not a JSON object"):
         run_batch(s, tmp_path, **kw)
+
+
+def _edit_row(line, **kw):
+    r = json.loads(line)
+    r.update(kw)
+    return json.dumps(r).encode() + b"\n"
+
+
+@pytest.mark.parametrize(
+    "make_bad,message",
+    [
+        # a hand-edited garbage last line: it ends with its newline, so it was written whole
+        (lambda lines: b"".join(lines) + b"garbage\n", r"results.jsonl:7: not a JSON object"),
+        (
+            lambda lines: lines[0] + _edit_row(lines[1], fell="maybe") + b"".join(lines[2:]),
+            r"results.jsonl:2: not a valid result row: fell: str 'maybe' is not a bool",
+        ),
+        (
+            lambda lines: b"".join(lines) + _edit_row(lines[0], trial=3),
+            r"results.jsonl:7: not a valid result row: trial: 3 is beyond the batch's 3 trials per cell",
+        ),
+        (
+            lambda lines: b"".join(lines) + _edit_row(lines[0], cell_label="m20_c40"),
+            r"results.jsonl:7: not a valid result row: cell_label: 'm20_c40' is not cell 0's label 'm10_c10'",
+        ),
+    ],
+)
+def test_a_complete_bad_line_is_refused_on_resume_and_kept(tmp_path, monkeypatch, make_bad, message):
+    calls = tmp_path / "calls"
+    s = scen()
+    kw = dict(cells=[0], trial_fn=fake_trial, executor=serial_executor, progress=False, log=False)
+    out = tmp_path / "b"
+    run_batch(s, out, **kw)
+    path = out / "results.jsonl"
+    bad = make_bad(path.read_bytes().splitlines(keepends=True))
+    path.write_bytes(bad)
+    stored = (out / "scenario.toml").read_bytes()
+    monkeypatch.setenv("FAKE_TRIAL_CALLS", str(calls))
+    with pytest.raises(UsageError, match=message):
+        run_batch(scen("uncertainty.trials=5"), out, **kw)
+    assert path.read_bytes() == bad and (out / "scenario.toml").read_bytes() == stored  # nothing changed
+    assert not calls.exists()  # and nothing ran
+
+
+def test_cli_resume_names_the_lines_it_drops_and_refuses(tmp_path, fake_env, capsys):
+    sp = tmp_path / "s.toml"
+    sp.write_text(SCENARIO_TOML)
+    out = tmp_path / "b"
+    args = ["batch", str(sp), "--out", str(out), "--cells", "0", "--workers", "1", "--no-log"]
+    assert main(args) == 0
+    path = out / "results.jsonl"
+    full = path.read_bytes()
+    path.write_bytes(full[:-20])  # the last write interrupted
+    capsys.readouterr()
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert f"note: {path}:6: the last line had no newline (a write that was interrupted): removed" in printed
+    assert "5 already done, 1 run" in printed and path.read_bytes() == full
+    path.write_bytes(full + b"garbage\n")
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {path}:7: not a JSON object") and "Traceback" not in err
+    assert err.count("\n") == 1 and path.read_bytes() == full + b"garbage\n"
+
+
+def test_fewer_trials_than_the_directory_holds_are_refused(tmp_path, fake_env, capsys):
+    sp = tmp_path / "s.toml"
+    sp.write_text(SCENARIO_TOML)
+    out = tmp_path / "b"
+    base = ["batch", str(sp), "--out", str(out), "--cells", "0", "--workers", "1", "--no-log"]
+    assert main([*base, "--trials", "4"]) == 0
+    stored = (out / "scenario.toml").read_bytes()
+    n_rows = len(rows_of(out))
+    capsys.readouterr()
+    for trials in ("2", "3"):
+        assert main([*base, "--trials", trials]) == 2
+        err = capsys.readouterr().err
+        assert f"--trials {trials} (uncertainty.trials) is below the 4 trials per cell of the batch in" in err
+        assert err.count("\n") == 1 and "Traceback" not in err
+        assert (out / "scenario.toml").read_bytes() == stored and len(rows_of(out)) == n_rows
+    with pytest.raises(UsageError, match=r"--trials 1 .* below the 4 trials per cell"):
+        run_batch(
+            scen("uncertainty.trials=1"), out, trial_fn=fake_trial, executor=serial_executor, progress=False
+        )
+    assert main([*base, "--trials", "4"]) == 0  # the same count resumes (nothing left to run)
+    assert "8 already done, 0 run" in capsys.readouterr().out
+
+
+def fake_trial_maybe(spec):
+    """A trial function whose row breaks the result schema: the batch records an error, not the row."""
+    row = fake_trial(spec)
+    row["fell"] = "maybe"
+    row["controller"] = None  # and a null identity, which the error row must not keep
+    return row
+
+
+def test_a_trial_row_breaking_the_schema_is_an_error_row(tmp_path):
+    s = scen("uncertainty.trials=2")
+    res = run_batch(
+        s, tmp_path, cells=[0], trial_fn=fake_trial_maybe, executor=serial_executor, progress=False
+    )
+    assert res.errors == 4
+    for r in rows_of(tmp_path):
+        assert r["status"] == "error" and r["controller"] in ("classic", "robust")
+        assert "trial row fails the result schema: controller: null is not allowed" in r["error"]
+    # the journal stays readable: a resume skips the error rows, report counts them
+    res = run_batch(
+        s, tmp_path, cells=[0], trial_fn=fake_trial_maybe, executor=serial_executor, progress=False
+    )
+    assert (res.skipped, res.ran) == (4, 0)
 
 
 def test_rerun_with_another_scenario_is_refused(tmp_path):
@@ -267,8 +377,10 @@ def test_committed_study_rows_are_reproduced():
         new = batch.run_job(run_trial, batch.Job(spec, label, row["errors_hash"]))
         assert new["status"] == "ok", new["error"]
         assert not row["fell"] and row["qp_relaxed"] == 0  # a trial away from the chaotic boundary
-        assert set(new) - set(TIMING_FIELDS) == set(row) - set(TIMING_FIELDS)  # rows older than a timing
-        for f in sorted(set(row) - set(TIMING_FIELDS)):
+        # the new row has every field of the old one (and maybe newer ones: the CP margins); the fields both
+        # have are compared, but the timings
+        assert set(row) - set(TIMING_FIELDS) <= set(new), sorted(set(row) - set(new))
+        for f in sorted((set(row) & set(new)) - set(TIMING_FIELDS)):
             where = f"{test} {label} trial {k} {ctrl}: {f}"
             old, got = row[f], new[f]
             if isinstance(old, float) and not isinstance(old, bool):

@@ -129,7 +129,9 @@ def test_bench_set_overrides_reach_the_timed_controllers(monkeypatch):
     monkeypatch.setattr(bench, "_trial_rtf", lambda *a, **k: 1.0)
     monkeypatch.setattr(bench, "check_targets", lambda r: {})
     sets = [f"controllers.{c}.solver.diagonal_hessian=true" for c in ("classic", "robust", "robust_plus")]
-    r = bench.run_bench(bench.DEFAULT_SCENARIO, 5, 0.02, overrides=sets, one_time_repeats=0)
+    r = bench.run_bench(
+        bench.DEFAULT_SCENARIO, 5, 0.02, overrides=sets, one_time_repeats=0, fall_trials=0, controllers=()
+    )
     assert r["set"] == sets and seen and all(x is True for x in seen)
 
 
@@ -140,12 +142,20 @@ def _positive(x):
 def test_bench_json_holds_the_loop_and_one_time_costs(monkeypatch):
     """The loop's own cost per tick next to MuJoCo's, from the same trials, and the one-time costs of fresh
     processes: in the report, positive, adding up (a short bench: 20 ms trials, one probe of each kind)."""
-    monkeypatch.setattr(bench, "LOOP_CONTROLLERS", ("classic", "robust"))
     monkeypatch.setattr(bench, "log_bench", lambda *a, **k: {})  # not this test's subject
     monkeypatch.setattr(bench, "_trial_rtf", lambda *a, **k: 1.0)
     monkeypatch.setattr(bench, "one_time_costs", _one_time_of_classic := _only_classic(bench.one_time_costs))
     r = json.loads(
-        json.dumps(bench.run_bench(bench.DEFAULT_SCENARIO, 5, 0.02, fall_trials=0, one_time_repeats=1))
+        json.dumps(
+            bench.run_bench(
+                bench.DEFAULT_SCENARIO,
+                5,
+                0.02,
+                fall_trials=0,
+                one_time_repeats=1,
+                controllers=("classic", "robust"),
+            )
+        )
     )
     assert _one_time_of_classic.calls == [1]
     lc = r["loop_cost"]

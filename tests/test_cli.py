@@ -1,6 +1,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import mujoco
 import pytest
@@ -90,6 +91,115 @@ def test_list_controllers_robots_scenarios(capsys):
     assert names == ["push_recovery", "reach_far", "reach_fast", "romeo_reach"]
     assert main(["list", "controllers", "mpc"]) == 2
     assert "unknown controller 'mpc'" in capsys.readouterr().err
+
+
+def test_list_controllers_shows_a_scenarios_values_beside_the_defaults(tmp_path, capsys):
+    assert main(["list", "controllers", "classic", "reach_far"]) == 0
+    out = capsys.readouterr().out
+    assert "values of scenario 'reach_far' beside the schema's defaults" in out
+    assert "  controllers.classic.cp_margin = 0.005  (default 0.0; [0.0, 0.1])  the capture-point rows" in out
+    assert "  controllers.classic.mu = 0.3  (the default; (0.0, 2.0])" in out
+    assert "  controllers.classic.solver.name = 'daqp'  (the default; proxsuite, daqp)" in out
+    p = tmp_path / "s.toml"
+    p.write_text('name = "mine"\n[controllers.robust]\ncp_margin = 0.002\n')
+    assert main(["list", "controllers", "classic", str(p)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(
+        "scenario 'mine' does not list 'classic' (it lists robust): it runs with the defaults below, or with "
+        "--set 'controllers.\"classic\".KEY=VALUE' (which adds it)\n"
+    )
+    assert "  controllers.classic.cp_margin = 0.0  ([0.0, 0.1])" in out
+    assert main(["list", "controllers", "robust", str(p)]) == 0
+    assert "controllers.robust.cp_margin = 0.002  (default 0.0;" in capsys.readouterr().out
+    assert main(["list", "robots", "talos", "reach_far"]) == 2
+    assert "list robots takes no SCENARIO" in capsys.readouterr().err
+    assert main(["list", "controllers", "classic", "reach_fart"]) == 2
+    assert "no shipped scenario of that name" in capsys.readouterr().err
+
+
+@pytest.fixture
+def fake_trials(monkeypatch, tmp_path):
+    """The test-only fake trial function (spawned workers import it), and a lab's module on sys.path."""
+    from balance_harness.batches.batch import FAKE_TRIAL_ENV
+
+    monkeypatch.setenv(FAKE_TRIAL_ENV, "tests.fake_trial:fake_trial")
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    (lab / "lab_ctrl.py").write_text("def make(nominal, ctx):\n    raise NotImplementedError\n")
+    monkeypatch.syspath_prepend(str(lab))
+    return monkeypatch
+
+
+def _rows(d):
+    return [json.loads(ln) for ln in (d / "results.jsonl").read_text().splitlines() if ln.strip()]
+
+
+def test_batch_controller_option_selects_and_orders(tmp_path, fake_trials, capsys):
+    from balance_harness.trial.scenario import load
+
+    out = tmp_path / "b"
+    args = ["batch", "reach_fast", "--cells", "0", "--trials", "2", "--workers", "1", "--out", str(out)]
+    assert main([*args, "--controller", "lab_ctrl:make", "--controller", "classic"]) == 0, (
+        capsys.readouterr().err
+    )
+    rows = _rows(out)
+    assert sorted((r["trial"], r["controller"]) for r in rows) == [
+        (0, "classic"), (0, "lab_ctrl:make"), (1, "classic"), (1, "lab_ctrl:make")
+    ]  # fmt: skip
+    stored = load(out / "scenario.toml", resolve_controllers=False)
+    assert stored.controllers == ["lab_ctrl:make", "classic"]
+    assert stored.params_of("classic")["cp_margin"] == 0.005  # the scenario's table is kept
+    # the log names have no colon, one to one with the controller's name
+    paths = sorted(Path(r["log_path"]).name for r in rows)
+    assert paths == ["classic-0.mcap", "classic-1.mcap", "lab_ctrl+make-0.mcap", "lab_ctrl+make-1.mcap"]
+    # the same command resumes
+    assert main([*args, "--controller", "lab_ctrl:make", "--controller", "classic"]) == 0
+    assert "4 trials (4 already done, 0 run" in capsys.readouterr().out
+    for bad, msg in (
+        (["--controller", "classic", "--set", 'controllers=["robust"]'], "both choose the controllers"),
+        (["--controller", "classic", "--controller", "classic"], "--controller classic: given twice"),
+        (["--controller", "mpc"], "controllers[0] = 'mpc': unknown controller 'mpc'"),
+        (["--controller", "os:getcwd", "--set", "controllers.classic.cp_margin=0.5"], "cp_margin = 0.5"),
+    ):
+        assert main([*args[:-1], str(tmp_path / "other"), *bad]) == 2, bad
+        assert msg in capsys.readouterr().err, bad
+
+
+def test_a_table_of_an_unlisted_controller_adds_it_to_a_batch(tmp_path, fake_trials, capsys):
+    out = tmp_path / "b"
+    args = ["batch", "reach_fast", *"--cells 0 --trials 1 --workers 1 --no-log --out".split(), str(out)]
+    rc = main([*args, "--set", 'controllers."lab_ctrl:make".x=1'])
+    # lab_ctrl:make declares no parameters: the table is refused, after the note that it was added
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "note: --set controllers.\"lab_ctrl:make\".x: controller 'lab_ctrl:make' is not among the " \
+        "scenario's controllers (classic, robust, robust_plus); added it" in err  # fmt: skip
+    assert "declares no parameters" in err
+    rc = main([*args, "--controller", "robust", "--set", "controllers.classic.cp_margin=0.01"])
+    assert rc == 0
+    assert sorted(r["controller"] for r in _rows(out)) == ["classic", "robust"]
+    assert 'added it: controllers = ["robust", "classic"]' in capsys.readouterr().err
+
+
+def test_bench_controller_option_times_those_controllers(monkeypatch, capsys):
+    from balance_harness.measure import bench
+
+    seen = {}
+
+    def fake_bench(*args):
+        seen["args"] = args
+        return {}
+
+    monkeypatch.setattr(bench, "run_bench", fake_bench)
+    monkeypatch.setattr(bench, "format_table", lambda report: "table")
+    assert main(["bench", "--one-time-repeats", "0"]) == 0
+    assert seen.pop("args")[-1] == bench.LOOP_CONTROLLERS
+    assert main(["bench", "--controller", "robust_plus", "--controller", "classic"]) == 0
+    args = seen.pop("args")
+    assert args[-1] == ("robust_plus", "classic") and args[6] == []  # the --set list: unchanged
+    # checked before anything is timed
+    assert main(["bench", "--controller", "mpc"]) == 2
+    assert "unknown controller 'mpc'" in capsys.readouterr().err and not seen
 
 
 @pytest.mark.parametrize(

@@ -266,7 +266,8 @@ def test_the_outside_controllers_trial_replays(outside, tmp_path, capsys):
     sp = tmp_path / "outside.toml"
     sp.write_text(SCENARIO)
     assert main(["run", str(sp), "--controller", "pd_controller:make", "--out", str(tmp_path / "run")]) == 0
-    log_path = tmp_path / "run" / "pd_controller:make-0.mcap"
+    log_path = tmp_path / "run" / "pd_controller+make-0.mcap"  # no colon in a file name
+    assert (tmp_path / "run" / "pd_controller+make-0.json").is_file()
     log = read_trial(log_path)
     assert log.controller == "pd_controller:make" and log.has("cp_est") and not log.has("qp_status")
     pushes = log.steps["disturbance_forces"]
@@ -314,3 +315,122 @@ def test_a_controller_that_cannot_be_built_stops_the_batch_before_any_trial(outs
     ):
         run_batch(sc, tmp_path / "b", workers=1, progress=False)
     assert not (tmp_path / "b" / "results.jsonl").exists()
+
+
+def test_log_file_names_are_one_to_one_without_a_colon():
+    import random
+
+    from balance_harness.trial.spec import (
+        controller_file_name,
+        controller_from_file_name,
+        log_file_name,
+        parse_log_file_name,
+    )
+
+    for name, file in (
+        ("classic", "classic"),
+        ("robust_plus", "robust_plus"),
+        ("pd_controller:make", "pd_controller+make"),
+        ("my.pkg.sub:Factory", "my.pkg.sub+Factory"),
+        ("a+b", "a~2Bb"),  # the mapping's own characters are escaped
+        ("a~b", "a~7Eb"),
+        ("x/y:z", "x~2Fy+z"),
+        (".hidden", "~2Ehidden"),
+        ("ctrl é", "ctrl~20~C3~A9"),
+        ("my-ctrl", "my-ctrl"),
+    ):
+        assert controller_file_name(name) == file and controller_from_file_name(file) == name
+    assert log_file_name("pd_controller:make", 3) == "pd_controller+make-3.mcap"
+    assert parse_log_file_name("pd_controller+make-3.mcap") == ("pd_controller:make", 3)
+    assert parse_log_file_name("my-ctrl-12") == ("my-ctrl", 12)
+    assert parse_log_file_name("pd_controller:make-3.mcap") == ("pd_controller:make", 3)  # an old name
+    assert parse_log_file_name("notes.mcap") is None
+    rng = random.Random(0)
+    alphabet = "aZ09._-:+~/ \\%éü"
+    names = {"".join(rng.choice(alphabet) for _ in range(rng.randint(1, 8))) for _ in range(20000)}
+    files = {controller_file_name(n) for n in names}
+    assert len(files) == len(names)  # injective
+    for n in names:
+        f = controller_file_name(n)
+        assert controller_from_file_name(f) == n  # reversible
+        assert not set(f) - set("ABCDEFabcdef0123456789._-+~aZ") and not f.startswith(".")
+
+
+def _cli(*args, cwd, env):
+    import os
+    import subprocess
+
+    exe = Path(sys.executable).with_name("balance-harness")
+    done = subprocess.run(
+        [str(exe), *args], cwd=cwd, env={**os.environ, **env}, capture_output=True, text=True, timeout=300
+    )
+    return done.returncode, done.stdout, done.stderr
+
+
+def test_a_fresh_users_path_from_a_controller_of_their_own_to_a_paired_comparison(
+    tmp_path, monkeypatch, capsys
+):
+    """The issue's path: a controller module written outside the checkout, a batch of it, a batch of
+    classic in another directory, and a paired comparison with McNemar's p — as a user types it."""
+    home = tmp_path / "lab"
+    home.mkdir()
+    shutil.copy(REPO / "examples" / "pd_controller.py", home / "mine.py")
+    assert not str(home).startswith(str(REPO))
+    env = {"PYTHONPATH": str(home)}
+    common = ["reach_fast", "--cells", "0", "--trials", "2", "--set", "duration=0.1", "--workers", "1"]
+    for ctrl, out in (("mine:make", "A"), ("classic", "B")):
+        rc, stdout, err = _cli("batch", *common, "--controller", ctrl, "--out", out, cwd=home, env=env)
+        assert rc == 0, err
+        assert f"2 trials (0 already done, 2 run, 0 errors); falls: {ctrl} " in stdout
+    assert sorted(p.name for p in (home / "A" / "m10_c10").iterdir()) == [
+        "mine+make-0.mcap",
+        "mine+make-1.mcap",
+    ]
+    rc, stdout, err = _cli("compare", "A", "B", cwd=home, env=env)
+    assert rc == 2 and "no controller in common to compare: 'A' has mine:make and 'B' has classic" in err
+    assert "--controllers A_NAME B_NAME" in err and stdout == ""
+    rc, stdout, err = _cli(
+        "compare", "--paired", "A", "B", "--controllers", "mine:make", "classic", cwd=home, env=env
+    )
+    assert rc == 0, err
+    lines = stdout.splitlines()
+    assert lines[0].endswith("| fell with A only | fell with B only | McNemar p |")
+    (row,) = [ln for ln in lines if ln.startswith("| 10 | 10 |")]
+    cols = [c.strip() for c in row.strip("|").split("|")]
+    assert cols[2] == "mine:make vs classic" and len(cols) == 10
+    assert cols[3].startswith(("0/2", "1/2", "2/2")) and cols[4].startswith(("0/2", "1/2", "2/2"))
+    assert float(cols[9]) == 1.0  # 2 pairs cannot discord enough for less
+    assert "All 2 pairs have the same sampled errors (errors_hash): the same true robots." in stdout
+    rc, stdout, err = _cli("replay", "A", cwd=home, env=env)
+    assert rc == 0 and "A: 2 trials — 2 ok" in stdout and "m10_c10/mine:make-1  ok" in stdout, err
+
+    # a directory written before the mapping (mine:make-0.mcap) still reads: replay DIR pairs its logs
+    # with their rows, --trial finds them, a resumed batch rewrites its own file, report reads it
+    from balance_harness.batches.batch import plan_jobs
+    from balance_harness.pictures.replay import _batch_trial_path
+    from balance_harness.trial.spec import trial_log_path
+
+    old = home / "A"
+    rows = _rows(old)
+    for p in (old / "m10_c10").iterdir():
+        p.rename(p.with_name(p.name.replace("+", ":")))
+    for r in rows:
+        r["log_path"] = r["log_path"].replace("+", ":")
+    (old / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    monkeypatch.chdir(home)
+    assert main(["replay", "A"]) == 0
+    out = capsys.readouterr().out
+    assert "A: 2 trials — 2 ok" in out and "no log" not in out and "m10_c10/mine:make-0  ok" in out
+    legacy = old / "m10_c10" / "mine:make-0.mcap"
+    assert _batch_trial_path(old, "m10_c10/mine:make-0") == legacy
+    assert _batch_trial_path(old, "m10_c10/mine:make-0.mcap") == legacy
+    assert trial_log_path(old / "m10_c10", "mine:make", 0) == legacy
+    assert trial_log_path(old / "m10_c10", "mine:make", 2) == old / "m10_c10" / "mine+make-2.mcap"
+    monkeypatch.syspath_prepend(str(home))
+    sc = load(old / "scenario.toml")
+    assert [j.spec.log_path for j in plan_jobs(sc, old, [0])] == [
+        legacy,
+        old / "m10_c10" / "mine:make-1.mcap",
+    ]
+    assert main(["report", "A", "--no-plots"]) == 0
+    assert "mine:make" in capsys.readouterr().out

@@ -22,7 +22,7 @@ from balance_harness.pictures.replay import (
     build_blueprint,
     urdf_visuals,
 )
-from tests.test_reader import write_v1_log
+from tests.test_reader import attachment_data_offset, flipped, write_v1_log
 from tests.test_writer import f32, synthetic_trial, write_log
 
 N = 120
@@ -286,20 +286,56 @@ def test_batch_directory_lists_and_replays(
             "status": "ok",
         },
     ]
+    # logs that cannot be used, of trials that finished: corrupt, cut short, deleted, not MCAP at all
+    data = mcap.read_bytes()
+    at, size = attachment_data_offset(data, "true_robot.xml")
+    (d / "m10_c20" / "classic-3.mcap").write_bytes(flipped(data, at + size // 2))
+    (d / "m10_c20" / "classic-4.mcap").write_bytes(data[: int(len(data) * 0.75)])
+    (d / "m10_c20" / "classic-6.mcap").write_bytes(b"")
+    for k, fell in ((3, False), (4, False), (5, True), (6, False)):
+        rows.append(
+            {
+                "cell": 0,
+                "trial": k,
+                "controller": "classic",
+                "cell_label": "m10_c20",
+                "fell": fell,
+                "status": "ok",
+                "log_path": f"somewhere/m10_c20/classic-{k}.mcap",
+            }
+        )
     (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows) + '{"trunc')
-    listed = {t.label: t.status for t in batch_trials(d)}
+    trials = batch_trials(d)
+    listed = {t.label: t.status for t in trials}
     assert listed == {
         "m10_c20/classic-0": "ok",
         "m10_c20/robust-0": "fell",
-        "m10_c20/classic-1": "incomplete",
-        "m10_c20/classic-2": "fell",  # results.jsonl only (no log)
+        "m10_c20/classic-1": "incomplete",  # killed: no result, its log cut at its last flush
+        "m10_c20/classic-2": "fell",  # results.jsonl only (no log written)
+        "m10_c20/classic-3": "corrupt",
+        "m10_c20/classic-4": "truncated",
+        "m10_c20/classic-5": "missing",
+        "m10_c20/classic-6": "unreadable",
     }
+    by = {t.label: t for t in trials}
+    assert "attachment 'true_robot.xml' fails its CRC" in by["m10_c20/classic-3"].detail
+    assert "(trial ok)" in by["m10_c20/classic-3"].detail
+    assert "incomplete record" in by["m10_c20/classic-4"].detail
+    assert by["m10_c20/classic-5"].outcome == "fell" and "its log is gone" in by["m10_c20/classic-5"].detail
+    assert "empty" in by["m10_c20/classic-6"].detail
     assert main(["replay", str(d)]) == 0
     text = capsys.readouterr().out
-    assert "4 trials" in text and "m10_c20/robust-0" in text and "com height" in text
+    assert "8 trials" in text and "m10_c20/robust-0" in text and "com height" in text
+    assert "1 corrupt, 1 truncated, 1 missing, 1 unreadable" in text
+    (line3,) = [ln for ln in text.splitlines() if "m10_c20/classic-3" in ln]
+    assert line3.split()[1] == "corrupt"
+    assert " ok " not in line3.replace("(trial ok)", "")
     assert main(["replay", str(d), "--fell"]) == 0
     text = capsys.readouterr().out
     assert "m10_c20/robust-0" in text and "m10_c20/classic-0 " not in text
+    assert "m10_c20/classic-5" in text  # fell, its log missing: listed as missing
+    assert main(["replay", str(d), "--trial", "m10_c20/classic-3", "--save", str(tmp_path / "c.rrd")]) == 2
+    assert "attachment 'true_robot.xml' fails its CRC" in capsys.readouterr().err
     out = tmp_path / "one.rrd"
     assert main(["replay", str(d), "--trial", "m10_c20/robust-0", "--save", str(out)]) == 0
     assert _rrd_rows(out)[0]["world/capture_point/estimated"] == N

@@ -113,10 +113,6 @@ def test_set_overrides_with_the_same_checks(tmp_path):
         load(p, ["task.kp_reach=-3"])
     with pytest.raises(ScenarioError, match="unknown table 'tsak'"):
         load(p, ["tsak.kp_reach=3"])
-    with pytest.raises(
-        ScenarioError, match="controller 'robust_plus' is not among the scenario's controllers"
-    ):
-        load(p, ["controllers.robust_plus.cp_margin=0.01"])
     with pytest.raises(ScenarioError, match="expected key=value"):
         load(p, ["duration"])
 
@@ -127,6 +123,65 @@ def test_controllers_override_selects_and_keeps_the_tables(tmp_path):
     s = load(p, ["controllers=['robust_plus', 'classic']"])
     assert s.controllers == ["robust_plus", "classic"]
     assert s.params_of("classic")["cp_margin"] == 0.002 and s.params_of("robust_plus")["cp_margin"] == 0.0
+
+
+def test_a_table_of_an_unlisted_controller_adds_it_and_says_so(tmp_path, capsys):
+    p = tmp_path / "s.toml"
+    p.write_text("[controllers.classic]\ncp_margin = 0.005\n[controllers.robust]\n")
+    s = load(p, ["controllers.robust_plus.cp_margin=0.01", "controllers.robust_plus.cp_horizon=0.01"])
+    assert s.controllers == ["classic", "robust", "robust_plus"]
+    assert s.params_of("robust_plus")["cp_margin"] == 0.01 and s.params_of("classic")["cp_margin"] == 0.005
+    err = capsys.readouterr().err
+    assert err == (
+        "note: --set controllers.robust_plus.cp_margin: controller 'robust_plus' is not among the scenario's "
+        'controllers (classic, robust); added it: controllers = ["classic", "robust", "robust_plus"]\n'
+    )
+    # a quoted module path, as a lab's controller is named; the note goes where it is told
+    notes = []
+    from balance_harness.trial.scenario import apply_overrides
+
+    out = apply_overrides({"controllers": ["classic"]}, ['controllers."my.pkg:make".gain=2'], notes.append)
+    assert out["controllers"] == {"classic": {}, "my.pkg:make": {"gain": 2}}
+    assert notes == [
+        "note: --set controllers.\"my.pkg:make\".gain: controller 'my.pkg:make' is not among the scenario's "
+        'controllers (classic); added it: controllers = ["classic", "my.pkg:make"]'
+    ]
+    # selected by a later controllers=[...]: no note; dropped by it: no note either
+    for later, names in (
+        ('controllers=["robust_plus"]', ["robust_plus"]),
+        ('controllers=["robust"]', ["robust"]),
+    ):
+        s = load(p, ["controllers.robust_plus.cp_margin=0.01", later])
+        assert s.controllers == names and capsys.readouterr().err == ""
+    assert (
+        load(p, ['controllers=["robust_plus"]', "controllers.robust_plus.cp_margin=0.01"]).params_of(
+            "robust_plus"
+        )["cp_margin"]
+        == 0.01
+    )
+    with pytest.raises(ScenarioError, match="controllers.robust_plus.cp_margin = 0.5 is out of range"):
+        load(p, ["controllers.robust_plus.cp_margin=0.5"])
+    with pytest.raises(ScenarioError, match="controllers\\[2\\] = 'mpc': unknown controller 'mpc'"):
+        load(p, ["controllers.mpc.gain=1"])
+    with pytest.raises(ScenarioError, match="the controller's name is empty"):
+        load(p, ['controllers."".gain=1'])
+
+
+def test_the_controller_option_selects_first(tmp_path):
+    from balance_harness.trial.scenario import select_controllers
+
+    assert select_controllers(None, ["duration=1"]) == ["duration=1"]
+    sets = select_controllers(["robust", "my.pkg:make"], ['controllers."my.pkg:make".gain=2'])
+    assert sets == ['controllers=["robust", "my.pkg:make"]', 'controllers."my.pkg:make".gain=2']
+    p = tmp_path / "s.toml"
+    p.write_text("[controllers.classic]\ncp_margin = 0.002\n[controllers.robust]\ncp_margin = 0.003\n")
+    s = load(p, select_controllers(["robust", "classic"], ["controllers.classic.cp_margin=0.004"]))
+    assert s.controllers == ["robust", "classic"]
+    assert s.params_of("robust")["cp_margin"] == 0.003 and s.params_of("classic")["cp_margin"] == 0.004
+    with pytest.raises(ScenarioError, match="--controller classic: given twice"):
+        select_controllers(["classic", "classic"], [])
+    with pytest.raises(ScenarioError, match='--controller and --set controllers=\\["robust"\\] both choose'):
+        select_controllers(["classic"], ['controllers=["robust"]'])
 
 
 def test_disturbances_parse_and_round_trip(tmp_path):

@@ -41,8 +41,14 @@ from balance_harness.batches.jobs import (
     run_job,
 )
 from balance_harness.errors import UsageError
-from balance_harness.trial.scenario import Scenario, ScenarioError, load, loads
-from balance_harness.trial.spec import SINGLE_THREAD_ENV, TrialSpec, cell_label, trial_seed
+from balance_harness.trial.scenario import Scenario, ScenarioError, load, loads, select_controllers
+from balance_harness.trial.spec import (
+    SINGLE_THREAD_ENV,
+    TrialSpec,
+    cell_label,
+    trial_log_path,
+    trial_seed,
+)
 
 __all__ = [
     "BatchError",
@@ -112,7 +118,8 @@ def plan_jobs(
     """Every job of a batch, ordered (cell, trial, controller): the two controllers of a trial are adjacent.
 
     Trial ``k`` of cell ``c`` has seed ``trial_seed(scenario.uncertainty.seed, c, k)`` for every
-    controller; its log is ``out_dir/<cell_label>/<controller>-<k>.mcap`` (none if ``log`` is False).
+    controller; its log is ``out_dir/<cell_label>/<controller>-<k>.mcap`` (none if ``log`` is False), the
+    controller's name without a colon (:func:`balance_harness.trial.spec.log_file_name`).
 
     Raises:
         UsageError: a cell index out of range, or two cells with the same label.
@@ -144,7 +151,7 @@ def plan_jobs(
             seed = trial_seed(scenario.uncertainty.seed, ci, k)
             digest = InertialErrors.sample(links, m, c, seed, exact).digest()
             for ctrl in scenario.controllers:
-                log_path = out_dir / labels[ci] / f"{ctrl}-{k}.mcap" if log else None
+                log_path = trial_log_path(out_dir / labels[ci], ctrl, k) if log else None
                 spec = TrialSpec(scenario, ctrl, m, c, seed, cell=ci, trial=k, log_path=log_path)
                 jobs.append(Job(spec, labels[ci], digest))
     return jobs
@@ -311,16 +318,25 @@ def _check_versions(out_dir: Path) -> None:
         )
 
 
-def prepare_dir(out_dir: Path, scenario: Scenario) -> None:
-    """Create the batch directory, store the resolved scenario and the numerical stack; refuse others.
+def prepare_dir(out_dir: Path, scenario: Scenario) -> results.ResultsFile:
+    """Create the batch directory, check its rows, store the resolved scenario and the numerical stack.
+
+    Every check comes before ``scenario.toml`` is written, so that a refused run leaves the directory as
+    it was. The rows already there are validated against the stored scenario
+    (:func:`balance_harness.analysis.results.read_results`).
+
+    Returns:
+        The rows already there.
 
     Raises:
         UsageError: ``out_dir`` holds results of another scenario (the differing fields are named), or
-            results without a stored scenario, or results of another numerical stack
-            (:func:`_check_versions`).
+            fewer trials per cell than it stores (both counts are named), or results without a stored
+            scenario, or results of another numerical stack (:func:`_check_versions`), or a complete line
+            of ``results.jsonl`` that is not a valid row (the line and the field are named).
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     sp = out_dir / SCENARIO_FILE
+    stored: Scenario | None = None
     if sp.exists():
         try:
             stored = loads(sp.read_text())
@@ -332,13 +348,26 @@ def prepare_dir(out_dir: Path, scenario: Scenario) -> None:
                 f"'{out_dir}' holds a batch of a different scenario; differing fields: {'; '.join(diffs)}. "
                 "Use another --out directory (or remove this one) to run this scenario"
             )
+        have, want = stored.uncertainty.trials, scenario.uncertainty.trials
+        if want < have:
+            raise UsageError(
+                f"--trials {want} (uncertainty.trials) is below the {have} trials per cell of the batch in "
+                f"'{out_dir}' ({SCENARIO_FILE}): a batch directory can grow, not shrink; use --trials {have} "
+                "or more, or another --out directory"
+            )
     elif (out_dir / RESULTS_FILE).exists():
         raise UsageError(
             f"'{out_dir}' has {RESULTS_FILE} but no {SCENARIO_FILE}: its scenario is unknown, so it cannot "
             "be resumed; use another --out directory"
         )
     _check_versions(out_dir)
+    context = results.RowContext.of(stored if stored is not None else scenario)
+    try:
+        existing = results.read_results(out_dir / RESULTS_FILE, context)
+    except results.ResultsError as exc:
+        raise UsageError(str(exc)) from exc
     _write_text_atomic(sp, scenario.to_toml())
+    return existing
 
 
 @contextlib.contextmanager
@@ -363,22 +392,26 @@ def _dir_lock(out_dir: Path) -> Iterator[None]:
 class ResultsWriter:
     """Appends rows to ``results.jsonl``, one ``write`` + fsync per row."""
 
-    def __init__(self, path: Path) -> None:
-        """Open for appending, after cutting a truncated last line and ending the last line with a newline.
+    def __init__(self, path: Path, existing: results.ResultsFile | None = None) -> None:
+        """Open for appending, after cutting a last line without its newline (an interrupted write).
+
+        Args:
+            path: the file.
+            existing: its rows as read (:func:`prepare_dir`); None: read them here (the schema only, or
+                the stored scenario beside the file).
 
         Raises:
-            UsageError: the file is corrupt before its last line.
+            UsageError: a complete line is not a valid row.
         """
-        try:
-            rf = results.read_results(path)
-        except results.ResultsError as exc:
-            raise UsageError(str(exc)) from exc
-        self.existing = rf
+        if existing is None:
+            try:
+                existing = results.read_results(path)
+            except results.ResultsError as exc:
+                raise UsageError(str(exc)) from exc
+        self.existing = existing
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
-        if os.fstat(self._fd).st_size > rf.keep_bytes:
-            os.ftruncate(self._fd, rf.keep_bytes)
-        if rf.needs_newline:
-            os.write(self._fd, b"\n")
+        if os.fstat(self._fd).st_size > existing.keep_bytes:
+            os.ftruncate(self._fd, existing.keep_bytes)
         os.fsync(self._fd)
 
     def append(self, row: Mapping[str, Any]) -> None:
@@ -410,7 +443,8 @@ class BatchResult:
         ran: run by this call.
         errors: rows of the selection with status "error" (old and new).
         falls: per controller, falls among the selection's "ok" rows.
-        dropped_tail: a truncated last line was found and cut.
+        dropped_line: the line number of a last line without its newline (an interrupted write), cut and
+            its trial re-run; None: none.
     """
 
     out_dir: Path
@@ -419,7 +453,12 @@ class BatchResult:
     ran: int = 0
     errors: int = 0
     falls: dict[str, int] = field(default_factory=dict)
-    dropped_tail: bool = False
+    dropped_line: int | None = None
+
+    @property
+    def dropped_tail(self) -> bool:
+        """A last line without its newline was cut."""
+        return self.dropped_line is not None
 
 
 def run_batch(
@@ -474,8 +513,8 @@ def run_batch(
             raise UsageError(str(exc)) from exc
     out.mkdir(parents=True, exist_ok=True)
     with _dir_lock(out):
-        prepare_dir(out, scenario)
-        writer = ResultsWriter(out / RESULTS_FILE)
+        existing = prepare_dir(out, scenario)
+        writer = ResultsWriter(out / RESULTS_FILE, existing)
         try:
             return _run(scenario, out, jobs, writer, fn, execute, n_workers, progress)
         finally:
@@ -497,7 +536,7 @@ def _run(
     keys = {j.key for j in jobs}
     done = {results.row_key(r): r for r in writer.existing.rows if results.row_key(r) in keys}
     pending = [j for j in jobs if j.key not in done]
-    res = BatchResult(out, total=len(jobs), skipped=len(done), dropped_tail=writer.existing.dropped_tail)
+    res = BatchResult(out, total=len(jobs), skipped=len(done), dropped_line=writer.existing.dropped_line)
     res.falls = dict.fromkeys(scenario.controllers, 0)
     n_ok = dict.fromkeys(scenario.controllers, 0)
 
@@ -589,8 +628,11 @@ def _print_done(res: BatchResult, scenario: Scenario) -> None:
         f"{res.errors} errors); "
         f"falls: {falls}; results in {res.out_dir / RESULTS_FILE}"
     )
-    if res.dropped_tail:
-        print("note: a truncated last line of results.jsonl (interrupted write) was removed and re-run")
+    if res.dropped_line is not None:
+        print(
+            f"note: {res.out_dir / RESULTS_FILE}:{res.dropped_line}: the last line had no newline (a write "
+            "that was interrupted): removed, and its trial, if it held one, run again"
+        )
 
 
 def _batch_or_exit(scenario: Scenario, out: Path, **kw: Any) -> BatchResult | int:
@@ -611,7 +653,7 @@ def _batch_or_exit(scenario: Scenario, out: Path, **kw: Any) -> BatchResult | in
 def cmd_batch(args: argparse.Namespace) -> int:
     """``balance-harness batch SCENARIO.toml ...``."""
     trials = args.trials if args.trials is not None else (3 if args.demo else None)
-    scenario = _load_scenario(args.scenario, args.set or [], trials)
+    scenario = _load_scenario(args.scenario, select_controllers(args.controller, args.set or []), trials)
     cells = parse_cells(args.cells, scenario) if args.cells else ([0] if args.demo else None)
     default_out = Path("logs") / (f"{scenario.name}-demo" if args.demo else scenario.name)
     out = Path(args.out) if args.out else default_out
@@ -723,6 +765,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, help="parallel worker processes (default: os.cpu_count())")
     p.add_argument("--out", help="batch directory (default: logs/<scenario name>)")
     p.add_argument("--no-log", action="store_true", help="do not write per-trial MCAP logs")
+    p.add_argument(
+        "--controller",
+        action="append",
+        metavar="NAME",
+        help="run this controller (repeatable: selects and orders them, as --set controllers=[...]): a "
+        "built-in, an entry point or package.module:factory (balance-harness list controllers)",
+    )
     p.add_argument(
         "--set", action="append", metavar="KEY=VALUE", help="override a scenario field (repeatable)"
     )

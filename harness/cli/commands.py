@@ -40,38 +40,80 @@ def _only(controller: str) -> str:
     return f"controllers={json.dumps([controller])}"
 
 
+def _trial_from_log(path: Path) -> tuple[dict[str, str], InertialErrors, str]:
+    """What ``run --from-log`` takes from a log: its ``trial`` metadata, the true robot's errors and MJCF.
+
+    The log's CRCs are checked first (``read_trial``): a corrupt log is refused, naming the attachment or
+    chunk (exit 2). A log cut short still re-runs when its trial metadata and attachments are whole (they
+    are written before the first step): a note on stderr says so. The errors of the metadata must be
+    those of the ``errors.json`` attachment (in a log without the data section's CRC, the metadata are
+    checked by nothing else).
+
+    Raises:
+        LogError: unreadable, not a trial log; LogCorruptError: corrupt.
+        UsageError: the log lacks what a re-run needs (named).
+    """
+    from balance_harness.logs.metadata import ATTACHMENT_ERRORS, ATTACHMENT_MJCF, LogCorruptError
+    from balance_harness.logs.reader import read_trial, rerun_missing
+
+    log = read_trial(path)
+    missing = rerun_missing(log)
+    if missing:
+        raise UsageError(f"'{path}' cannot be re-run: it has no {missing}")
+    meta = log.trial
+    try:
+        errors_json = json.loads(meta["errors"])
+    except json.JSONDecodeError as exc:
+        raise LogCorruptError(
+            f"'{path}' is corrupt: its 'trial' metadata's errors are not JSON ({exc})"
+        ) from exc
+    attached = log.attachments.get(ATTACHMENT_ERRORS)
+    if attached is not None:
+        try:
+            same = json.loads(attached) == errors_json
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            same = False
+        if not same:
+            raise LogCorruptError(
+                f"'{path}' is corrupt: its 'trial' metadata's errors differ from its {ATTACHMENT_ERRORS} "
+                "attachment; refusing to re-run it"
+            )
+    errors = InertialErrors.from_dict(errors_json, source=f"{path}:errors")
+    try:
+        xml = log.attachments[ATTACHMENT_MJCF].decode()
+    except UnicodeDecodeError as exc:
+        raise LogCorruptError(f"'{path}' is corrupt: its {ATTACHMENT_MJCF} attachment is not UTF-8") from exc
+    if log.truncated:
+        print(
+            f"note: '{path}' is cut short ({log.truncation}; {log.n_steps} steps held); its trial metadata "
+            "and attachments are whole: re-running the trial from them",
+            file=sys.stderr,
+        )
+    return meta, errors, xml
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """Run one trial and print its result line (or JSON)."""
     from balance_harness.models.mjcf import load_true_model
     from balance_harness.models.nominal import nominal
     from balance_harness.trial import scenario as sc_mod
     from balance_harness.trial.loop import run_trial
-    from balance_harness.trial.spec import TrialSpec
+    from balance_harness.trial.spec import TrialSpec, controller_file_name, log_file_name
 
     true_model = None
     if args.from_log:
-        from balance_harness.logs.reader import read_trial
-
-        log = read_trial(Path(args.from_log))
-        meta = log.metadata.get("trial", {})
-        if not meta:
-            raise UsageError(f"{args.from_log}: no 'trial' metadata; not a balance-harness trial log")
+        meta, errors, xml = _trial_from_log(Path(args.from_log))
         controller = args.controller or meta["controller"]
         scenario = sc_mod.loads(meta["scenario"], [*(args.set or []), _only(controller)])
         mass, com = float(meta["mass_error_pct"]), float(meta["com_error_mm"])
         seed = int(meta["seed"])
-        errors = InertialErrors.from_dict(json.loads(meta["errors"]), source=f"{args.from_log}:errors")
-        xml = log.attachments.get("true_robot.xml")
-        if xml is None:
-            raise UsageError(f"{args.from_log}: no true_robot.xml attachment")
-        true_model = load_true_model(xml.decode(), errors)
+        true_model = load_true_model(xml, errors)
         cell, trial = int(meta.get("cell", -1)), int(meta.get("trial", -1))
     else:
         if not args.scenario:
             raise UsageError("run needs SCENARIO.toml (or --from-log TRIAL.mcap)")
-        sets = list(args.set or [])
-        if args.controller:
-            sets.append(_only(args.controller))
+        # --controller first, so that a --set of its table applies to it
+        sets = sc_mod.select_controllers([args.controller] if args.controller else None, args.set or [])
         scenario = sc_mod.load(args.scenario, sets)
         controller = args.controller or scenario.controllers[0]
         mass, com, seed = args.mass_error, args.com_error, args.seed
@@ -93,13 +135,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.out and not args.no_log:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        log_path = out / f"{controller}-{seed}.mcap"
+        log_path = out / log_file_name(controller, seed)
     spec = TrialSpec(
         scenario, controller, mass, com, seed=seed, errors=errors, cell=cell, trial=trial, log_path=log_path
     )
     result = run_trial(spec, true_model=true_model)
     if args.out:
-        (Path(args.out) / f"{controller}-{seed}.json").write_text(json.dumps(result, indent=1) + "\n")
+        (Path(args.out) / f"{controller_file_name(controller)}-{seed}.json").write_text(
+            json.dumps(result, indent=1) + "\n"
+        )
     if args.json:
         print(json.dumps(result))
     else:
@@ -112,9 +156,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_plot_cp(args: argparse.Namespace) -> int:
     """Draw one trial's real and estimated capture points over the support polygon."""
     from balance_harness.analysis.plots import plot_capture_points
-    from balance_harness.logs.reader import read_trial
+    from balance_harness.logs.reader import read_trial, require_steps
 
     log = read_trial(Path(args.log))
+    require_steps(log, "plot-cp")
     out = Path(args.out) if args.out else Path(args.log).with_suffix(".cp.png")
     plot_capture_points(log, out)
     print(f"wrote {out}" + (" (log truncated)" if log.truncated else ""))
@@ -123,20 +168,29 @@ def cmd_plot_cp(args: argparse.Namespace) -> int:
 
 def cmd_list(args: argparse.Namespace) -> int:
     """``list controllers|robots|scenarios``: what is available, one line each (a controller's parameters)."""
+    if args.scenario and (args.what != "controllers" or not args.name):
+        raise UsageError(
+            f"list {args.what} takes no SCENARIO ({args.scenario!r}): list controllers NAME SCENARIO"
+        )
     if args.what == "controllers":
-        from balance_harness.controllers.params import schema_rows
-        from balance_harness.controllers.registry import available, resolve
+        from balance_harness.controllers.registry import available, parameter_lines
 
         if args.name:
-            res = resolve(args.name)
-            print(f"{res.name} ({res.source}): {res.plugin.description}")
-            schema = res.plugin.params
-            if schema is None:
-                print("  no parameters")
-            for key, default, allowed, doc in (
-                schema_rows(schema, f"controllers.{res.name}.") if schema else []
-            ):
-                print(f"  {key} = {default!r}  ({allowed})  {doc}")
+            table = where = None
+            if args.scenario:
+                from balance_harness.trial.scenario import load
+
+                sc = load(args.scenario)
+                where = sc.name
+                if args.name in sc.controllers:
+                    table = sc.params_of(args.name)
+                else:
+                    print(
+                        f"scenario {sc.name!r} does not list {args.name!r} (it lists "
+                        f"{', '.join(sc.controllers)}): it runs with the defaults below, or with "
+                        f"--set 'controllers.\"{args.name}\".KEY=VALUE' (which adds it)"
+                    )
+            print("\n".join(parameter_lines(args.name, table, where or "")))
             return 0
         rows = available()
         width = max(len(n) for n, _, _ in rows)
@@ -174,6 +228,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("list", help="list the available controllers, robots or shipped scenarios")
     p.add_argument("what", choices=("controllers", "robots", "scenarios"))
     p.add_argument("name", nargs="?", help="with controllers: show this controller's parameters")
+    p.add_argument(
+        "scenario",
+        nargs="?",
+        help="with controllers NAME: the values this scenario (a file or a shipped name) gives them, beside "
+        "the defaults",
+    )
     p.set_defaults(func=cmd_list)
 
     p = sub.add_parser("plot-cp", help="plot a trial's real and estimated capture points over the polygon")

@@ -80,7 +80,10 @@ MuJoCo's step functions (the tick's two substeps) in it; the loop's own time is 
 tick by tick (the state bridge, the true quantities, the pushes, the metrics, the fall checks). Per
 controller: each part's median, p90 and mean [µs] and ``own_to_mujoco``, the loop's own median over
 MuJoCo's, both from the same trial; ``loop_own_to_mujoco_ratio`` is the largest of them. A normal trial
-times none of this (``run_trial``'s ``timer`` is None).
+times none of this (``run_trial``'s ``timer`` is None). ``--controller NAME`` (repeatable) chooses the
+controllers of these trials and of the one-time probes (default: the three built-ins), e.g. a lab's own
+``package.module:factory``; the per-tick step timings above are the built-in TSID controllers' whatever it
+says.
 
 One-time costs (:func:`one_time_costs`, ``one_time``; ``--one-time-repeats`` runs, medians): what a fresh
 process (every ``run``, ``replay`` and batch worker) pays before its first tick, each in its own fresh
@@ -106,6 +109,7 @@ import platform
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -913,6 +917,7 @@ def run_bench(
     fall_trials: int = FALL_TRIALS,
     fall_repeats: int = FALL_REPEATS,
     one_time_repeats: int = ONE_TIME_REPEATS,
+    controllers: Sequence[str] = LOOP_CONTROLLERS,
 ) -> dict[str, Any]:
     """Measure everything (see the module docstring).
 
@@ -929,6 +934,9 @@ def run_bench(
         fall_repeats: runs of each of those trials (:func:`fall_bench`'s ``repeats``).
         one_time_repeats: runs of each one-time probe in fresh processes (:func:`one_time_costs`; 0: not
             measured).
+        controllers: the controllers of the loop-cost trials (:func:`loop_cost`) and of the one-time
+            probes (``--controller``; the step timings are the built-in TSID controllers'); none: neither
+            is measured.
 
     Returns:
         The bench report: per-tick quantities as ``{median, p90, n}`` [µs], real-time factors, machine
@@ -993,12 +1001,12 @@ def run_bench(
     report["trial_realtime_factor"] = float(np.median(runs["unlogged"]))
     report["trial_realtime_factor_logged"] = float(np.median(runs["logged"]))
     report["trial_realtime_factor_runs"] = runs
-    report["loop_cost"] = loop_cost(sc, LOOP_CONTROLLERS, max(trial_duration, ticks * sc.control_period))
-    report["loop_own_to_mujoco_ratio"] = max(
-        report["loop_cost"][c]["own_to_mujoco"] for c in LOOP_CONTROLLERS
-    )
-    if one_time_repeats > 0:
-        report["one_time"] = one_time_costs(scenario_path, LOOP_CONTROLLERS, one_time_repeats, overrides)
+    timed = tuple(controllers)
+    if timed:  # none: neither the loop's cost nor the one-time costs are measured
+        report["loop_cost"] = loop_cost(sc, timed, max(trial_duration, ticks * sc.control_period))
+        report["loop_own_to_mujoco_ratio"] = max(report["loop_cost"][c]["own_to_mujoco"] for c in timed)
+    if one_time_repeats > 0 and timed:
+        report["one_time"] = one_time_costs(scenario_path, timed, one_time_repeats, overrides)
     report.update(log_bench(log_scenario, log_duration, overrides=overrides))
     if fall_trials > 0:
         report["fall_cost"] = fall_bench(sc, fall_trials, repeats=fall_repeats)
@@ -1248,6 +1256,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise UsageError(f"--fall-repeats {args.fall_repeats}: must be ≥ 1")
     if args.one_time_repeats < 0:
         raise UsageError(f"--one-time-repeats {args.one_time_repeats}: must be ≥ 0 (0: not measured)")
+    controllers = tuple(args.controller or LOOP_CONTROLLERS)
+    if args.controller:  # resolved and checked (with their --set tables) before anything is timed
+        from balance_harness.trial import scenario as sc_mod
+
+        sc_mod.load(args.scenario, sc_mod.select_controllers(args.controller, args.set or []))
     report = run_bench(
         args.scenario,
         args.ticks,
@@ -1259,6 +1272,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         args.fall_trials,
         args.fall_repeats,
         args.one_time_repeats,
+        controllers,
     )
     print(format_table(report))
     if args.json:
@@ -1311,6 +1325,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=ONE_TIME_REPEATS,
         help="runs of each one-time probe (import, first kernel, first controller, a whole run command) in "
         f"fresh processes, medians reported (default {ONE_TIME_REPEATS}; 0: not measured)",
+    )
+    p.add_argument(
+        "--controller",
+        action="append",
+        metavar="NAME",
+        help="a controller of the loop-cost trials and the one-time probes (repeatable: selects and orders "
+        f"them; default {', '.join(LOOP_CONTROLLERS)}); a built-in, an entry point or package.module:factory",
     )
     p.add_argument(
         "--tsid",

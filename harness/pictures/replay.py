@@ -44,10 +44,11 @@ from typing import Any
 import numpy as np
 
 from balance_harness.logs.metadata import MD_RESULT, LogError, decode_result
-from balance_harness.logs.reader import TrialLog, read_metadata, read_trial
+from balance_harness.logs.reader import TrialLog, check_log, read_trial, require_steps
 from balance_harness.pictures import derive
 from balance_harness.pictures.geometry import matrix_to_quat_xyzw
 from balance_harness.pictures.visuals import robot_visuals, urdf_visuals
+from balance_harness.trial.spec import log_file_name, parse_log_file_name
 
 TIMELINE = "sim_time"
 APP_ID = "balance-harness"
@@ -512,6 +513,7 @@ def replay(path: Path, *, save: Path | None = None, serve: bool = False, out: An
 
     Raises:
         LogError: unreadable, not a trial log, or no control step in it.
+        LogCorruptError: a record of the log fails its CRC.
     """
     import rerun as rr
 
@@ -519,13 +521,12 @@ def replay(path: Path, *, save: Path | None = None, serve: bool = False, out: An
 
     t0 = time.perf_counter()
     log = read_trial(path)
-    if log.truncated:
+    if log.truncated and log.n_steps:
         print(
             f"warning: {path} is truncated ({log.truncation}); replaying the {log.n_steps} steps it holds",
             file=out,
         )
-    if log.n_steps == 0:
-        raise LogError(f"'{path}' holds no control step (the trial stopped before its first flush)")
+    require_steps(log, "replay")
     pics = derive.pictures(log, polytope_stride=POLYTOPE_STRIDE)
     rec = rr.RecordingStream(APP_ID, recording_id=f"{path.stem}-{log.trial.get('seed', '')}")
     bp = build_blueprint(log, pics.kin, polytope=pics.polytopes is not None)
@@ -573,20 +574,36 @@ class BatchTrial:
     """One trial of a batch directory.
 
     Attributes:
-        label: ``<cell_label>/<controller>-<trial>``.
+        label: ``<cell_label>/<controller>-<trial>`` (its log's folder and file name).
         path: its ``.mcap`` file (None: a ``results.jsonl`` row without a log).
-        status: ``"fell"``, ``"ok"``, ``"error"`` or ``"incomplete"`` (no result yet: running or killed).
-        detail: extra text (fall time, error, truncation).
+        status: what the listing shows: the trial's outcome (``outcome``), or, for a log that cannot be
+            trusted or is gone, the log's state: ``"corrupt"`` (a record fails its CRC), ``"truncated"``
+            (the trial has a result, but its log is cut short), ``"missing"`` (``results.jsonl`` says a
+            log was written; it is not there), ``"unreadable"`` (not an MCAP file, empty, unreadable).
+        detail: extra text (fall time, error, why the log is not usable, the outcome in that case).
+        outcome: ``"fell"``, ``"ok"``, ``"error"`` or ``"incomplete"`` (no result yet: running or
+            killed), from the log's ``result`` record, else its ``results.jsonl`` row.
     """
 
     label: str
     path: Path | None
     status: str
     detail: str = ""
+    outcome: str = ""
+
+    def __post_init__(self) -> None:
+        self.outcome = self.outcome or self.status
+
+
+#: the states of a log the listing shows instead of its trial's outcome
+LOG_STATES = ("corrupt", "truncated", "missing", "unreadable")
 
 
 def batch_trials(directory: Path) -> list[BatchTrial]:
     """The trials of a batch directory, from its logs and its ``results.jsonl`` (if present).
+
+    Each log's CRCs are checked (:func:`balance_harness.logs.reader.check_log`, one linear pass each):
+    a corrupt, truncated (with a result), unreadable or missing log is listed by that state, not as ok.
 
     Raises:
         LogError: the directory holds neither logs nor ``results.jsonl``.
@@ -594,7 +611,7 @@ def batch_trials(directory: Path) -> list[BatchTrial]:
     rows: dict[str, dict[str, Any]] = {}
     res_file = directory / "results.jsonl"
     if res_file.is_file():
-        for line in res_file.read_text().splitlines():
+        for line in res_file.read_text(errors="replace").splitlines():
             try:
                 row = json.loads(line)
             except json.JSONDecodeError:
@@ -602,6 +619,7 @@ def batch_trials(directory: Path) -> list[BatchTrial]:
             if isinstance(row, dict) and row.get("cell_label") is not None:
                 rows[f"{row['cell_label']}/{row.get('controller')}-{row.get('trial')}"] = row
     logs = sorted(directory.glob("*/*.mcap"))
+    logs = [p for p in logs if not p.name.endswith(".foxglove.mcap")]
     if not logs and not rows:
         raise LogError(
             f"'{directory}' holds no trial log (<cell_label>/<controller>-<trial>.mcap) nor results.jsonl"
@@ -609,21 +627,50 @@ def batch_trials(directory: Path) -> list[BatchTrial]:
     out: list[BatchTrial] = []
     seen = set()
     for p in logs:
-        label = f"{p.parent.name}/{p.stem}"
+        label = _log_label(p)
         seen.add(label)
         row = rows.get(label)
         try:
-            md, truncated = read_metadata(p)
+            check = check_log(p)
         except LogError as exc:
-            out.append(BatchTrial(label, p, "error", str(exc)))
+            outcome, _ = _status(row, False)
+            out.append(BatchTrial(label, p, "unreadable", _with_outcome(str(exc), row), outcome))
             continue
+        md = check.metadata
         result = decode_result(md[MD_RESULT]) if MD_RESULT in md else row
-        out.append(BatchTrial(label, p, *_status(result, truncated)))
+        outcome, detail = _status(result, check.truncated)
+        if check.faults:
+            why = "; ".join(check.faults)
+            out.append(BatchTrial(label, p, "corrupt", _with_outcome(why, result), outcome))
+        elif check.truncated and result is not None:
+            why = f"log cut short: {check.truncation}"
+            out.append(BatchTrial(label, p, "truncated", _with_outcome(why, result), outcome))
+        else:
+            out.append(BatchTrial(label, p, outcome, detail))
     for label, row in rows.items():
-        if label not in seen:
-            status, detail = _status(row, False)
-            out.append(BatchTrial(label, None, status, (detail + " (no log)").strip()))
+        if label in seen:
+            continue
+        outcome, detail = _status(row, False)
+        if row.get("log_path") and outcome in ("ok", "fell"):
+            why = f"its log is gone (results.jsonl: {row['log_path']})"
+            out.append(BatchTrial(label, None, "missing", _with_outcome(why, row), outcome))
+        else:
+            out.append(BatchTrial(label, None, outcome, (detail + " (no log)").strip()))
     return sorted(out, key=lambda bt: bt.label)
+
+
+def _log_label(p: Path) -> str:
+    """A log's label, ``<cell_label>/<controller>-<trial>``, the controller's name read from the file's."""
+    parsed = parse_log_file_name(p.name)
+    return f"{p.parent.name}/{p.stem if parsed is None else f'{parsed[0]}-{parsed[1]}'}"
+
+
+def _with_outcome(why: str, result: dict[str, Any] | None) -> str:
+    """``why`` the log is not usable, with the trial's outcome when it is known."""
+    if result is None:
+        return why
+    outcome, detail = _status(result, False)
+    return f"{why} (trial {outcome}{' ' + detail if detail else ''})"
 
 
 def _status(result: dict[str, Any] | None, truncated: bool) -> tuple[str, str]:
@@ -642,10 +689,14 @@ def _status(result: dict[str, Any] | None, truncated: bool) -> tuple[str, str]:
 
 def _batch_trial_path(directory: Path, label: str) -> Path:
     rel = label[:-5] if label.endswith(".mcap") else label
+    cell, _, stem = rel.rpartition("/")
+    parsed = parse_log_file_name(stem)
+    # the label's controller as a file name, or the label as written (a file's own name, an old log)
+    for p in ([directory / cell / log_file_name(*parsed)] if parsed else []) + [directory / f"{rel}.mcap"]:
+        if p.is_file():
+            return p
     p = directory / f"{rel}.mcap"
-    if p.is_file():
-        return p
-    known = [f"{q.parent.name}/{q.stem}" for q in sorted(directory.glob("*/*.mcap"))]
+    known = [_log_label(q) for q in sorted(directory.glob("*/*.mcap"))]
     near = [k for k in known if rel.split("/")[-1] in k][:8] or known[:8]
     raise LogError(
         f"--trial {label}: no log {p}; trials look like CELL_LABEL/CONTROLLER-TRIAL, "
@@ -668,9 +719,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
             replay(_batch_trial_path(path, args.trial), save=save, serve=args.serve)
             return 0
         trials = batch_trials(path)
-        shown = [t for t in trials if t.status == "fell"] if args.fell else trials
-        counts = {s: sum(t.status == s for t in trials) for s in ("fell", "ok", "error", "incomplete")}
+        shown = [t for t in trials if t.outcome == "fell"] if args.fell else trials
+        states = ("fell", "ok", "error", "incomplete", *LOG_STATES)
+        counts = {s: sum(t.status == s for t in trials) for s in states}
         print(f"{path}: {len(trials)} trials — " + ", ".join(f"{v} {k}" for k, v in counts.items() if v))
+        bad = sum(counts[s] for s in LOG_STATES)
+        if bad:
+            print(
+                f"warning: {bad} log{'s are' if bad > 1 else ' is'} not whole: replay refuses a corrupt or "
+                "unreadable log and replays the steps a truncated one holds"
+            )
         width = max((len(t.label) for t in shown), default=10)
         for t in shown:
             print(f"  {t.label:<{width}}  {t.status:<10}  {t.detail}".rstrip())
@@ -706,6 +764,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 __all__ = [
+    "LOG_STATES",
     "BatchTrial",
     "ReplayStats",
     "batch_trials",

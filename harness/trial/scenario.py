@@ -21,9 +21,11 @@ go into each built-in TSID controller's table (:func:`migrate`).
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import sys
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_type_hints
@@ -427,17 +429,26 @@ def _split_key(key: str) -> list[str]:
     return parts
 
 
-def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+def _stderr_note(message: str) -> None:
+    print(message, file=sys.stderr)
+
+
+def apply_overrides(
+    data: dict[str, Any], overrides: list[str], note: Callable[[str], None] = _stderr_note
+) -> dict[str, Any]:
     """Apply ``--set`` overrides to a raw scenario dict (validated afterwards with the file's checks).
 
     Keys: ``field``, ``table.field``, ``controllers.<name>.field`` (a name with dots or colons quoted:
     ``controllers."pkg.mod:make".gain``) and ``disturbance.<index>.field``; ``controllers=[...]``
-    selects and orders the controllers, keeping the tables of those the file configures. The first
-    layout's ``balance.field`` is accepted (:func:`migrate`).
+    selects and orders the controllers, keeping the tables of those the file configures. A
+    ``controllers.<name>.field`` of a controller the scenario does not list adds it at the end of the
+    list, and ``note`` says so (one line; on standard error by default). The first layout's
+    ``balance.field`` is accepted (:func:`migrate`).
     """
     out = migrate(data) if overrides else dict(data)
     out = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in out.items()}
     tables_allowed = (*_SECTIONS, "balance")
+    added: dict[str, tuple[str, list[str]]] = {}  # name → (its first key, the list it was added to)
     for text in overrides:
         key, value = parse_override(text)
         parts = _split_key(key)
@@ -450,15 +461,16 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
                     if all(isinstance(n, str) for n in value)
                     else value
                 )
+                added.clear()  # the list is chosen here
             out[parts[0]] = value
         elif parts[0] == "controllers" and len(parts) >= 3:
             cur = out.get("controllers", list(DEFAULT_CONTROLLERS))
             tables = _controller_tables(cur)
+            if not parts[1]:
+                raise ScenarioError(f"--set {key}: the controller's name is empty")
             if parts[1] not in tables:
-                raise ScenarioError(
-                    f"--set {key}: controller {parts[1]!r} is not among the scenario's controllers "
-                    f"({', '.join(tables)})"
-                )
+                added.setdefault(parts[1], (key, list(tables)))
+                tables[parts[1]] = {}
             table = tables[parts[1]]
             for sub in parts[2:-1]:  # a sub-table: controllers.<name>.solver.max_iter
                 inner = table.get(sub, {})
@@ -488,7 +500,38 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
                 f"--set {key}: keys are 'field', 'table.field', 'controllers.<name>.field' (or "
                 "'controllers.<name>.solver.field') or 'disturbance.<index>.field'"
             )
+    final = out.get("controllers")
+    for name, (key, before) in added.items():
+        if isinstance(final, dict) and name in final:
+            note(
+                f"note: --set {key}: controller {name!r} is not among the scenario's controllers "
+                f"({', '.join(before)}); added it: controllers = {json.dumps(list(final))}"
+            )
     return out
+
+
+def select_controllers(names: Sequence[str] | None, overrides: Sequence[str]) -> list[str]:
+    """The overrides of a command's ``--controller NAME`` (repeatable) and ``--set`` options.
+
+    ``--controller`` selects and orders the controllers, as ``--set controllers=[...]`` does, and goes
+    first, so that ``--set controllers.<name>.field`` sets a selected controller's parameters.
+
+    Raises:
+        ScenarioError: a name given twice or empty, or both ``--controller`` and ``--set controllers=``.
+    """
+    if not names:
+        return list(overrides)
+    for i, n in enumerate(names):
+        if not n.strip():
+            raise ScenarioError(f"--controller {n!r}: expected a controller name")
+        if n in names[:i]:
+            raise ScenarioError(f"--controller {n}: given twice; each controller runs once")
+    listing = [o for o in overrides if o.split("=", 1)[0].strip() == "controllers"]
+    if listing:
+        raise ScenarioError(
+            f"--controller and --set {listing[0]} both choose the controllers: give one of them"
+        )
+    return [f"controllers={json.dumps(list(names))}", *overrides]
 
 
 def shipped_scenarios() -> dict[str, Path]:
