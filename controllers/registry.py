@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import importlib.metadata
+import inspect
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -335,11 +336,58 @@ def make(
     except ParamsError as exc:
         raise ControllerError(str(exc)) from exc
     ctx = dataclasses.replace(context, name=name, params=params)
-    ctrl = res.plugin.factory(nominal, ctx)
+    factory = res.plugin.factory
+    takes = _signature_problem(factory)
+    if takes:
+        raise ControllerError(f"controller {name!r} is not a controller factory: {takes}; {FACTORY_IS}")
+    try:
+        ctrl = factory(nominal, ctx)
+    except ControllerError:
+        raise
+    except Exception as exc:  # noqa: BLE001 (a plug-in's failure: name it, and where)
+        raise ControllerError(
+            f"controller {name!r}: factory(nominal, context) raised {type(exc).__name__}: {exc}"
+            f"{_where(exc)}; {FACTORY_IS}"
+        ) from exc
     missing = [m for m in ("reset", "compute") if not callable(getattr(ctrl, m, None))]
     if missing:
         kind = type(ctrl).__name__
         raise ControllerError(
-            f"controller {name!r}: its factory returned a {kind} without {', '.join(missing)}()"
+            f"controller {name!r}: its factory returned a {kind} without {', '.join(missing)}(), so it is "
+            f"not a controller factory; {FACTORY_IS}"
         )
     return ctrl
+
+
+#: what a controller factory is, for the messages (docs/controllers.md, §2)
+FACTORY_IS = (
+    "a factory is a callable factory(nominal, context) -> controller, the controller having reset(state, "
+    "task) and compute(t, state) (docs/controllers.md)"
+)
+
+
+def _signature_problem(factory: Any) -> str:
+    """Why ``factory`` cannot be called with two positional arguments ('' when it can, or is unknown)."""
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):  # no signature (some built-ins): the call will tell
+        return ""
+    try:
+        sig.bind(None, None)
+    except TypeError:
+        text = str(sig)
+        text = text if len(text) <= 60 else text[:56] + " …)"
+        return (
+            f"{getattr(factory, '__qualname__', type(factory).__name__)}{text} cannot take (nominal, context)"
+        )
+    return ""
+
+
+def _where(exc: BaseException) -> str:
+    """`` (at FILE:LINE)``: where the innermost frame of ``exc``'s traceback is ('' without one)."""
+    tb = exc.__traceback__
+    if tb is None:
+        return ""
+    while tb.tb_next is not None:
+        tb = tb.tb_next
+    return f" (at {tb.tb_frame.f_code.co_filename}:{tb.tb_lineno})"

@@ -26,6 +26,10 @@ import numpy as np
 _INERTIA_KEYS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
 
 
+#: the largest seed (63 bits, as ``balance_harness.errors.SEED_MAX``, which the command line checks)
+SEED_MAX = 2**63 - 1
+
+
 class InertialErrorsError(ValueError):
     """Invalid inertial errors (bad bound, unknown link, malformed file)."""
 
@@ -181,9 +185,11 @@ class InertialErrors:
                 them, so every other link gets the same errors.
 
         Raises:
-            InertialErrorsError: a negative bound, or a mass bound ≥ 100 %.
+            InertialErrorsError: a negative bound, a mass bound ≥ 100 %, or a seed outside [0, 2**63 − 1].
         """
         check_bounds(mass_error_pct, com_error_mm)
+        if not isinstance(seed, np.random.Generator) and not 0 <= seed <= SEED_MAX:
+            raise InertialErrorsError(f"seed {seed!r} is not allowed: a seed is an integer in [0, 2**63 - 1]")
         rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         names = list(link_names)
         scales = 1.0 + rng.uniform(-1.0, 1.0, size=len(names)) * (mass_error_pct / 100.0)
@@ -281,9 +287,16 @@ class InertialErrors:
             InertialErrorsError: the file is unreadable, not JSON, or malformed.
         """
         try:
-            text = Path(path).read_text()
+            data = Path(path).read_bytes()
         except OSError as exc:
             raise InertialErrorsError(f"cannot read errors file '{path}': {exc.strerror}") from exc
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise InertialErrorsError(
+                f"errors file '{path}' is not UTF-8 text: byte 0x{data[exc.start]:02x} at offset "
+                f"{exc.start}: {exc.reason}; a JSON file must be UTF-8"
+            ) from exc
         try:
             d = json.loads(text)
         except json.JSONDecodeError as exc:

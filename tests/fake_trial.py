@@ -6,6 +6,7 @@ from the environment, so they reach spawned workers and subprocesses):
 - ``FAKE_TRIAL_SLEEP``: seconds to sleep per trial (to kill a batch mid-way).
 - ``FAKE_TRIAL_CALLS``: a file to which each call appends ``cell trial controller``.
 - ``FAKE_TRIAL_FAIL``: comma-separated ``cell:trial:controller`` keys that raise ``RuntimeError``.
+- ``FAKE_TRIAL_LOG_BYTES``: :func:`fake_trial_logged`'s attachment size (default 4096).
 """
 
 from __future__ import annotations
@@ -76,3 +77,39 @@ def fake_trial_wrong_hash(spec: TrialSpec) -> dict[str, Any]:
 def fake_trial_not_a_dict(spec: TrialSpec) -> Any:
     """Returns garbage."""
     return 42
+
+
+class _Out:
+    """A controller's output as the recorder reads it: torques only."""
+
+    def __init__(self, tau: np.ndarray) -> None:
+        self.tau = tau
+
+
+def fake_trial_logged(spec: TrialSpec) -> dict[str, Any]:
+    """:func:`fake_trial`, writing a small real MCAP log to ``spec.log_path`` (through ``TrialRecorder``).
+
+    20 steps, flushed every 5 (4 chunks), and an incompressible attachment of ``$FAKE_TRIAL_LOG_BYTES``
+    bytes (deterministic in the seed), so that a log's size is known and a small disk fills up.
+    """
+    row = fake_trial(spec)
+    if spec.log_path is None:
+        return row
+    from balance_harness.logs.writer import TrialRecorder
+
+    size = int(os.environ.get("FAKE_TRIAL_LOG_BYTES", "4096"))
+    blob = random.Random(spec.seed).randbytes(size)
+    meta = {"controller": spec.controller, "cell": str(spec.cell), "trial": str(spec.trial)}
+    rec = TrialRecorder(spec.log_path, metadata=meta, attachments={"blob.bin": blob}, flush_every=5)
+    rng = np.random.default_rng(spec.seed)
+    try:
+        for k in range(20):
+            x = rng.normal(size=3)
+            rec.record(k * 0.002, np.zeros(10), np.zeros(9), _Out(x), x, x, x[:2], x, x, np.zeros(3))
+            if (k + 1) % rec.flush_every == 0:
+                rec.flush()
+    except BaseException:
+        rec.close({"status": "error"})
+        raise
+    rec.close(row)
+    return row

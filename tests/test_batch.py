@@ -312,6 +312,24 @@ def test_rerun_with_another_scenario_is_refused(tmp_path):
         run_batch(scen("duration=2.0"), tmp_path, **kw)
     with pytest.raises(UsageError, match=r"uncertainty.seed: stored 7, now 8"):
         run_batch(scen("uncertainty.seed=8"), tmp_path, **kw)
+    # another controller list: which controllers differ and how to proceed, briefly, whatever their tables
+    with pytest.raises(UsageError) as exc:
+        run_batch(scen('controllers=["classic", "robust_plus"]'), tmp_path, **kw)
+    assert str(exc.value) == (
+        f"'{tmp_path}' holds a batch of the controllers classic, robust; this run asks for classic, "
+        "robust_plus (not in it: robust_plus; left out: robust). To resume it, give the same list "
+        "(--controller classic --controller robust); to run these controllers, use another --out directory "
+        "(`balance-harness compare --paired` pairs the two batches' trials)"
+    )
+    with pytest.raises(UsageError, match=r"^'.*' holds a batch of the controllers classic, robust; .{,300}$"):
+        run_batch(scen('controllers=["classic"]'), tmp_path, **kw)
+    # many differing fields: the first five, and how many more
+    many = [f"controllers.classic.{k}=0.05" for k in ("w_posture", "w_force", "kp_posture", "cp_margin")]
+    with pytest.raises(UsageError, match=r"; and 1 more\. Use another --out directory") as exc:
+        run_batch(scen("duration=2.0", "uncertainty.seed=8", *many), tmp_path, **kw)
+    assert len(str(exc.value)) < 600
+    # the same controllers in another order resume
+    assert run_batch(scen('controllers=["robust", "classic"]'), tmp_path, **kw).ran == 0
     # more trials only extends the batch (trial seeds do not depend on the trial count)
     res = run_batch(scen("uncertainty.trials=5"), tmp_path, **kw)
     assert (res.skipped, res.ran) == (6, 4)
@@ -481,15 +499,60 @@ def test_cli_batch_cells_by_label_and_demo(tmp_path, fake_env, capsys):
     [
         (["--cells", "9"], "--cells 9: no such cell; allowed: 0=m10_c10"),
         (["--workers", "0"], "--workers 0 is not allowed: must be >= 1"),
-        (["--trials", "0"], "uncertainty.trials = 0 is out of range"),
+        (["--workers", "-2"], "--workers -2 is not allowed: must be >= 1"),
+        (["--trials", "0"], "--trials 0 is not allowed: must be >= 1 (trials per cell)"),
+        (["--trials", "-1"], "--trials -1 is not allowed: must be >= 1 (trials per cell)"),
+        (["--trials", "100001"], "uncertainty.trials = 100001 is out of range: allowed [1, 100000]"),
         (["--set", "duration=-1"], "duration = -1.0 is out of range"),
+        (
+            ["--set", "uncertainty.seed=-1"],
+            "uncertainty.seed = -1 is out of range: allowed [0, 9223372036854775807]",
+        ),
+        (["--cells", ""], "--cells '': no cell given; allowed: 0=m10_c10, 1=m10_c40, 2=m20_c10, 3=m20_c40"),
+        (["--cells", " , "], "--cells ' , ': no cell given; allowed: 0=m10_c10"),
+        (["--out", ""], "--out '': an empty path is not allowed: give a directory"),
+        (["--out", "{file}"], "--out '{file}' is a file, not a directory: give a new or existing directory"),
+        (["--out", "{file}/b"], "--out '{file}/b': '{file}' is a file, so no directory can be made under it"),
+        (
+            ["--controller", "os:getcwd"],
+            "controller 'os:getcwd' is not a controller factory: getcwd() cannot take (nominal, context); a "
+            "factory is a callable factory(nominal, context) -> controller",
+        ),
     ],
 )
 def test_cli_batch_bad_input(tmp_path, fake_env, capsys, args, msg):
     sp = tmp_path / "s.toml"
     sp.write_text(SCENARIO_TOML)
+    file = tmp_path / "a_file"
+    file.write_text("")
+    args = [a.format(file=file) for a in args]
+    if "os:getcwd" in args:  # the real trial loop builds every controller before the first trial
+        fake_env.delenv(batch.FAKE_TRIAL_ENV)
     assert main(["batch", str(sp), "--out", str(tmp_path / "b"), *args]) == 2
-    assert msg in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert msg.format(file=file) in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "b").exists() and file.read_text() == ""  # nothing written
+
+
+def test_cli_batch_refuses_a_scenario_that_is_not_utf8(tmp_path, fake_env, capsys):
+    sp = tmp_path / "s.toml"
+    sp.write_bytes(SCENARIO_TOML.replace('"fake"', '"f\xe9"').encode("latin-1"))
+    assert main(["batch", str(sp), "--out", str(tmp_path / "b")]) == 2
+    assert capsys.readouterr().err == (
+        f"error: scenario '{sp}' is not UTF-8 text: byte 0xe9 at offset 9 (line 1): invalid continuation "
+        "byte; a TOML file must be UTF-8 (save it as UTF-8)\n"
+    )
+    # a stored scenario.toml that is not UTF-8: the directory cannot be resumed, and says why
+    sp.write_text(SCENARIO_TOML)
+    out = tmp_path / "b"
+    assert main(["batch", str(sp), "--out", str(out), "--cells", "0", "--workers", "1", "--no-log"]) == 0
+    stored = out / "scenario.toml"
+    stored.write_bytes(stored.read_bytes() + b"# \xff\n")
+    capsys.readouterr()
+    assert main(["batch", str(sp), "--out", str(out), "--cells", "0", "--workers", "1", "--no-log"]) == 2
+    err = capsys.readouterr().err
+    assert f"'{stored}' is not a valid scenario (scenario '{stored}' is not UTF-8 text: byte 0xff" in err
+    assert len(err.strip().splitlines()) == 1
 
 
 def test_cli_batch_missing_scenario_and_bad_fake(tmp_path, fake_env, capsys):

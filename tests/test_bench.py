@@ -338,6 +338,15 @@ def test_bench_rejects_bad_ticks(capsys):
         assert f"{flag} {value}: must be" in capsys.readouterr().err
 
 
+def test_bench_refuses_a_json_path_it_cannot_write_before_timing(tmp_path, capsys):
+    file = tmp_path / "a_file"
+    file.write_text("")
+    assert main(["bench", "--json", str(file / "b.json")]) == 2
+    assert f"--json '{file / 'b.json'}': '{file}' is a file, not a directory" in capsys.readouterr().err
+    assert main(["bench", "--json", str(tmp_path)]) == 2
+    assert f"--json '{tmp_path}' is a directory: give a file path" in capsys.readouterr().err
+
+
 # proxsuite's SSE build, as the harness loads it (its AVX2/AVX-512 builds give results that depend on the
 # alignment of proxsuite's own heap buffers; docs/performance.md) and runs seed 5, then seed 6, then seed 5
 # again.

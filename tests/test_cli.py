@@ -52,12 +52,40 @@ def test_export_mjcf_loads_alone_and_passes_parity(nom, tmp_path):
         (["--com-error", "-1"], "CoM error -1.0 mm"),
         (["--robot", "hrp2"], "unknown robot 'hrp2'"),
         (["--errors-file", "/nonexistent/e.json"], "cannot read errors file"),
+        (["--seed", "-1"], f"--seed -1 is not allowed: a seed is an integer in [0, 2**63 - 1 = {2**63 - 1}]"),
+        (["--seed", str(2**63)], f"--seed {2**63} is not allowed: a seed is an integer in [0, 2**63 - 1"),
+        (["--timestep", "nan"], "--timestep nan is not allowed: must be > 0 and finite [s]"),
     ],
 )
 def test_export_mjcf_bad_input(tmp_path, capsys, args, msg):
     rc = main(["export-mjcf", *args, "--out", str(tmp_path / "x.xml")])
     assert rc == 2
-    assert msg in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert msg in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_export_mjcf_refuses_outputs_it_cannot_write_and_bad_files(tmp_path, capsys):
+    file = tmp_path / "a_file"
+    file.write_text("")
+    latin1 = tmp_path / "e.json"
+    latin1.write_bytes(b'{"links": {"caf\xe9": {}}}')
+    for args, msg in (
+        (["--out", str(file / "x.xml")], f"--out '{file / 'x.xml'}': '{file}' is a file, not a directory"),
+        (["--out", str(tmp_path)], f"--out '{tmp_path}' is a directory: give a file path"),
+        (["--out", ""], "--out '': an empty path is not allowed: give a file"),
+        (
+            ["--out", str(tmp_path / "x.xml"), "--errors-out", str(file / "e.json")],
+            f"--errors-out '{file / 'e.json'}': '{file}' is a file",
+        ),
+        (
+            ["--out", str(tmp_path / "x.xml"), "--errors-file", str(latin1)],
+            f"errors file '{latin1}' is not UTF-8 text: byte 0xe9 at offset 15: invalid continuation byte",
+        ),
+    ):
+        assert main(["export-mjcf", *args]) == 2, args
+        err = capsys.readouterr().err
+        assert msg in err and len(err.strip().splitlines()) == 1, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "e.json"]  # nothing written
 
 
 def test_errors_file_naming_unknown_link(tmp_path, capsys):

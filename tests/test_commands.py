@@ -220,3 +220,73 @@ def test_run_from_log_refuses_metadata_errors_that_are_not_the_attachments(
     bad.write_bytes(data[:at] + (b"2" if data[at : at + 1] != b"2" else b"3") + data[at + 1 :])
     line = _refused(capsys, LOG_COMMANDS["run --from-log"](bad, tmp_path))
     assert "errors differ from its errors.json attachment" in line
+
+
+# ---------------------------------------------------------------------------------------------------------
+# bad input: exit 2 and one line naming the path or the flag, the value and what is allowed
+
+SEED_RANGE = f"a seed is an integer in [0, 2**63 - 1 = {2**63 - 1}]"
+FACTORY_IS = "a factory is a callable factory(nominal, context) -> controller"
+
+
+@pytest.mark.parametrize(
+    "argv,msg",
+    [
+        (["--seed", "-1"], f"--seed -1 is not allowed: {SEED_RANGE}"),
+        (["--seed", str(2**63)], f"--seed {2**63} is not allowed: {SEED_RANGE}"),
+        (["--out", "{file}"], "--out '{file}' is a file, not a directory: give a new or existing directory"),
+        (
+            ["--out", "{file}/sub"],
+            "--out '{file}/sub': '{file}' is a file, so no directory can be made under it",
+        ),
+        (["--out", ""], "--out '': an empty path is not allowed: give a directory"),
+        (
+            ["--controller", "os:getcwd"],
+            "controller 'os:getcwd' is not a controller factory: getcwd() cannot take (nominal, context); "
+            + FACTORY_IS,
+        ),
+        (["--controller", "os:getenv"], "controller 'os:getenv': factory(nominal, context) raised TypeError"),
+        (
+            ["--controller", "builtins:slice"],
+            "controller 'builtins:slice': its factory returned a slice without reset, compute(), so it is "
+            "not a controller factory; " + FACTORY_IS,
+        ),
+    ],
+)
+def test_run_refuses_bad_input_in_one_line(tmp_path, capsys, argv, msg):
+    file = tmp_path / "a_file"
+    file.write_text("")
+    argv = [a.format(file=file) for a in argv]
+    line = _refused(capsys, ["run", "reach_fast", "--set", "duration=0.02", *argv])
+    assert msg.format(file=file) in line
+    assert not list(tmp_path.glob("*.json"))
+
+
+def test_run_refuses_a_scenario_that_is_not_utf8_and_takes_the_largest_seed(tmp_path, capsys):
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes(b'name = "x"\n# caf\xe9\n')
+    assert _refused(capsys, ["run", str(bad)]) == (
+        f"error: scenario '{bad}' is not UTF-8 text: byte 0xe9 at offset 16 (line 2): invalid continuation "
+        "byte; a TOML file must be UTF-8 (save it as UTF-8)"
+    )
+    # the largest seed runs; --out without a log is a new directory with the result alone
+    out = tmp_path / "new" / "dir"
+    argv = ["run", "reach_fast", "--seed", str(2**63 - 1), "--set", "duration=0.02", "--no-log"]
+    assert main([*argv, "--out", str(out)]) == 0
+    assert [p.name for p in out.iterdir()] == [f"classic-{2**63 - 1}.json"]
+
+
+def test_plot_cp_refuses_an_output_it_cannot_write(tmp_path, capsys):
+    file = tmp_path / "a_file"
+    file.write_text("")
+    log = tmp_path / "t.mcap"
+    for out, msg in (
+        (
+            file / "cp.png",
+            f"--out '{file / 'cp.png'}': '{file}' is a file, not a directory, so it cannot hold",
+        ),
+        (tmp_path, f"--out '{tmp_path}' is a directory: give a file path"),
+        ("", "--out '': an empty path is not allowed: give a file"),
+        (log, f"--out {log}: would overwrite the log"),
+    ):
+        assert msg in _refused(capsys, ["plot-cp", str(log), "--out", str(out)])

@@ -37,6 +37,14 @@ def test_side_by_side_has_both_counts_and_intervals(tmp_path, capsys):
     )
     assert main(["compare", str(tmp_path / "a"), str(tmp_path / "nope")]) == 2
     assert "no results.jsonl" in capsys.readouterr().err
+    c = tmp_path / "c.md"
+    for out, msg in (
+        (c / "x.md", f"--out '{c / 'x.md'}': '{c}' is a file, not a directory, so it cannot hold 'x.md'"),
+        (tmp_path, f"--out '{tmp_path}' is a directory: give a file path"),
+    ):
+        assert main(["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(out)]) == 2
+        err = capsys.readouterr()
+        assert err.err == f"error: {msg}\n" and not err.out
 
 
 def test_every_pair_of_controllers_is_counted():

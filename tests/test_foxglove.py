@@ -143,6 +143,12 @@ def test_cli_exports_a_truncated_log_and_refuses_bad_input(
     assert "no such file" in capsys.readouterr().err
     assert main(["export-foxglove", str(cut), "--rate", "0"]) == 2
     assert "--rate" in capsys.readouterr().err
+    assert main(["export-foxglove", str(cut), "--rate", "inf"]) == 2
+    assert "--rate inf: must be > 0 and finite [Hz]" in capsys.readouterr().err
+    assert main(["export-foxglove", str(cut), "--out", str(tmp_path)]) == 2
+    assert f"--out '{tmp_path}' is a directory: give a file path" in capsys.readouterr().err
+    assert main(["export-foxglove", str(cut), "--out", str(cut / "x.mcap")]) == 2
+    assert f"--out '{cut / 'x.mcap'}': '{cut}' is a file, not a directory" in capsys.readouterr().err
 
 
 JS = Path(__file__).resolve().parent / "js"

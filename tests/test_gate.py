@@ -61,3 +61,11 @@ def test_bad_input_is_named(dumps, capsys):
     assert main(["gate", "dump", str(states), str(other), "--controllers", "classic"]) == 0
     assert main(["gate", "compare", str(a), str(other)]) == 2
     assert "different quantities" in capsys.readouterr().err
+    for argv, msg in (
+        (["record", str(d / "x.npz"), "--cells", ""], "--cells '': no cell given"),
+        (["record", str(a / "x.npz")], f"OUT '{a / 'x.npz'}': '{a}' is a file, not a directory"),
+        (["dump", str(states), str(d), "--controllers", "classic"], f"OUT '{d}' is a directory"),
+        (["dump", str(states), str(d / "y.npz"), "--controllers", ","], "--controllers ',': no controller"),
+    ):
+        assert main(["gate", *argv]) == 2, argv
+        assert msg in capsys.readouterr().err, argv

@@ -141,7 +141,7 @@ LAYERS = (
     "cli",
 )
 #: what the lowest parts may import, where it is less than every part before them
-ALLOWED = {"errors": set(), "models": set(), "controllers": {"models"}, "logs": set()}
+ALLOWED = {"errors": set(), "models": set(), "controllers": {"models"}, "logs": {"errors"}}
 
 
 def part(module: str) -> str:

@@ -32,6 +32,10 @@ def test_sampling_is_seeded(nom):
     b = InertialErrors.sample(nom.links, 10, 10, seed=1)
     c = InertialErrors.sample(nom.links, 10, 10, seed=2)
     assert a == b and a != c
+    assert InertialErrors.sample(nom.links, 10, 10, seed=2**63 - 1) != a
+    for seed in (-1, 2**63):
+        with pytest.raises(InertialErrorsError, match=rf"seed {seed} is not allowed: .* \[0, 2\*\*63 - 1\]"):
+            InertialErrors.sample(nom.links, 10, 10, seed=seed)
 
 
 def test_zero_bounds_give_nominal(nom):
@@ -60,6 +64,11 @@ def test_unknown_link_and_malformed_files(nom, tmp_path):
         InertialErrors.read(p)
     with pytest.raises(InertialErrorsError, match="cannot read"):
         InertialErrors.read(tmp_path / "missing.json")
+    p.write_bytes(b'{"links": {}} \xff')
+    with pytest.raises(
+        InertialErrorsError, match=r"is not UTF-8 text: byte 0xff at offset 14: invalid start byte"
+    ):
+        InertialErrors.read(p)
     with pytest.raises(InertialErrorsError, match="mass_scale"):
         InertialErrors.from_dict({"links": {"base_link": {"mass_scale": -1.0}}}).validate(nom.links)
 

@@ -93,6 +93,15 @@ def broken(nominal, ctx):
     raise ControllerError("needs a gripper")
 
 
+def buggy(nominal, ctx):
+    return {}["gain"]
+
+
+class OneArgument:
+    def __init__(self, nominal):
+        pass
+
+
 PLUGIN = ControllerPlugin(lambda nominal, ctx: Hold(nominal, ctx), None, "a ControllerPlugin object")
 '''
 
@@ -152,6 +161,33 @@ def test_parameters_are_checked_against_the_schema(outside):
     nom = nominal("talos")
     with pytest.raises(ControllerError, match="returned a int without reset, compute"):
         make("tiny_controllers:not_a_controller", nom, _ctx())
+
+
+def test_a_callable_that_is_not_a_factory_is_named_with_what_a_factory_is(outside):
+    nom = nominal("talos")
+    factory_is = (
+        "a factory is a callable factory(nominal, context) -> controller, the controller having reset(state, "
+        "task) and compute(t, state) (docs/controllers.md)"
+    )
+    for name, why in (
+        ("os:getcwd", "is not a controller factory: getcwd() cannot take (nominal, context)"),
+        ("tiny_controllers:OneArgument", "is not a controller factory: OneArgument(nominal) cannot take"),
+        (
+            "builtins:slice",
+            "its factory returned a slice without reset, compute(), so it is not a controller",
+        ),
+        ("os:getenv", "factory(nominal, context) raised TypeError: str expected, not NominalModel (at "),
+        ("tiny_controllers:buggy", "factory(nominal, context) raised KeyError: 'gain' (at "),
+    ):
+        with pytest.raises(ControllerError) as exc:
+            make(name, nom, _ctx())
+        msg = str(exc.value)
+        assert msg.startswith(f"controller {name!r}") and why in msg and msg.endswith(factory_is), msg
+        assert "\n" not in msg
+    assert "tiny_controllers.py:" in msg  # where the factory failed
+    # a factory's own ControllerError is its message, unchanged
+    with pytest.raises(ControllerError, match="^needs a gripper$"):
+        make("tiny_controllers:broken", nom, _ctx())
     # a scenario reports them before any trial runs, naming the field
     with pytest.raises(ScenarioError, match='controllers."tiny_controllers:hold".gain = -1.0'):
         loads('[controllers."tiny_controllers:hold"]\ngain = -1.0\n')

@@ -255,6 +255,14 @@ def test_bad_files_exit_2_with_a_message(
     assert "no control step" in capsys.readouterr().err
     assert main(["replay", str(mcap), "--fell"]) == 2
     assert "batch directory" in capsys.readouterr().err
+    # --save where no file can be written: named before anything is read
+    for save, msg in (
+        (g / "x.rrd", f"--save '{g / 'x.rrd'}': '{g}' is a file, not a directory, so it cannot hold 'x.rrd'"),
+        (tmp_path, f"--save '{tmp_path}' is a directory: give a file path"),
+        ("", "--save '': an empty path is not allowed: give a file"),
+    ):
+        assert main(["replay", str(mcap), "--save", str(save)]) == 2
+        assert capsys.readouterr().err == f"error: {msg}\n"
 
 
 def test_batch_directory_lists_and_replays(

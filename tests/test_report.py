@@ -152,6 +152,11 @@ def test_report_bad_dir(tmp_path, capsys):
     (tmp_path / "results.jsonl").write_text("")
     assert main(["report", str(tmp_path)]) == 2
     assert "has no result rows yet" in capsys.readouterr().err
+    f = tmp_path / "results.jsonl"
+    assert main(["report", str(f)]) == 2
+    assert capsys.readouterr().err == (
+        f"error: report '{f}': a file, not a batch directory (one holding results.jsonl)\n"
+    )
 
 
 def test_reproduce_runs_both_tests_and_compares_with_the_paper(tmp_path, monkeypatch, capsys):

@@ -225,6 +225,31 @@ def test_unreadable_and_invalid_files(tmp_path):
         load(bad)
 
 
+def test_a_file_that_is_not_utf8_is_named_with_the_byte_offset(tmp_path):
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes('name = "x"\n# caf\u00e9\n'.encode("latin-1"))
+    with pytest.raises(ScenarioError) as exc:
+        load(bad)
+    assert str(exc.value) == (
+        f"scenario '{bad}' is not UTF-8 text: byte 0xe9 at offset 16 (line 2): invalid continuation byte; "
+        "a TOML file must be UTF-8 (save it as UTF-8)"
+    )
+
+
+@pytest.mark.parametrize("seed", [-1, 2**63, 10**20])
+def test_the_base_seed_is_a_63_bit_integer(seed):
+    with pytest.raises(
+        ScenarioError, match=rf"uncertainty.seed = {seed} is out of range: allowed \[0, {2**63 - 1}\]"
+    ):
+        loads(f"[uncertainty]\nseed = {seed}\n")
+    assert loads(f"[uncertainty]\nseed = {2**63 - 1}\n").uncertainty.seed == 2**63 - 1
+    # one range for every seed: the scenario's, the sampler's and the command line's (--seed)
+    from balance_harness import errors
+    from balance_harness.models import inertial
+
+    assert errors.SEED_MAX == inertial.SEED_MAX == 2**63 - 1
+
+
 def test_docs_schema_is_current():
     text = (ROOT / "docs" / "scenarios.md").read_text()
     assert schema_markdown() in text

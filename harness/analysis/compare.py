@@ -291,8 +291,9 @@ def _stored_seed(scenario: dict[str, Any]) -> Any:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     """Print (and optionally write) the side-by-side table of two batch directories."""
-    from balance_harness.errors import UsageError
+    from balance_harness.errors import UsageError, check_out_file
 
+    out = check_out_file(args.out) if args.out is not None else None
     dirs = (str(args.dir_a), str(args.dir_b))
     rows = []
     for d in dirs:
@@ -335,9 +336,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.paired:
         md += "\n" + errors_note(rows[0], rows[1]) + "\n"
     print(md)
-    if args.out:
-        Path(args.out).write_text(md)
-        print(f"wrote {args.out}")
+    if out is not None:
+        out.write_text(md)
+        print(f"wrote {out}")
     return 0
 
 

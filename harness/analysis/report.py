@@ -143,6 +143,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     """``balance-harness report DIR``."""
     from balance_harness.errors import UsageError
 
+    if Path(args.dir).exists() and not Path(args.dir).is_dir():
+        raise UsageError(f"report '{args.dir}': a file, not a batch directory (one holding {RESULTS_FILE})")
     paper = None
     if args.paper is not None:
         paper = next(t for t in PAPER_TABLES.values() if t.number == args.paper)

@@ -31,6 +31,7 @@ from typing import Any
 from balance_harness.analysis import report, results, tables
 from balance_harness.analysis.paper_tables import TABLE_2, TABLE_3, PaperTable
 from balance_harness.batches.jobs import (
+    WRITE_FAULT,
     BatchError,
     Executor,
     InflightWindow,
@@ -40,8 +41,15 @@ from balance_harness.batches.jobs import (
     _finish_row,
     run_job,
 )
-from balance_harness.errors import UsageError
-from balance_harness.trial.scenario import Scenario, ScenarioError, load, loads, select_controllers
+from balance_harness.errors import OutputError, UsageError, check_out_dir, is_write_fault
+from balance_harness.trial.scenario import (
+    Scenario,
+    ScenarioError,
+    load,
+    loads,
+    read_text,
+    select_controllers,
+)
 from balance_harness.trial.spec import (
     SINGLE_THREAD_ENV,
     TrialSpec,
@@ -80,6 +88,13 @@ NUMERICS_PACKAGES = ("mujoco", "pin", "proxsuite", "daqp", "numba", "numpy", "ex
 BATCH_FIELDS = ("cell", "trial", "cell_label", "errors_hash", "log_path", "status", "error")
 #: scenario fields that do not change any trial's result (may differ on a resumed run)
 _RESUMABLE_FIELDS = {("uncertainty", "trials")}
+#: what follows the message of a write refused while trials run
+STOPPED_NOTE = (
+    "the batch stopped; the rows written so far are kept and nothing false was recorded: free space (or "
+    "make the directory writable) and re-run the same command to resume"
+)
+#: what follows the message of a write refused before any trial ran
+_SETUP_NOTE = "the batch directory must be writable; nothing was run"
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -270,10 +285,52 @@ def scenario_differences(stored: Scenario, current: Scenario) -> list[str]:
     ]
 
 
+def controllers_difference(out_dir: Path, stored: Scenario, current: Scenario) -> str | None:
+    """The message refusing to resume a batch with other controllers (None: the same set, any order).
+
+    Short, whatever the controllers' tables hold: which controllers differ and how to proceed.
+    """
+    if set(stored.controllers) == set(current.controllers):
+        return None
+    added = [c for c in current.controllers if c not in stored.controllers]
+    left = [c for c in stored.controllers if c not in current.controllers]
+    what = "; ".join(
+        part
+        for part in (
+            f"not in it: {', '.join(added)}" if added else "",
+            f"left out: {', '.join(left)}" if left else "",
+        )
+        if part
+    )
+    same = " ".join(f"--controller {c}" for c in stored.controllers)
+    return (
+        f"'{out_dir}' holds a batch of the controllers {', '.join(stored.controllers)}; this run asks for "
+        f"{', '.join(current.controllers)} ({what}). To resume it, give the same list ({same}); to run "
+        "these controllers, use another --out directory (`balance-harness compare --paired` pairs the two "
+        "batches' trials)"
+    )
+
+
+def _listed(diffs: Sequence[str], most: int = 5) -> str:
+    """The first ``most`` differences, joined, and how many more there are."""
+    more = f"; and {len(diffs) - most} more" if len(diffs) > most else ""
+    return "; ".join(diffs[:most]) + more
+
+
 def _write_text_atomic(path: Path, text: str) -> None:
+    """Write ``path`` by a temporary file and a rename.
+
+    Raises:
+        OutputError: the file system refused it (the temporary file is removed).
+    """
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise OutputError(path, exc, _SETUP_NOTE) from exc
 
 
 def numerics_versions() -> dict[str, str]:
@@ -333,19 +390,23 @@ def prepare_dir(out_dir: Path, scenario: Scenario) -> results.ResultsFile:
             fewer trials per cell than it stores (both counts are named), or results without a stored
             scenario, or results of another numerical stack (:func:`_check_versions`), or a complete line
             of ``results.jsonl`` that is not a valid row (the line and the field are named).
+        OutputError: the directory, ``scenario.toml`` or ``versions.json`` cannot be written.
     """
-    out_dir.mkdir(parents=True, exist_ok=True)
+    _mkdir(out_dir)
     sp = out_dir / SCENARIO_FILE
     stored: Scenario | None = None
     if sp.exists():
         try:
-            stored = loads(sp.read_text())
+            stored = loads(read_text(sp))
         except ScenarioError as exc:
             raise UsageError(f"'{sp}' is not a valid scenario ({exc}); use another --out directory") from exc
+        other = controllers_difference(out_dir, stored, scenario)
+        if other is not None:
+            raise UsageError(other)
         diffs = scenario_differences(stored, scenario)
         if diffs:
             raise UsageError(
-                f"'{out_dir}' holds a batch of a different scenario; differing fields: {'; '.join(diffs)}. "
+                f"'{out_dir}' holds a batch of a different scenario; differing fields: {_listed(diffs)}. "
                 "Use another --out directory (or remove this one) to run this scenario"
             )
         have, want = stored.uncertainty.trials, scenario.uncertainty.trials
@@ -370,15 +431,38 @@ def prepare_dir(out_dir: Path, scenario: Scenario) -> results.ResultsFile:
     return existing
 
 
+def _mkdir(path: Path, note: str = _SETUP_NOTE) -> None:
+    """``mkdir -p``.
+
+    Raises:
+        OutputError: the file system refused it.
+    """
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:  # a file: left to the path checks (their message)
+        raise
+    except OSError as exc:
+        raise OutputError.of(exc, note=note) from exc
+
+
 @contextlib.contextmanager
 def _dir_lock(out_dir: Path) -> Iterator[None]:
-    """Exclusive lock of a batch directory (two batches appending to one results.jsonl would clash)."""
+    """Exclusive lock of a batch directory (two batches appending to one results.jsonl would clash).
+
+    Raises:
+        UsageError: another batch holds it.
+        OutputError: the lock file cannot be created (a read-only directory).
+    """
     try:
         import fcntl
     except ImportError:  # not POSIX: no lock
         yield
         return
-    with open(out_dir / LOCK_FILE, "w") as fh:
+    try:
+        lock = open(out_dir / LOCK_FILE, "w")  # noqa: SIM115 (closed below)
+    except OSError as exc:
+        raise OutputError(out_dir / LOCK_FILE, exc, _SETUP_NOTE) from exc
+    with lock as fh:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as exc:
@@ -390,7 +474,7 @@ def _dir_lock(out_dir: Path) -> Iterator[None]:
 
 
 class ResultsWriter:
-    """Appends rows to ``results.jsonl``, one ``write`` + fsync per row."""
+    """Appends rows to ``results.jsonl``, one ``write`` + fsync per row; a refused write leaves no trace."""
 
     def __init__(self, path: Path, existing: results.ResultsFile | None = None) -> None:
         """Open for appending, after cutting a last line without its newline (an interrupted write).
@@ -402,30 +486,55 @@ class ResultsWriter:
 
         Raises:
             UsageError: a complete line is not a valid row.
+            OutputError: the file cannot be opened for writing or cut (a read-only directory).
         """
         if existing is None:
             try:
                 existing = results.read_results(path)
             except results.ResultsError as exc:
                 raise UsageError(str(exc)) from exc
+        self.path = path
         self.existing = existing
-        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
-        if os.fstat(self._fd).st_size > existing.keep_bytes:
-            os.ftruncate(self._fd, existing.keep_bytes)
-        os.fsync(self._fd)
+        try:
+            self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        except OSError as exc:
+            raise OutputError(path, exc, _SETUP_NOTE) from exc
+        try:
+            if os.fstat(self._fd).st_size > existing.keep_bytes:
+                os.ftruncate(self._fd, existing.keep_bytes)
+            os.fsync(self._fd)
+        except OSError as exc:
+            os.close(self._fd)
+            raise OutputError(path, exc, _SETUP_NOTE) from exc
 
     def append(self, row: Mapping[str, Any]) -> None:
-        """Write one row as one JSON line and fsync it."""
+        """Write one row as one JSON line and fsync it.
+
+        Raises:
+            OutputError: the file system refused the write or the fsync (a full disk): the file is cut
+                back to its previous end, so that it holds no part of the row (should that cut fail
+                too, what is left is a last line without its newline, which a resumed batch cuts off).
+        """
         data = (json.dumps(row) + "\n").encode()
         view = memoryview(data)
-        while view:
-            n = os.write(self._fd, view)
-            view = view[n:]
-        os.fsync(self._fd)
+        end = None
+        try:
+            end = os.fstat(self._fd).st_size
+            while view:
+                n = os.write(self._fd, view)
+                view = view[n:]
+            os.fsync(self._fd)
+        except OSError as exc:
+            if end is not None:
+                with contextlib.suppress(OSError):
+                    os.ftruncate(self._fd, end)
+                    os.fsync(self._fd)
+            raise OutputError(self.path, exc, STOPPED_NOTE) from exc
 
     def close(self) -> None:
         """Close the file."""
-        os.close(self._fd)
+        with contextlib.suppress(OSError):  # every row was fsynced
+            os.close(self._fd)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -488,6 +597,9 @@ def run_batch(
     Raises:
         UsageError: bad workers, cells or executor; a directory of another scenario, or locked.
         BatchError: the executor broke (the rows written so far are kept).
+        OutputError: a write was refused (a read-only directory, a full disk): the journal, a log, the
+            directory. The batch stops at once; the rows written so far are kept, nothing false is recorded
+            (the trial whose log could not be written has no row: it runs again when resumed).
     """
     from balance_harness.trial.loop import run_trial
 
@@ -511,7 +623,7 @@ def run_batch(
             check_controllers(scenario)
         except ControllerError as exc:
             raise UsageError(str(exc)) from exc
-    out.mkdir(parents=True, exist_ok=True)
+    _mkdir(out)
     with _dir_lock(out):
         existing = prepare_dir(out, scenario)
         writer = ResultsWriter(out / RESULTS_FILE, existing)
@@ -551,7 +663,7 @@ def _run(
     for r in done.values():
         count(r)
     for lab in {j.cell_label for j in pending if j.spec.log_path is not None}:
-        (out / lab).mkdir(exist_ok=True)
+        _mkdir(out / lab)
     bar = tqdm(
         total=len(jobs),
         initial=len(done),
@@ -568,16 +680,36 @@ def _run(
         bar.set_postfix_str(f"falls {falls} errors={res.errors}", refresh=False)
 
     postfix()
+    rows = execute(pending, fn, min(n_workers, max(1, len(pending))))
     try:
-        for row in execute(pending, fn, min(n_workers, max(1, len(pending)))):
+        for row in rows:
+            fault = row.get(WRITE_FAULT)
+            if fault is not None:  # its log could not be written: no result, it runs again on resume
+                _remove_log(row)
+                raise OutputError(fault["path"], fault["reason"], STOPPED_NOTE)
             writer.append(row)
             res.ran += 1
             count(row)
             postfix()
             bar.update(1)
+    except OSError as exc:  # the executor's own write (e.g. a gathered Ray log)
+        if not is_write_fault(exc):
+            raise
+        raise OutputError.of(exc, note=STOPPED_NOTE) from exc
     finally:
+        close = getattr(rows, "close", None)
+        if close is not None:  # stop the executor now (its pool, its trials in flight)
+            close()
         bar.close()
     return res
+
+
+def _remove_log(row: Mapping[str, Any]) -> None:
+    """Remove the partial log of a trial that is not recorded (it is rewritten when the trial runs again)."""
+    path = row.get("log_path")
+    if isinstance(path, str) and path:
+        with contextlib.suppress(OSError):
+            os.unlink(path)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -615,6 +747,8 @@ def resolve_trial_fn() -> TrialFn:
 
 
 def _load_scenario(path: str, sets: list[str], trials: int | None) -> Scenario:
+    if trials is not None and trials < 1:
+        raise UsageError(f"--trials {trials} is not allowed: must be >= 1 (trials per cell)")
     overrides = list(sets)
     if trials is not None:
         overrides.append(f"uncertainty.trials={trials}")
@@ -654,9 +788,9 @@ def cmd_batch(args: argparse.Namespace) -> int:
     """``balance-harness batch SCENARIO.toml ...``."""
     trials = args.trials if args.trials is not None else (3 if args.demo else None)
     scenario = _load_scenario(args.scenario, select_controllers(args.controller, args.set or []), trials)
-    cells = parse_cells(args.cells, scenario) if args.cells else ([0] if args.demo else None)
+    cells = parse_cells(args.cells, scenario) if args.cells is not None else ([0] if args.demo else None)
     default_out = Path("logs") / (f"{scenario.name}-demo" if args.demo else scenario.name)
-    out = Path(args.out) if args.out else default_out
+    out = check_out_dir(args.out if args.out is not None else str(default_out))
     fn = resolve_trial_fn()
     executor: str | Executor = args.executor
     if args.executor == "ray":
@@ -730,8 +864,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             f"(it has: {', '.join(shipped) or 'none'})"
         )
     paths = [shipped[t.scenario] for t in REPRODUCE_TESTS]
+    out = check_out_dir(args.out)
     scenarios = [_load_scenario(str(p), args.set or [], args.trials) for p in paths]
-    out = Path(args.out)
     fn = resolve_trial_fn()
     parts = []
     n_errors = 0

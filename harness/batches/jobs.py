@@ -6,6 +6,8 @@ both build on this module; it imports neither of them.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import os
 import time
 import traceback
@@ -13,6 +15,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from balance_harness.errors import OutputError, describe_os_error
 from balance_harness.trial.schema import row_problems
 from balance_harness.trial.spec import RESULT_FIELDS, TrialSpec
 
@@ -22,6 +25,14 @@ TrialFn = Callable[[TrialSpec], Mapping[str, Any]]
 
 class BatchError(RuntimeError):
     """The batch could not go on (e.g. a worker process died); the rows written so far are kept."""
+
+
+#: the key of a row that is not a result: its trial stopped because a write was refused (its log could not
+#: be written, or the disk was full), ``{"path": ..., "reason": ...}``; the batch stops without recording
+#: it and re-runs the trial when resumed (:func:`write_fault`)
+WRITE_FAULT = "_write_fault"
+#: errno values that make any ``OSError`` of a trial a write fault: the disk, not the trial, is at fault
+_DISK_FULL = frozenset({errno.ENOSPC, errno.EDQUOT})
 
 
 @dataclass(frozen=True)
@@ -120,12 +131,34 @@ def _identity_problems(job: Job, res: Mapping[str, Any]) -> list[str]:
     ]
 
 
+def write_fault(exc: BaseException) -> dict[str, str] | None:
+    """``{"path", "reason"}`` of a refused write behind a trial's exception; None: the trial's own error.
+
+    A refused write is an :class:`~balance_harness.errors.OutputError` (a log the file system would not
+    take: :class:`~balance_harness.logs.metadata.LogWriteError`) or an ``OSError`` of a full disk (ENOSPC,
+    EDQUOT), the exception itself or one it was raised from or while handling.
+    """
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OutputError):
+            return {"path": str(e.path), "reason": e.reason}
+        if isinstance(e, OSError) and e.errno in _DISK_FULL:
+            path = os.fsdecode(e.filename) if e.filename is not None else "?"
+            return {"path": path, "reason": describe_os_error(e)}
+        e = e.__cause__ or e.__context__
+    return None
+
+
 def run_job(trial_fn: TrialFn, job: Job) -> dict[str, Any]:
     """Run one job and return its ``results.jsonl`` row; never raises for an error inside the trial.
 
-    A trial that raises is a row with ``status`` "error" and the traceback in ``error``. A trial whose row
-    lacks a :data:`~balance_harness.trial.spec.RESULT_FIELDS` field, or contradicts its spec (controller,
-    seed, bounds, cell, trial, errors hash), or breaks the result schema
+    A trial stopped by a refused write (:func:`write_fault`: its log could not be written, a full disk)
+    is no result: its row holds :data:`WRITE_FAULT`, which the batch does not record, and its partial log
+    is removed. A trial that raises otherwise is a row with ``status`` "error" and the traceback in
+    ``error``. A trial whose row lacks a :data:`~balance_harness.trial.spec.RESULT_FIELDS` field, or
+    contradicts its spec (controller, seed, bounds, cell, trial, errors hash), or breaks the result schema
     (:func:`balance_harness.trial.schema.row_problems`), is also an "error" row, keeping the metrics it
     returned and the spec's identity.
     """
@@ -138,10 +171,17 @@ def run_job(trial_fn: TrialFn, job: Job) -> dict[str, Any]:
         missing = [f for f in RESULT_FIELDS if f not in res and f != "errors_hash"]
         if missing:
             raise ValueError(f"the trial function's row lacks field(s) {', '.join(missing)}")
-    except Exception:
+    except Exception as exc:
         row = _base_row(job)
         row["wall_time_s"] = time.perf_counter() - t0
-        return _finish_row(job, row, "error", traceback.format_exc())
+        row = _finish_row(job, row, "error", traceback.format_exc())
+        fault = write_fault(exc)
+        if fault is not None:
+            row[WRITE_FAULT] = fault
+            if job.spec.log_path is not None:  # the trial runs again; its log is rewritten then
+                with contextlib.suppress(OSError):
+                    os.unlink(job.spec.log_path)
+        return row
     problems = _identity_problems(job, res)
     row = _base_row(job)
     row.update(res)

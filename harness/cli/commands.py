@@ -9,7 +9,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from balance_harness.errors import UsageError
+from balance_harness.errors import UsageError, check_out_dir, check_out_file, check_seed
 from balance_harness.models.inertial import InertialErrors, check_bounds
 
 
@@ -100,6 +100,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from balance_harness.trial.loop import run_trial
     from balance_harness.trial.spec import TrialSpec, controller_file_name, log_file_name
 
+    out = check_out_dir(args.out) if args.out is not None else None
     true_model = None
     if args.from_log:
         meta, errors, xml = _trial_from_log(Path(args.from_log))
@@ -116,7 +117,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         sets = sc_mod.select_controllers([args.controller] if args.controller else None, args.set or [])
         scenario = sc_mod.load(args.scenario, sets)
         controller = args.controller or scenario.controllers[0]
-        mass, com, seed = args.mass_error, args.com_error, args.seed
+        mass, com, seed = args.mass_error, args.com_error, check_seed(args.seed)
         check_bounds(mass, com)
         errors = None
         cell = trial = -1
@@ -132,16 +133,16 @@ def cmd_run(args: argparse.Namespace) -> int:
                     stacklevel=1,
                 )
     log_path = None
-    if args.out and not args.no_log:
-        out = Path(args.out)
+    if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        log_path = out / log_file_name(controller, seed)
+        if not args.no_log:
+            log_path = out / log_file_name(controller, seed)
     spec = TrialSpec(
         scenario, controller, mass, com, seed=seed, errors=errors, cell=cell, trial=trial, log_path=log_path
     )
     result = run_trial(spec, true_model=true_model)
-    if args.out:
-        (Path(args.out) / f"{controller_file_name(controller)}-{seed}.json").write_text(
+    if out is not None:
+        (out / f"{controller_file_name(controller)}-{seed}.json").write_text(
             json.dumps(result, indent=1) + "\n"
         )
     if args.json:
@@ -158,9 +159,11 @@ def cmd_plot_cp(args: argparse.Namespace) -> int:
     from balance_harness.analysis.plots import plot_capture_points
     from balance_harness.logs.reader import read_trial, require_steps
 
+    out = check_out_file(args.out) if args.out is not None else Path(args.log).with_suffix(".cp.png")
+    if out.resolve() == Path(args.log).resolve():
+        raise UsageError(f"--out {out}: would overwrite the log")
     log = read_trial(Path(args.log))
     require_steps(log, "plot-cp")
-    out = Path(args.out) if args.out else Path(args.log).with_suffix(".cp.png")
     plot_capture_points(log, out)
     print(f"wrote {out}" + (" (log truncated)" if log.truncated else ""))
     return 0
@@ -255,7 +258,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--com-error", type=float, default=0.0, help="CoM error bound [mm]: sampling and robust bound"
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the sampled errors")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampled errors, in [0, 2**63 - 1]")
     p.add_argument(
         "--errors-file", help="true robot's errors (JSON); the bounds still set the robust polytope"
     )

@@ -8,11 +8,18 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
-from balance_harness.errors import UsageError
+from balance_harness.errors import (
+    OutputError,
+    UsageError,
+    check_out_file,
+    check_seed,
+    is_write_fault,
+    os_error_message,
+)
 from balance_harness.models.inertial import InertialErrors, InertialErrorsError, check_bounds
 from balance_harness.models.robot import RobotError
 
@@ -38,15 +45,17 @@ def cmd_export_mjcf(args: argparse.Namespace) -> int:
     from balance_harness.models.robot import get_robot
 
     robot = get_robot(args.robot)
-    if args.timestep <= 0:
-        raise UsageError(f"--timestep {args.timestep} is not allowed: must be > 0 [s]")
+    if not (args.timestep > 0 and math.isfinite(args.timestep)):
+        raise UsageError(f"--timestep {args.timestep} is not allowed: must be > 0 and finite [s]")
+    check_seed(args.seed)
+    out = check_out_file(args.out)
+    errors_out = check_out_file(args.errors_out, "--errors-out") if args.errors_out is not None else None
     errors = _errors_from_args(args.robot, args)
     true = build_true_model(robot, errors, SimOptions(timestep=args.timestep))
-    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(true.xml)
-    if args.errors_out:
-        errors.write(args.errors_out)
+    if errors_out is not None:
+        errors.write(errors_out)
     m = true.model
     print(f"wrote {out} ({m.nbody - 1} bodies, {m.nu} motors, total mass {m.body_mass.sum():.6f} kg)")
     return 0
@@ -55,7 +64,7 @@ def cmd_export_mjcf(args: argparse.Namespace) -> int:
 def _add_error_args(p: argparse.ArgumentParser, required_seed: bool = False) -> None:
     p.add_argument("--mass-error", type=float, default=0.0, help="max mass error [%%] (uniform, per link)")
     p.add_argument("--com-error", type=float, default=0.0, help="max CoM error per axis [mm] (uniform)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the sampled errors")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampled errors, in [0, 2**63 - 1]")
     p.add_argument("--errors-file", help="JSON errors file (overrides sampling)")
 
 
@@ -120,7 +129,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         rc = int(args.func(args))
-    except (UsageError, InertialErrorsError, RobotError) as exc:
+    except (UsageError, OutputError, InertialErrorsError, RobotError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except _user_errors() as exc:
@@ -131,7 +140,22 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except OSError as exc:  # a write refused (read-only directory, full disk) that no command named
+        path = exc.filename if exc.filename is not None else _output_arg(args)
+        if not is_write_fault(exc) or path is None:
+            raise
+        print(f"error: {os_error_message(exc, path)}", file=sys.stderr)
+        return 2
     return rc
+
+
+def _output_arg(args: argparse.Namespace) -> str | None:
+    """The command's output path (``--out``, ``--save``, a report's directory), to name in a write error."""
+    for name in ("out", "save", "dir"):
+        value = getattr(args, name, None)
+        if isinstance(value, str) and value:
+            return value
+    return None
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from balance_harness.errors import OutputError
+
 #: value of ``layout["format"]``; bumped when a field or the layout changes meaning
 FORMAT = "balance-harness-trial/3"
 #: the second format (one ``Step`` message per control step on ``/step``), still read
@@ -80,6 +82,18 @@ class LogCorruptError(LogError):
     Its message names the file and the record (an attachment by its name, a chunk by the time of its first
     message and its byte offset). A file cut short (a killed trial) is truncated, not corrupt.
     """
+
+
+class LogWriteError(LogError, OutputError):
+    """A trial log that could not be written: the file system refused a write (full disk, read-only).
+
+    Its message names the file and the reason (``cannot write 'DIR/m10_c10/classic-0.mcap': No space left
+    on device (ENOSPC)``). A batch stops on it and re-runs the trial when resumed, instead of recording an
+    error row (docs/batches.md).
+    """
+
+    def __init__(self, path: str | Path, reason: OSError | str, note: str = "") -> None:
+        OutputError.__init__(self, path, reason, note)
 
 
 @functools.cache
@@ -142,6 +156,7 @@ __all__ = [
     "FORMAT_V2",
     "LogCorruptError",
     "LogError",
+    "LogWriteError",
     "MD_RECORDER",
     "READABLE_FORMATS",
     "TOPIC_STEP",

@@ -18,10 +18,15 @@ it as one chunk.
 Crash safety: :meth:`TrialRecorder.flush` closes the current chunk and flushes the file, so a trial that
 crashes or is killed leaves a file readable up to its last flush
 (:func:`balance_harness.logs.reader.read_trial` reads such a file linearly and sets ``truncated``).
+
+Write faults: a write the file system refuses (a full disk, a read-only directory: any ``OSError``) raises
+:class:`~balance_harness.logs.metadata.LogWriteError`, naming the file and the reason; the recorder is then
+spent (``flush`` raises it again, ``close`` only closes the file), and a batch re-runs the trial.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
@@ -43,6 +48,7 @@ from balance_harness.logs.metadata import (
     MD_VERSIONS,
     TOPIC_STEPS,
     LogError,
+    LogWriteError,
     attachment_media_type,
     distribution_version,
     encode_result,
@@ -171,7 +177,7 @@ class TrialRecorder:
         flush_every: steps per flush, i.e. per chunk (the trial loop flushes at this period).
 
     Raises:
-        LogError: the file cannot be created.
+        LogWriteError: the file cannot be created or its header written (full disk, read-only directory).
     """
 
     def __init__(
@@ -202,11 +208,33 @@ class TrialRecorder:
         self._hbuf = np.zeros((self._cap, 0))
         self._slices: list[tuple[str, int, int]] | None = None
         self._ctrl = [_Column(f, self._cap, None) for f in STEP_FIELDS if f.optional]
+        #: the write the file system refused (the recorder is spent); None: none
+        self._fault: LogWriteError | None = None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 (closed by close())
         except OSError as exc:
-            raise LogError(f"cannot create log '{self.path}': {exc.strerror}") from exc
+            raise LogWriteError(self.path, exc) from exc
+        try:
+            self._start(attachments)
+        except OSError as exc:
+            fault = self._fail(exc)
+            with contextlib.suppress(OSError):
+                self._file.close()
+            self._closed = True
+            raise fault from exc
+        #: wall time spent in the recorder so far: creating it (with its metadata and attachments), in
+        #: record() and in flush() [s]
+        self.busy_s = {"init": time.perf_counter() - t0, "record": 0.0, "flush": 0.0}
+
+    def _fail(self, exc: OSError) -> LogWriteError:
+        """Note a refused write: the recorder is spent."""
+        if self._fault is None:
+            self._fault = LogWriteError(self.path, exc)
+        return self._fault
+
+    def _start(self, attachments: Mapping[str, bytes] | None) -> None:
+        """The header, the metadata, the attachments, the schema and the channel, flushed."""
         self._writer = Writer(
             self._file,
             chunk_size=CHUNK_SIZE,
@@ -232,9 +260,6 @@ class TrialRecorder:
             topic=TOPIC_STEPS, message_encoding=MessageEncoding.Protobuf, schema_id=sid
         )
         self._file.flush()
-        #: wall time spent in the recorder so far: creating it (with its metadata and attachments), in
-        #: record() and in flush() [s]
-        self.busy_s = {"init": time.perf_counter() - t0, "record": 0.0, "flush": 0.0}
 
     @property
     def steps_recorded(self) -> int:
@@ -330,15 +355,20 @@ class TrialRecorder:
         """Build the buffered steps' ``StepBlock`` message, write it as one chunk and flush the file.
 
         Raises:
+            LogWriteError: the file system refused the write (full disk, read-only), now or before.
             LogError: the recorder is closed, or an integer field is out of its protobuf range.
         """
         t0 = time.perf_counter()
         try:
             self._flush()
+        except OSError as exc:
+            raise self._fail(exc) from exc
         finally:
             self.busy_s["flush"] += time.perf_counter() - t0
 
     def _flush(self) -> None:
+        if self._fault is not None:
+            raise self._fault
         if self._closed:
             raise LogError(f"flush() on the closed log '{self.path}'")
         n, slices = self._n, self._slices
@@ -389,25 +419,42 @@ class TrialRecorder:
     def close(self, summary: Mapping[str, Any] | None = None, /) -> None:
         """Flush the last steps, write the ``result`` metadata (if ``summary``), finish and close the file.
 
-        A second call does nothing. Never raises from the file's finishing once the data is flushed
-        (the loop calls it while handling the trial's own exception).
+        A second call does nothing. After a refused write (:class:`LogWriteError`, raised then) it only
+        closes the file, whose bytes stop where the file system refused them.
 
         Args:
             summary: the trial's result row; each value is JSON-encoded (numpy scalars allowed).
+
+        Raises:
+            LogWriteError: the file system refused a write of the last steps or of the footer.
         """
         if self._closed:
             return
-        try:
-            self.flush()
-            if summary is not None:
-                self._writer.add_metadata(MD_RESULT, encode_result(summary))
-            cost = {k: repr(v) for k, v in self.busy_s.items()}
-            cost["steps"] = str(self.steps_recorded)
-            self._writer.add_metadata(MD_RECORDER, cost)
-            self._writer.finish()
-        finally:
+        if self._fault is not None:
             self._closed = True
-            self._file.close()
+            with contextlib.suppress(OSError):  # the buffered bytes the file system refused, again
+                self._file.close()
+            return
+        try:
+            try:
+                self.flush()
+                if summary is not None:
+                    self._writer.add_metadata(MD_RESULT, encode_result(summary))
+                cost = {k: repr(v) for k, v in self.busy_s.items()}
+                cost["steps"] = str(self.steps_recorded)
+                self._writer.add_metadata(MD_RECORDER, cost)
+                self._writer.finish()
+            finally:
+                self._closed = True
+                self._file.close()
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                self._file.close()
+            raise self._fail(exc) from exc
+        except LogWriteError:
+            with contextlib.suppress(OSError):
+                self._file.close()
+            raise
 
     def __enter__(self) -> TrialRecorder:
         return self

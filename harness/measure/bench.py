@@ -117,7 +117,7 @@ from typing import Any
 import numpy as np
 
 from balance_harness.controllers.base import QPStatus
-from balance_harness.errors import UsageError
+from balance_harness.errors import UsageError, check_out_file
 from balance_harness.measure.timing import duration_stats as _stats
 
 DEFAULT_SCENARIO = "scenarios/reach_fast.toml"
@@ -1243,6 +1243,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     """Run the bench, print the table, optionally write the JSON."""
     if args.ticks < 1:
         raise UsageError(f"--ticks {args.ticks}: must be ≥ 1")
+    json_out = check_out_file(args.json, "--json") if args.json is not None else None
     if not (args.trial_duration > 0 and math.isfinite(args.trial_duration)):
         raise UsageError(f"--trial-duration {args.trial_duration}: must be > 0 [s]")
     if not (args.log_duration > 0 and math.isfinite(args.log_duration)):
@@ -1275,11 +1276,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         controllers,
     )
     print(format_table(report))
-    if args.json:
-        out = Path(args.json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(report, indent=1) + "\n")
-        print(f"wrote {out}")
+    if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(json.dumps(report, indent=1) + "\n")
+        print(f"wrote {json_out}")
     return 0
 
 

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from balance_harness.errors import UsageError
+from balance_harness.errors import UsageError, check_out_file
 
 QP_FIELDS = ("H", "g", "A", "b", "C", "lo", "up")
 TRUE_FIELDS = ("com", "com_vel", "cp", "hand", "points")
@@ -325,9 +325,12 @@ def compare(a_path: Path, b_path: Path, rtol: float) -> tuple[bool, str]:
 
 def _cells(arg: str) -> list[int]:
     try:
-        return [int(x) for x in arg.split(",") if x]
+        cells = [int(x) for x in arg.split(",") if x.strip()]
     except ValueError:
         raise UsageError(f"--cells {arg!r}: comma-separated cell indices, e.g. 0,3") from None
+    if not cells:
+        raise UsageError(f"--cells {arg!r}: no cell given; comma-separated cell indices, e.g. 0,3")
+    return cells
 
 
 def cmd_gate(args: argparse.Namespace) -> int:
@@ -335,14 +338,17 @@ def cmd_gate(args: argparse.Namespace) -> int:
     if args.gate_command == "record":
         if args.ticks < 1 or args.trials < 1:
             raise UsageError(f"--ticks {args.ticks}, --trials {args.trials}: both must be ≥ 1")
-        n = record(
-            args.scenario, _cells(args.cells), args.trials, args.ticks, args.controller, Path(args.out)
-        )
+        cells, out = _cells(args.cells), check_out_file(args.out, "OUT")
+        n = record(args.scenario, cells, args.trials, args.ticks, args.controller, out)
         print(f"recorded {n} trials × {args.ticks} ticks -> {args.out}")
         return 0
     if args.gate_command == "dump":
-        names = [x for x in args.controllers.split(",") if x]
-        steps = dump(Path(args.states), names, Path(args.out))
+        names = [x for x in args.controllers.split(",") if x.strip()]
+        if not names:
+            raise UsageError(
+                f"--controllers {args.controllers!r}: no controller given; comma-separated names"
+            )
+        steps = dump(Path(args.states), names, check_out_file(args.out, "OUT"))
         print(f"replayed {steps} steps -> {args.out}")
         return 0
     if not args.rtol > 0:

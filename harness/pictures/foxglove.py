@@ -39,7 +39,13 @@ from typing import Any
 
 import numpy as np
 
-from balance_harness.logs.metadata import MD_RESULT, TOPIC_STEP, LogError, attachment_media_type
+from balance_harness.logs.metadata import (
+    MD_RESULT,
+    TOPIC_STEP,
+    LogError,
+    LogWriteError,
+    attachment_media_type,
+)
 from balance_harness.logs.proto.step import Step
 from balance_harness.logs.reader import TrialLog, read_trial, require_steps, step_messages
 from balance_harness.logs.writer import chunk_compression
@@ -113,7 +119,8 @@ def export_foxglove(src: Path, out: Path, rate: float = DEFAULT_RATE) -> ExportS
         rate: rate of ``/tf``, ``/joint_states`` and ``/scene`` [Hz].
 
     Raises:
-        LogError: the log cannot be read or holds no control step, or ``out`` cannot be written.
+        LogError: the log cannot be read or holds no control step.
+        LogWriteError: ``out`` cannot be written (a read-only directory, a full disk).
         LogCorruptError: a record of the log fails its CRC (its attachment or chunk named).
     """
     from mcap.well_known import MessageEncoding, SchemaEncoding
@@ -130,42 +137,45 @@ def export_foxglove(src: Path, out: Path, rate: float = DEFAULT_RATE) -> ExportS
         out.parent.mkdir(parents=True, exist_ok=True)
         fh = open(out, "wb")  # noqa: SIM115 (closed below)
     except OSError as exc:
-        raise LogError(f"cannot create '{out}': {exc.strerror}") from exc
-    with fh:
-        w = Writer(fh, compression=chunk_compression(), index_types=IndexType.ALL, enable_data_crcs=True)
-        w.start(profile="", library="balance-harness export-foxglove")
-        for name, md in log.metadata.items():
-            w.add_metadata(name, md)
-        for name, data in log.attachments.items():
-            w.add_attachment(
-                create_time=0, log_time=0, name=name, media_type=attachment_media_type(name), data=data
-            )
-        from mcap_protobuf.schema import build_file_descriptor_set
+        raise LogWriteError(out, exc) from exc
+    try:
+        with fh:
+            w = Writer(fh, compression=chunk_compression(), index_types=IndexType.ALL, enable_data_crcs=True)
+            w.start(profile="", library="balance-harness export-foxglove")
+            for name, md in log.metadata.items():
+                w.add_metadata(name, md)
+            for name, data in log.attachments.items():
+                w.add_attachment(
+                    create_time=0, log_time=0, name=name, media_type=attachment_media_type(name), data=data
+                )
+            from mcap_protobuf.schema import build_file_descriptor_set
 
-        channels: dict[str, int] = {}
-        for topic, cls in {TOPIC_STEP: Step, **classes}.items():
-            sid = w.register_schema(
-                cls.DESCRIPTOR.full_name,
-                SchemaEncoding.Protobuf,
-                build_file_descriptor_set(cls).SerializeToString(),
-            )
-            channels[topic] = w.register_channel(topic, MessageEncoding.Protobuf, sid)
+            channels: dict[str, int] = {}
+            for topic, cls in {TOPIC_STEP: Step, **classes}.items():
+                sid = w.register_schema(
+                    cls.DESCRIPTOR.full_name,
+                    SchemaEncoding.Protobuf,
+                    build_file_descriptor_set(cls).SerializeToString(),
+                )
+                channels[topic] = w.register_channel(topic, MessageEncoding.Protobuf, sid)
 
-        def add(topic: str, lt: int, msg: Any, seq: int) -> None:
-            w.add_message(channels[topic], lt, msg.SerializeToString(), lt, sequence=seq)
-            counts[topic] = counts.get(topic, 0) + 1
+            def add(topic: str, lt: int, msg: Any, seq: int) -> None:
+                w.add_message(channels[topic], lt, msg.SerializeToString(), lt, sequence=seq)
+                counts[topic] = counts.get(topic, 0) + 1
 
-        for lt, seq, data in step_messages(log):
-            w.add_message(channels[TOPIC_STEP], lt, data, lt, sequence=seq)
-        counts[TOPIC_STEP] = log.n_steps
-        times = [round(float(x) * 1e9) for x in log.t[idx]]
-        add(TOPIC_ROBOT, times[0], _robot_scene(log, times[0], classes[TOPIC_ROBOT]), 0)
-        for i, k in enumerate(idx.tolist()):
-            lt = times[i]
-            add(TOPIC_TF, lt, _transforms(pics, i, lt, classes[TOPIC_TF]), k)
-            add(TOPIC_JOINTS, lt, _joints(log, k, lt, classes[TOPIC_JOINTS]), k)
-            add(TOPIC_SCENE, lt, _scene(log, pics, i, k, lt, classes[TOPIC_SCENE]), k)
-        w.finish()
+            for lt, seq, data in step_messages(log):
+                w.add_message(channels[TOPIC_STEP], lt, data, lt, sequence=seq)
+            counts[TOPIC_STEP] = log.n_steps
+            times = [round(float(x) * 1e9) for x in log.t[idx]]
+            add(TOPIC_ROBOT, times[0], _robot_scene(log, times[0], classes[TOPIC_ROBOT]), 0)
+            for i, k in enumerate(idx.tolist()):
+                lt = times[i]
+                add(TOPIC_TF, lt, _transforms(pics, i, lt, classes[TOPIC_TF]), k)
+                add(TOPIC_JOINTS, lt, _joints(log, k, lt, classes[TOPIC_JOINTS]), k)
+                add(TOPIC_SCENE, lt, _scene(log, pics, i, k, lt, classes[TOPIC_SCENE]), k)
+            w.finish()
+    except OSError as exc:  # a full disk
+        raise LogWriteError(out, exc) from exc
     cut = log.truncated or MD_RESULT not in log.metadata
     return ExportStats(out, counts, out.stat().st_size, time.perf_counter() - t0, truncated=cut)
 
@@ -340,9 +350,11 @@ def cmd_export(args: argparse.Namespace) -> int:
     src = Path(args.log)
     if not src.is_file():
         raise LogError(f"'{src}': no such file")
-    if not (args.rate > 0):
-        raise LogError(f"--rate {args.rate}: must be > 0 [Hz]")
-    out = Path(args.out) if args.out else src.with_suffix(".foxglove.mcap")
+    if not (0 < args.rate < float("inf")):
+        raise LogError(f"--rate {args.rate}: must be > 0 and finite [Hz]")
+    from balance_harness.errors import check_out_file
+
+    out = check_out_file(args.out) if args.out is not None else src.with_suffix(".foxglove.mcap")
     if out.resolve() == src.resolve():
         raise LogError(f"--out {out}: would overwrite the log")
     stats = export_foxglove(src, out, rate=args.rate)

@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import sys
 import time
@@ -43,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from balance_harness.errors import OutputError, check_out_file
 from balance_harness.logs.metadata import MD_RESULT, LogError, decode_result
 from balance_harness.logs.reader import TrialLog, check_log, read_trial, require_steps
 from balance_harness.pictures import derive
@@ -514,6 +516,7 @@ def replay(path: Path, *, save: Path | None = None, serve: bool = False, out: An
     Raises:
         LogError: unreadable, not a trial log, or no control step in it.
         LogCorruptError: a record of the log fails its CRC.
+        OutputError: ``save`` cannot be written (a read-only directory).
     """
     import rerun as rr
 
@@ -532,15 +535,25 @@ def replay(path: Path, *, save: Path | None = None, serve: bool = False, out: An
     bp = build_blueprint(log, pics.kin, polytope=pics.polytopes is not None)
     url = None
     if save is not None:
-        save.parent.mkdir(parents=True, exist_ok=True)
-        rec.save(save, default_blueprint=bp)
+        try:
+            save.parent.mkdir(parents=True, exist_ok=True)
+            rec.save(save, default_blueprint=bp)
+        except OSError as exc:
+            raise OutputError(save, exc) from exc
+        except RuntimeError as exc:  # rerun's: "Failed to create file: <reason> (os error 30), path: …"
+            raise OutputError(save, _rerun_os_error(exc)) from exc
     elif serve:
         url = rec.serve_grpc(default_blueprint=bp)
     else:
         _spawn_viewer(rec, bp)
     rec.send_recording_name(_title(log))
     stats = log_to_rerun(log, rec, pics=pics)
-    rec.flush(timeout_sec=60.0)
+    try:
+        rec.flush(timeout_sec=60.0)
+    except RuntimeError as exc:  # a file rerun could not write (a full disk: rerun logs why) times out
+        if save is None:
+            raise
+        raise OutputError(save, f"the recording was not written within 60 s (rerun: {exc})") from exc
     stats.seconds = time.perf_counter() - t0
     res = log.result
     fell = "" if res is None else (" fell" if res.get("fell") else " ok")
@@ -708,10 +721,18 @@ def _batch_trial_path(directory: Path, label: str) -> Path:
 # CLI
 
 
+def _rerun_os_error(exc: RuntimeError) -> OSError | str:
+    """The ``OSError`` behind rerun's ``Failed to create file: … (os error 30), path: …``, else its text."""
+    m = re.search(r"\(os error (\d+)\)", str(exc))
+    if m is None:
+        return str(exc).split(", path:")[0]
+    return OSError(int(m[1]), os.strerror(int(m[1])))
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     """``replay``: one log, or a batch directory."""
     path = Path(args.path)
-    save = Path(args.save) if args.save else None
+    save = check_out_file(args.save, "--save") if args.save is not None else None
     if save is not None and args.serve:
         raise LogError("--save and --serve are exclusive")
     if path.is_dir():

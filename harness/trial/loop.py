@@ -377,6 +377,8 @@ def check_controllers(scenario: Scenario) -> None:
         try:
             make_controller(name, nom, scenario, mass, com, task).reset(state, task)
         except ControllerError as exc:
+            if str(exc).startswith(f"controller {name!r}"):  # it names the controller already
+                raise
             raise ControllerError(f"controller {name!r} cannot be built: {exc}") from exc
 
 
@@ -645,8 +647,7 @@ def _make_recorder(
 
     if spec.log_path is None:
         raise ValueError("no log path")
-    spec.log_path.parent.mkdir(parents=True, exist_ok=True)
-    metadata = {
+    metadata = {  # TrialRecorder makes the directory (a refusal is its LogWriteError)
         "scenario": spec.scenario.to_toml(),
         "controller": spec.controller,
         "cell": str(spec.cell),

@@ -40,6 +40,7 @@ from balance_harness.controllers.params import (
     schema_rows,
     toml_key,
 )
+from balance_harness.models.inertial import SEED_MAX
 
 
 class ScenarioError(ParamsError):
@@ -117,7 +118,7 @@ class UncertaintyConfig:
     mass_error_pct: list[float] = _f([10.0, 20.0], "max mass errors of the grid [%]", 0.0, 99.999)
     com_error_mm: list[float] = _f([10.0, 20.0, 40.0], "max CoM errors of the grid [mm]", 0.0, 1000.0)
     trials: int = _f(100, "trials per grid cell [-]", 1, 100000)
-    seed: int = _f(0, "base seed: trial k of a cell draws its errors from (seed, cell, k)", 0, 2**63 - 1)
+    seed: int = _f(0, "base seed: trial k of a cell draws its errors from (seed, cell, k)", 0, SEED_MAX)
     exact_com_links: list[str] = _f(
         [],
         'links whose CoM the errors leave exact (glob patterns, e.g. ["arm_*", "head_*"]; an ablation): '
@@ -562,6 +563,31 @@ def scenario_path(name_or_path: str | Path) -> Path:
     )
 
 
+def read_text(path: Path, name: str | Path | None = None) -> str:
+    """A scenario file's text (TOML is UTF-8).
+
+    Args:
+        path: the file.
+        name: how the user named it (default: ``path``), for the messages.
+
+    Raises:
+        ScenarioError: unreadable, or not UTF-8 (the message names the file, the byte offset and its line).
+    """
+    name = path if name is None else name
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"cannot read scenario '{name}': {exc.strerror}") from exc
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise ScenarioError(
+            f"scenario '{name}' is not UTF-8 text: byte 0x{data[exc.start]:02x} at offset {exc.start} (line "
+            f"{line}): {exc.reason}; a TOML file must be UTF-8 (save it as UTF-8)"
+        ) from exc
+
+
 def load(
     path: str | Path, overrides: list[str] | None = None, *, resolve_controllers: bool = True
 ) -> Scenario:
@@ -570,11 +596,7 @@ def load(
     Raises:
         ScenarioError: no such file or shipped scenario, unreadable file, bad TOML, or a bad field.
     """
-    p = scenario_path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ScenarioError(f"cannot read scenario '{path}': {exc.strerror}") from exc
+    text = read_text(scenario_path(path), path)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
