@@ -470,3 +470,24 @@ def test_a_fresh_users_path_from_a_controller_of_their_own_to_a_paired_compariso
     ]
     assert main(["report", "A", "--no-plots"]) == 0
     assert "mine:make" in capsys.readouterr().out
+
+
+def test_the_readmes_controller_runs_as_it_says(tmp_path):
+    """The README's plug-in snippet, saved as ``mine.py`` outside the checkout, runs as ``mine:make``."""
+    import os
+    import re
+    import subprocess
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    (snippet,) = re.findall(r"```python\n(.*?)```", readme, flags=re.S)
+    (tmp_path / "mine.py").write_text(snippet)
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    cli = [sys.executable, "-m", "balance_harness"]
+    r = subprocess.run(
+        [*cli, "run", "reach_far", "--controller", "mine:make", "--set", "duration=1.0", "--json"],
+        cwd=tmp_path, env=env, capture_output=True, text=True,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    row = json.loads(r.stdout[r.stdout.index("{") :])
+    assert row["controller"] == "mine:make" and row["fell"] is False and row["steps"] == 500
