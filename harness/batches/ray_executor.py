@@ -22,6 +22,12 @@ Design:
 - **Same rows as the local pool.** The task runs the same :class:`~balance_harness.trial.spec.TrialSpec`; the
   row's ``log_path`` is the driver's path, as the local pool writes it. Ray reuses its worker processes
   across tasks, so per-process caches (``balance_harness.models.nominal.nominal``) are built once per worker.
+- **A local instance ends with its driver** (:mod:`balance_harness.batches.ray_reaper`): it is started
+  with ``address="local"`` (never an instance found through ``$RAY_ADDRESS``), in a temporary folder of its
+  own (Ray's ``session_*`` and the workers' temporary log folders), watched by a small process that, when
+  the driver ends in any way (``kill -9`` included), kills what is left of the instance and removes the
+  folder. The folders of dead drivers are removed at the next start. docs/ray.md says what stays and for
+  how long.
 - ``ray`` is imported only when this executor runs: the base install works without it.
 """
 
@@ -30,14 +36,18 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import re
 import shutil
 import socket
+import subprocess
+import sys
 import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from balance_harness.batches import ray_reaper
 from balance_harness.batches.jobs import (
     BatchError,
     InflightWindow,
@@ -57,6 +67,15 @@ LOG_MODES = ("gather", "shared")
 DEFAULT_MAX_RETRIES = 3
 #: seconds to wait for a TCP connection to ``--address HOST:PORT`` before giving up
 CONNECT_TIMEOUT_S = 5.0
+#: the variable naming, in a worker's environment, where its temporary log folders go (a local instance:
+#: inside the instance's folder); unset (a cluster), they go to the worker's ``tempfile.gettempdir()``
+LOG_TMP_ENV = "BALANCE_HARNESS_RAY_LOG_TMPDIR"
+#: a worker's temporary log folder is named ``balance-harness-log-<worker pid>-XXXXXXXX``
+LOG_TMP_PREFIX = "balance-harness-log-"
+#: seconds the driver waits for the watchdog to clean up after a batch
+WATCHDOG_WAIT_S = 10.0
+
+_stale_logs_removed = False  # this worker process has removed the log folders of dead workers
 
 
 def import_ray() -> Any:
@@ -107,7 +126,7 @@ def ray_task(trial_fn: TrialFn, job: Job, gather: bool) -> tuple[dict[str, Any],
     path = job.spec.log_path
     if not gather or path is None:
         return run_job(trial_fn, job), None
-    tmp = tempfile.mkdtemp(prefix="balance-harness-log-")
+    tmp = _log_tmpdir()
     try:
         local = Path(tmp) / path.name
         row = run_job(trial_fn, dataclasses.replace(job, spec=dataclasses.replace(job.spec, log_path=local)))
@@ -115,6 +134,126 @@ def ray_task(trial_fn: TrialFn, job: Job, gather: bool) -> tuple[dict[str, Any],
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return row, data
+
+
+def _log_tmpdir() -> str:
+    """A new temporary folder for one task's log, in ``$BALANCE_HARNESS_RAY_LOG_TMPDIR`` if set.
+
+    Without it (a cluster's worker), the first call of each worker process first removes the folders
+    left in ``tempfile.gettempdir()`` by workers of this node that died mid-trial (their pid is gone).
+    """
+    global _stale_logs_removed
+    parent = os.environ.get(LOG_TMP_ENV) or None
+    if parent is not None:
+        os.makedirs(parent, exist_ok=True)
+    elif not _stale_logs_removed:
+        _stale_logs_removed = True
+        remove_dead_workers_log_dirs(Path(tempfile.gettempdir()))
+    return tempfile.mkdtemp(prefix=f"{LOG_TMP_PREFIX}{os.getpid()}-", dir=parent)
+
+
+def remove_dead_workers_log_dirs(parent: Path) -> list[Path]:
+    """Remove this user's ``balance-harness-log-<pid>-*`` folders in ``parent`` whose process is gone.
+
+    Returns:
+        The folders removed.
+    """
+    pattern = re.compile(re.escape(LOG_TMP_PREFIX) + r"(\d+)-")
+    uid = os.getuid() if hasattr(os, "getuid") else None
+    removed = []
+    try:
+        entries = list(parent.iterdir())
+    except OSError:
+        return []
+    for d in entries:
+        m = pattern.match(d.name)
+        if m is None or int(m[1]) == os.getpid() or ray_reaper.start_time(int(m[1])) is not None:
+            continue
+        try:
+            st = d.lstat()
+        except OSError:
+            continue
+        if d.is_dir() and not d.is_symlink() and (uid is None or st.st_uid == uid):
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d)
+    return removed
+
+
+def _start_watchdog(root: Path) -> tuple[subprocess.Popen[bytes], int] | None:
+    """Start the watchdog of ``root`` (:func:`balance_harness.batches.ray_reaper.watch`).
+
+    Returns:
+        (the process, the pipe's write end: closing it, or this process ending, sets the watchdog off);
+        None if it cannot be started (the instance is still removed at the end of a batch that returns or
+        raises, not after a ``kill -9``).
+    """
+    read_end, write_end = os.pipe()  # not inheritable: no Ray process holds it open
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-I", "-S", ray_reaper.__file__, "watch", str(root)],
+            stdin=read_end,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,  # no Ctrl-C, closed terminal or process-group kill of the driver's
+        )
+    except OSError:
+        os.close(write_end)
+        return None
+    finally:
+        os.close(read_end)
+    with open(root / ray_reaper.OWNER_FILE, "a") as fh:
+        fh.write(ray_reaper.owner_line(proc.pid))
+    return proc, write_end
+
+
+def _stop_watchdog(watchdog: tuple[subprocess.Popen[bytes], int] | None) -> None:
+    if watchdog is None:
+        return
+    proc, write_end = watchdog
+    os.close(write_end)
+    try:
+        proc.wait(timeout=WATCHDOG_WAIT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+@contextlib.contextmanager
+def local_instance_folder() -> Iterator[Path]:
+    """The folder of a local Ray instance, watched; removed (with what is left of the instance) at the end.
+
+    First removes the folders of local instances whose driver and watchdog are gone
+    (:func:`balance_harness.batches.ray_reaper.remove_stale`).
+    """
+    ray_reaper.remove_stale()
+    base = ray_reaper.base_dir()
+    base.mkdir(parents=True, exist_ok=True)
+    root = Path(tempfile.mkdtemp(prefix=ray_reaper.ROOT_PREFIX, dir=base))
+    try:
+        (root / ray_reaper.OWNER_FILE).write_text(ray_reaper.owner_line(os.getpid()))
+        watchdog = _start_watchdog(root)
+    except BaseException:
+        shutil.rmtree(root, ignore_errors=True)
+        raise
+    try:
+        yield root
+    finally:
+        _stop_watchdog(watchdog)
+        ray_reaper.remove(root)  # already done by the watchdog, unless it could not run
+
+
+@contextlib.contextmanager
+def _session_env(root: Path) -> Iterator[None]:
+    """``$BALANCE_HARNESS_RAY_SESSION=root`` while the instance's processes are started (they inherit it)."""
+    old = os.environ.get(ray_reaper.SESSION_ENV)
+    os.environ[ray_reaper.SESSION_ENV] = str(root)
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(ray_reaper.SESSION_ENV, None)
+        else:
+            os.environ[ray_reaper.SESSION_ENV] = old
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
@@ -137,8 +276,9 @@ class RayExecutor:
 
     Attributes:
         address: Ray cluster address (``ray.init(address=...)``); None: start a local Ray instance with
-            ``num_cpus=workers``, shut down at the end. If Ray is already initialized in this process it
-            is used as it is (and left running).
+            ``num_cpus=workers`` in a folder of its own (:func:`local_instance_folder`), shut down and
+            removed at the end. If Ray is already initialized in this process it is used as it is (and
+            left running).
         logs: ``"gather"`` (workers return the MCAP bytes, the driver writes them) or ``"shared"``
             (workers write into the batch directory, which every node mounts at the same path).
         max_retries: Ray retries of a task whose worker died.
@@ -173,26 +313,36 @@ class RayExecutor:
             yield
             return
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage reports sent anywhere
-        try:
-            from balance_harness.trial.spec import SINGLE_THREAD_ENV
+        from balance_harness.trial.spec import SINGLE_THREAD_ENV
 
-            env = {"env_vars": dict(SINGLE_THREAD_ENV)}  # one thread per library in every worker
-            if self.address is None:
+        env_vars = dict(SINGLE_THREAD_ENV)  # one thread per library in every worker
+        if self.address is not None:
+            try:
+                ray.init(address=self.address, logging_level="WARNING", runtime_env={"env_vars": env_vars})
+            except ConnectionError as exc:
+                msg = f"--address {self.address}: cannot connect to a Ray cluster ({exc})"
+                raise UsageError(msg) from exc
+            try:
+                yield
+            finally:
+                ray.shutdown()
+            return
+        with local_instance_folder() as root:
+            env_vars[LOG_TMP_ENV] = str(root / "logs")
+            with _session_env(root):
                 ray.init(
+                    address="local",  # a new instance, even with $RAY_ADDRESS set or another one running
                     num_cpus=workers,
                     include_dashboard=False,
                     logging_level="WARNING",
                     _node_ip_address="127.0.0.1",  # a private instance: loopback only
-                    runtime_env=env,
+                    _temp_dir=str(root),
+                    runtime_env={"env_vars": env_vars},
                 )
-            else:
-                ray.init(address=self.address, logging_level="WARNING", runtime_env=env)
-        except ConnectionError as exc:
-            raise UsageError(f"--address {self.address}: cannot connect to a Ray cluster ({exc})") from exc
-        try:
-            yield
-        finally:
-            ray.shutdown()
+            try:
+                yield
+            finally:
+                ray.shutdown()
 
     def __call__(self, jobs: Sequence[Job], trial_fn: TrialFn, workers: int) -> Iterator[dict[str, Any]]:
         """Run ``jobs`` as Ray tasks, yielding each row as its task finishes.
