@@ -18,6 +18,7 @@ function                       rows                                        paper
 :func:`capture_point`          ``(C, lo, up)``: the predicted capture      eq. (2), robust: eq. (3b)
                                point in the support polygon
 :func:`robust_offsets`         the right-hand side lowered per row         eqs. (4)–(6), both bounds
+:func:`chance_offsets`         ``min(q_j(ε), eq. 5's bound)`` per row      §5.1 (robust_chance)
 :func:`reach_cost` and         ``(H, g)``, or ``(A, b)`` with the error    Table 1's reach task
 :func:`reach_error_rows`       as variables
 :func:`posture_cost`,          ``(H, g)``                                  Table 1
@@ -390,6 +391,42 @@ def robust_offsets(
     return out
 
 
+def chance_offsets(
+    nom: NominalModel, polytopes: list[LinkPolytope], method: str, epsilon: float, a: np.ndarray,
+    G: np.ndarray, y_nom: np.ndarray, B: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """§5.1's probabilistic uncertainty (``robust_chance``): ``offset_j = min(sqrt(2 ln(1/ε)) σ_j, eq. 5)``.
+
+    The told distribution: every moving link's mass and each axis of its CoM independent and uniform in
+    its box ``U_i`` (:func:`balance_harness.controllers.robust_bound.box_polytopes`: half-widths ``δm_i``,
+    ``δ_ia``, centres ``m̂_i``, ``ĉ_i``). Linearized about the centres, the CoM error along row ``j`` is
+    ``Σ_i [Δm_i B_j (a_i + G_i ĉ_i − y(φ̂)) + m̂_i B_j G_i Δc_i] / m̂_tot``, a sum of independent uniform
+    terms of variance::
+
+        σ_j² = Σ_i [δm_i² (B_j (a_i + G_i ĉ_i − y(φ̂)))² + m̂_i² Σ_a δ_ia² (G_iᵀ B_jᵀ)_a²] / (3 m̂_tot²),
+
+    each sub-Gaussian with its variance as proxy, so that ``P(error_j > sqrt(2 ln(1/ε)) σ_j) ≤ ε``
+    (Chernoff). The offset is capped by :func:`robust_offsets` of ``method``.
+    """
+    by_name = {p.name: p for p in polytopes}
+    boxes = [by_name[name].box for name in nom.links]
+    assert all(b is not None for b in boxes), "robust_chance's distribution is uniform on boxes"
+    m_lo = np.array([b[0] for b in boxes])  # type: ignore[index]
+    m_hi = np.array([b[1] for b in boxes])  # type: ignore[index]
+    c_lo = np.array([b[2] for b in boxes])  # type: ignore[index]
+    c_hi = np.array([b[3] for b in boxes])  # type: ignore[index]
+    m_mid, dm = 0.5 * (m_lo + m_hi), 0.5 * (m_hi - m_lo)
+    c_mid, dc = 0.5 * (c_lo + c_hi), 0.5 * (c_hi - c_lo)
+    t = a + np.einsum("nab,nb->na", G, c_mid)  # each link's nominal point (xy) [m]
+    sigma = np.empty(len(B))
+    for j, row in enumerate(B):
+        gb = G.transpose(0, 2, 1) @ row  # (N, 3): G_iᵀ B_jᵀ
+        var = (dm * ((t - y_nom) @ row)) ** 2 + m_mid**2 * ((gb * dc) ** 2).sum(axis=1)
+        sigma[j] = math.sqrt(var.sum() / 3.0) / nom.total_mass
+    worst = robust_offsets(nom, polytopes, method, a, G, y_nom, B)
+    return np.minimum(worst, math.sqrt(2.0 * math.log(1.0 / epsilon)) * sigma)
+
+
 # ---------------------------------------------------------------------------------------------------------
 # costs
 
@@ -450,6 +487,8 @@ class Setup:
             (robust+, ``c + α ċ``).
         method: the robust bound, ``"exact"`` or ``"paper"``.
         polytopes: the moving links' uncertainty polytopes.
+        epsilon: ``robust_chance``'s ε (§5.1, :func:`chance_offsets`; with ``bounded = "com"``); None: the
+            robust bound alone.
     """
 
     nom: NominalModel
@@ -460,17 +499,18 @@ class Setup:
     bounded: str | None = None
     method: str = "exact"
     polytopes: tuple[LinkPolytope, ...] = ()
+    epsilon: float | None = None
 
 
 def setup(
     nom: NominalModel, cfg: TSIDConfig, q0: np.ndarray, task: ReachTask, bounded: str | None = None,
-    method: str = "exact", polytopes: tuple[LinkPolytope, ...] = (),
+    method: str = "exact", polytopes: tuple[LinkPolytope, ...] = (), epsilon: float | None = None,
 ) -> Setup:  # fmt: skip
     """The references a TSID controller takes at reset from the state ``q0``: the posture and the soles."""
     data = nom.model.createData()
     pin.framesForwardKinematics(nom.model, data, q0)
     soles = (data.oMf[nom.sole_frames[0]].copy(), data.oMf[nom.sole_frames[1]].copy())
-    return Setup(nom, cfg, task, q0[np.asarray(nom.idx_q)].copy(), soles, bounded, method, polytopes)
+    return Setup(nom, cfg, task, q0[np.asarray(nom.idx_q)].copy(), soles, bounded, method, polytopes, epsilon)
 
 
 @dataclass(frozen=True)
@@ -572,7 +612,10 @@ def build_qp(s: Setup, q: np.ndarray, v: np.ndarray) -> QP:
         alpha = None if s.bounded == "com" else cp.alpha
         a, G = link_maps(nom, q, v, alpha)
         y = terms.com[:2] + (0.0 if alpha is None else alpha * terms.com_vel[:2])
-        offsets = robust_offsets(nom, list(s.polytopes), s.method, a, G, y, cp.B)
+        if s.epsilon is None:
+            offsets = robust_offsets(nom, list(s.polytopes), s.method, a, G, y, cp.B)
+        else:
+            offsets = chance_offsets(nom, list(s.polytopes), s.method, s.epsilon, a, G, y, cp.B)
 
     diagonal = cfg.solver.diagonal_hessian
     n = nv + 12 + (3 if diagonal else 0)

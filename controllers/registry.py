@@ -2,7 +2,7 @@
 
 A name resolves, in this order, to:
 
-1. a built-in controller (:data:`BUILTINS`: ``classic``, ``robust``, ``robust_plus``);
+1. a built-in controller (:data:`BUILTINS`: ``classic``, ``robust``, ``robust_plus``, ``robust_chance``);
 2. an entry point of the group :data:`ENTRY_POINT_GROUP` (``balance_harness.controllers``) of an
    installed distribution;
 3. ``package.module:factory``, an object importable from ``sys.path``.
@@ -94,11 +94,7 @@ def controller(params: type | None = None, description: str = "") -> Callable[[A
 
 def _tsid_factory(kind: str) -> Factory:
     def make(nominal: Any, ctx: ControllerContext) -> Controller:
-        from balance_harness.controllers.robust import (
-            RobustConfig,
-            RobustPlusTSIDController,
-            RobustTSIDController,
-        )
+        from balance_harness.controllers.robust import RobustPlusTSIDController, RobustTSIDController
         from balance_harness.controllers.tsid import TSIDConfig, TSIDController
 
         if len(nominal.sole_frames) != 2 or len(nominal.robot.sole_corners()) != 4:
@@ -106,9 +102,7 @@ def _tsid_factory(kind: str) -> Factory:
                 f"controller {ctx.name!r}: the TSID controllers hold two rectangular soles; robot "
                 f"'{nominal.robot.name}' has {len(nominal.sole_frames)} sole(s)"
             )
-        params = (
-            ctx.params if ctx.params is not None else (RobustConfig() if kind != "classic" else TSIDConfig())
-        )
+        params = ctx.params if ctx.params is not None else _tsid_params(kind)()
         base = {f.name: getattr(params, f.name) for f in dataclasses.fields(TSIDConfig)}
         base["dt"] = ctx.control_period
         cfg = TSIDConfig(**base)
@@ -116,9 +110,16 @@ def _tsid_factory(kind: str) -> Factory:
             return TSIDController(nominal, cfg)
         from balance_harness.controllers.robust_bound import box_polytopes
 
-        cls = RobustTSIDController if kind == "robust" else RobustPlusTSIDController
         method = getattr(params, "bound", "exact")
         polys = box_polytopes(nominal, ctx.mass_error_pct, ctx.com_error_mm, ctx.exact_com_links)
+        if kind == "robust_chance":
+            from balance_harness.controllers.robust_chance import RobustChanceTSIDController
+
+            return RobustChanceTSIDController(
+                nominal, cfg, mass_error_pct=ctx.mass_error_pct, com_error_mm=ctx.com_error_mm,
+                polytopes=polys, method=method, epsilon=getattr(params, "epsilon", 1e-3),
+            )  # fmt: skip
+        cls = RobustTSIDController if kind == "robust" else RobustPlusTSIDController
         return cls(
             nominal, cfg, mass_error_pct=ctx.mass_error_pct, com_error_mm=ctx.com_error_mm, polytopes=polys,
             method=method,
@@ -132,6 +133,10 @@ def _tsid_params(kind: str) -> type:
         from balance_harness.controllers.tsid import TSIDConfig
 
         return TSIDConfig
+    if kind == "robust_chance":
+        from balance_harness.controllers.robust_chance import RobustChanceConfig
+
+        return RobustChanceConfig
     from balance_harness.controllers.robust import RobustConfig
 
     return RobustConfig
@@ -142,6 +147,8 @@ BUILTINS: dict[str, str] = {
     "classic": "TSID with capture-point inequalities on the nominal model (paper §2, eq. 2)",
     "robust": "TSID with the robust capture-point rows of the CoM term over inertial polytopes (paper §3)",
     "robust_plus": "robust TSID bounding the CoM and CoM-velocity terms together (paper §5.1, future work)",
+    "robust_chance": "robust TSID whose CoM rows take min(the (1 − ε) quantile bound of the CoM error under "
+    "uniform link errors, the robust bound) (paper §5.1, future work)",
 }
 
 

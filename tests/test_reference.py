@@ -1,12 +1,12 @@
 """The fast path builds the reference formulation's QP, entry by entry, on recorded closed-loop states.
 
 The states come from closed-loop trials of ``reach_fast`` (Test 2) at 20 %/40 mm, driven by the robust
-controller (``gate record``); every built-in controller is run through them (``gate.replay``): classic,
-robust with each bound, robust+. At each state the reference (:mod:`balance_harness.controllers.reference`,
-plain NumPy on Pinocchio's Python calls) builds the QP from the same state and the same reset, and each
-of ``H, g, A, b, C, lo, up`` must agree with the fast path's to ``1e-10 · max(1, max|ref|)``; the screened
-QP is the full QP's first rows; on relaxed states the relaxed QP's data agree; the torques of the
-reference's QP, solved by the same solver, agree with the controller's.
+controller (``gate record``); every built-in controller is run through them (``gate.replay``): classic, robust
+with each bound, robust+, robust_chance. At each state the reference
+(:mod:`balance_harness.controllers.reference`, plain NumPy on Pinocchio's Python calls) builds the QP from the
+same state and the same reset, and each of ``H, g, A, b, C, lo, up`` must agree with the fast path's to
+``1e-10 · max(1, max|ref|)``; the screened QP is the full QP's first rows; on relaxed states the relaxed QP's
+data agree; the torques of the reference's QP, solved by the same solver, agree with the controller's.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from balance_harness.controllers import reference as ref
 from balance_harness.controllers.base import QPStatus
 from balance_harness.controllers.qp import INF, QPData
 from balance_harness.controllers.robust_bound import box_polytopes
+from balance_harness.controllers.robust_chance import RobustChanceConfig
 from balance_harness.controllers.solve import SolvePolicy
 from balance_harness.measure import gate
 from balance_harness.trial.loop import exact_com_links
@@ -40,7 +41,7 @@ RTOL_TAU_SOLVED = 1e-8
 COUNTS = ("states", "relaxed", "held", "solved", "tau_over_rtol")
 CELL = 5  # m20_c40 of reach_fast
 TRIALS, TICKS = 2, 520  # 1040 states per controller
-BOUNDED = {"classic": None, "robust": "com", "robust_plus": "com_vel"}
+BOUNDED = {"classic": None, "robust": "com", "robust_plus": "com_vel", "robust_chance": "com"}
 
 
 def _paper_bound(states: Path, out: Path) -> Path:
@@ -91,11 +92,14 @@ def _setup(step: gate.ReplayedStep) -> ref.Setup:
     name = step.meta["controller"]
     polys: tuple = ()
     method = "exact"
+    epsilon = None
     if BOUNDED[name] is not None:
         method = sc.params_of(name).get("bound", "exact")
         mass, com = step.meta["mass_error_pct"], step.meta["com_error_mm"]
         polys = tuple(box_polytopes(nom, mass, com, exact_com_links(sc, nom)))
-    return ref.setup(nom, ctrl.cfg, step.q0, step.task, BOUNDED[name], method, polys)
+    if name == "robust_chance":
+        epsilon = sc.params_of(name).get("epsilon", RobustChanceConfig().epsilon)
+    return ref.setup(nom, ctrl.cfg, step.q0, step.task, BOUNDED[name], method, polys, epsilon)
 
 
 def _compare(states: Path, controllers: list[str]) -> dict[str, dict[str, float]]:
@@ -191,6 +195,19 @@ def test_classic_robust_and_robust_plus_build_the_reference_qp(states):
 def test_robust_with_the_papers_bound_builds_the_reference_qp(states):
     res = _compare(states["paper"], ["robust"])
     _check(res)
+
+
+def test_robust_chance_builds_the_reference_qp(states):
+    """robust_chance (§5.1): rows lowered by min(sqrt(2 ln(1/ε)) σ_j, the exact bound), as the reference."""
+    res = _compare(states["exact"], ["robust_chance"])
+    _check(res)
+    assert res["robust_chance"]["solved"] > 0, res
+    # the quantile bound, not the cap, sets its offsets: they are below the robust controller's
+    step = next(gate.replay(states["exact"], ["robust_chance"]))
+    s = _setup(step)
+    chance = ref.build_qp(s, step.state.q, step.state.v).offsets
+    robust = ref.build_qp(replace(s, epsilon=None), step.state.q, step.state.v).offsets
+    assert np.all(chance < robust) and np.all(chance > 0.0), (chance, robust)
 
 
 def test_a_changed_block_fails_the_comparison(states):

@@ -249,8 +249,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--controller",
         default=None,
-        help="a built-in (classic, robust, robust_plus), an entry point or package.module:factory "
-        "(balance-harness list controllers); default: the scenario's first controller",
+        help="a built-in (classic, robust, robust_plus, robust_chance), an entry point or "
+        "package.module:factory (balance-harness list controllers); default: the scenario's first controller",
     )
     p.add_argument(
         "--mass-error", type=float, default=0.0, help="mass error bound [%%]: sampling and robust bound"

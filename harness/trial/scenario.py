@@ -212,7 +212,7 @@ _SECTIONS: dict[str, type] = {
     "fall": FallConfig,
 }
 #: the built-in TSID controllers, whose tables the first layout's keys go into (:func:`migrate`)
-TSID_BUILTINS = ("classic", "robust", "robust_plus")
+TSID_BUILTINS = ("classic", "robust", "robust_plus", "robust_chance")
 #: first-layout ``[task]`` keys that are TSID parameters
 _LEGACY_TASK_KEYS = ("kp_posture", "kd_posture", "w_reach", "w_posture", "w_force")
 #: first-layout ``[balance]`` keys renamed in the TSID tables
@@ -663,6 +663,7 @@ def schema_markdown() -> str:
     The scenario's own keys, then the parameters of the built-in controllers (their schemas).
     """
     from balance_harness.controllers.robust import RobustConfig
+    from balance_harness.controllers.robust_chance import RobustChanceConfig
     from balance_harness.controllers.tsid import TSIDConfig
 
     head = ["| key | default | allowed | meaning |", "|---|---|---|---|"]
@@ -679,8 +680,9 @@ def schema_markdown() -> str:
     add(schema_rows(DisturbanceConfig, "disturbance[]."))
     rows += [
         "",
-        "Parameters of the built-in TSID controllers, `[controllers.classic]`, `[controllers.robust]` and "
-        "`[controllers.robust_plus]` (`controllers.<name>.<key>`; `bound`: the robust ones only; "
+        "Parameters of the built-in TSID controllers, `[controllers.classic]`, `[controllers.robust]`, "
+        "`[controllers.robust_plus]` and `[controllers.robust_chance]` (`controllers.<name>.<key>`; `bound`: "
+        "the robust ones only; `epsilon`: `robust_chance` only; "
         "`solver.<key>`: the `[controllers.<name>.solver]` table, the solver and the numerics):",
         "",
         *head,
@@ -688,5 +690,8 @@ def schema_markdown() -> str:
     tsid = schema_rows(TSIDConfig, "controllers.<name>.")
     add(tsid)
     tsid_keys = {r[0] for r in tsid}
-    add([r for r in schema_rows(RobustConfig, "controllers.<name>.") if r[0] not in tsid_keys])
+    robust = [r for r in schema_rows(RobustConfig, "controllers.<name>.") if r[0] not in tsid_keys]
+    add(robust)
+    known = tsid_keys | {r[0] for r in robust}
+    add([r for r in schema_rows(RobustChanceConfig, "controllers.<name>.") if r[0] not in known])
     return "\n".join(rows) + "\n"
