@@ -14,6 +14,7 @@ KEYS = (
     "classic_step_us",
     "robust_step_us",
     "robust_plus_step_us",
+    "robust_chance_step_us",
     "robust_exact_bound_us",
     "robust_bound_us",
     "qp_solve_us",
@@ -61,6 +62,7 @@ def test_bench_writes_every_key(tmp_path, capsys):
         "log_size_mb",
         "logged_wall_ratio",
         "replay_s",
+        "robust_chance_step_ratio",
     ):
         assert isinstance(r[k], float) and math.isfinite(r[k]) and r[k] > 0.0, (k, r[k])
     runs = r["trial_realtime_factor_runs"]  # the factors are the medians of the runs

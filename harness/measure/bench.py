@@ -8,6 +8,9 @@ as in the trial). Each quantity is reported as the median and the 90th percentil
 * ``classic_step_us`` / ``robust_step_us``: ``controller.compute(t, state)`` (state in → torques out),
   (the same whether the trial is logged or not: the log records what the step computed);
 * ``robust_plus_step_us``: the same for the robust+ controller;
+* ``robust_chance_step_us``: the same for the chance-constrained controller, timed interleaved tick by tick
+  with the robust one on the robust trial's states, and ``robust_chance_step_ratio``: the median of their
+  per-tick ratio (robust_chance / robust);
 * ``robust_exact_bound_us``: :meth:`balance_harness.controllers.robust_bound.RobustBound.offsets_into` with
   the exact method (the robust controller's default), ``robust_bound_us``: the same with the paper's eqs. 4–6,
   and ``robust_link_placements_us``: :meth:`balance_harness.controllers.kinematics.LinkKinematics.update`
@@ -128,6 +131,7 @@ TARGETS: tuple[tuple[str, str, float], ...] = (
     ("classic_step_us", "max", 250.0),
     ("robust_step_us", "max", 250.0),
     ("robust_plus_step_us", "max", 275.0),
+    ("robust_chance_step_ratio", "max", 1.05),
     ("robust_exact_bound_us", "max", 10.0),
     ("trial_realtime_factor_logged", "min", 5.0),
     ("log_size_mb", "max", 2.0),
@@ -625,6 +629,9 @@ def run_bench(
     rec_p = _record_trial(sc, "robust_plus", ticks, trial_duration)
     plus = _time_controller(nom, sc, "robust_plus", rec_p, ticks)
     report["robust_plus_step_us"] = _stats(plus["step"])
+    robust_again, chance = _replay(nom, [(sc, "robust"), (sc, "robust_chance")], rec_r, ticks)
+    report["robust_chance_step_us"] = _stats(chance["step"])
+    report["robust_chance_step_ratio"] = float(np.median(chance["step"] / robust_again["step"]))
     report["robust_exact_bound_us"] = _stats(robust["exact_bound"])
     report["robust_bound_us"] = _stats(robust["bound"])
     report["robust_link_placements_us"] = _stats(robust["placements"])
