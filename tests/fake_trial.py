@@ -20,6 +20,18 @@ import numpy as np
 
 from balance_harness.trial.spec import RESULT_FIELDS, TrialSpec
 
+#: a small scenario for batches of fake trials: 2 controllers × 4 cells × 3 trials
+SCENARIO_TOML = """\
+name = "fake"
+duration = 1.0
+controllers = ["classic", "robust"]
+[uncertainty]
+mass_error_pct = [10.0, 20.0]
+com_error_mm = [10.0, 40.0]
+trials = 3
+seed = 7
+"""
+
 
 def outcome(seed: int, controller: str) -> tuple[bool, float]:
     """(fell, u): one uniform draw per seed shared by both controllers, so outcomes are correlated."""

@@ -15,21 +15,10 @@ from balance_harness.models.inertial import InertialErrors
 from balance_harness.models.nominal import nominal
 from balance_harness.trial.scenario import loads
 from balance_harness.trial.spec import RESULT_FIELDS, TIMING_FIELDS, trial_seed
-from tests.fake_trial import fake_trial, fake_trial_not_a_dict, fake_trial_wrong_hash, outcome
+from tests.fake_trial import SCENARIO_TOML, fake_trial, fake_trial_not_a_dict, fake_trial_wrong_hash, outcome
 
 FAKE = "tests.fake_trial:fake_trial"
 REPO = Path(__file__).resolve().parents[1]
-
-SCENARIO_TOML = """\
-name = "fake"
-duration = 1.0
-controllers = ["classic", "robust"]
-[uncertainty]
-mass_error_pct = [10.0, 20.0]
-com_error_mm = [10.0, 40.0]
-trials = 3
-seed = 7
-"""
 
 
 def scen(*overrides):

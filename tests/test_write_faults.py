@@ -34,20 +34,10 @@ from balance_harness.logs.reader import read_trial
 from balance_harness.logs.writer import TrialRecorder
 from balance_harness.trial.scenario import loads
 from balance_harness.trial.spec import TIMING_FIELDS
-from tests.fake_trial import fake_trial, fake_trial_logged
+from tests.fake_trial import SCENARIO_TOML, fake_trial, fake_trial_logged
 
 pytestmark = pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs /proc/self/fd (Linux)")
 
-SCENARIO_TOML = """\
-name = "fake"
-duration = 1.0
-controllers = ["classic", "robust"]
-[uncertainty]
-mass_error_pct = [10.0, 20.0]
-com_error_mm = [10.0, 40.0]
-trials = 3
-seed = 7
-"""
 ENOSPC_TEXT = r"No space left on device \(ENOSPC\)"
 
 
