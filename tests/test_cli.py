@@ -116,7 +116,7 @@ def test_list_controllers_robots_scenarios(capsys):
     assert "controllers.robust.cp_margin = 0.0  ([0.0, 0.1])" in out
     assert main(["list", "scenarios"]) == 0
     names = [ln.split()[0] for ln in capsys.readouterr().out.splitlines()]
-    assert names == ["g1_reach", "push_recovery", "reach_far", "reach_fast", "romeo_reach"]
+    assert names == ["g1_push", "g1_reach", "push_recovery", "reach_far", "reach_fast", "romeo_reach"]
     assert main(["list", "controllers", "mpc"]) == 2
     assert "unknown controller 'mpc'" in capsys.readouterr().err
 
@@ -233,7 +233,7 @@ def test_bench_controller_option_times_those_controllers(monkeypatch, capsys):
 @pytest.mark.parametrize(
     "args,msg",
     [
-        (["run", "reach_fart"], "no shipped scenario of that name (shipped: g1_reach, push_recovery"),
+        (["run", "reach_fart"], "no shipped scenario of that name (shipped: g1_push, g1_reach"),
         (["run", "reach_far", "--controller", "mpc"], "controllers[0] = 'mpc': unknown controller 'mpc'"),
         (
             ["run", "reach_far", "--set", "controllers.classic.cp_margin=0.5"],

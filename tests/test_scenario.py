@@ -7,7 +7,9 @@ from balance_harness.trial.scenario import ScenarioError, from_dict, load, loads
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("name", ["reach_far", "reach_fast", "push_recovery", "romeo_reach", "g1_reach"])
+@pytest.mark.parametrize(
+    "name", ["reach_far", "reach_fast", "push_recovery", "romeo_reach", "g1_reach", "g1_push"]
+)
 def test_shipped_scenarios_load_and_round_trip(name):
     s = load(ROOT / "scenarios" / f"{name}.toml")
     assert s.name == name and s.substeps == 2 and len(s.cells) >= 1

@@ -98,6 +98,28 @@ def test_push_recovery_400_n_falls_earlier() -> None:
     assert stated(row["fall_time_s"], 2.1, 0.1), row["fall_time_s"]  # "400 N at 2.1 s"
 
 
+def test_g1_push_default_push_recovered_with_room_to_spare() -> None:
+    row = trial("g1_push")  # the default push, 40 N
+    assert scenario("g1_push").disturbance[0].force == 40.0
+    assert stands(row), row
+    assert stated(row["task_error_mm"], 0.7, 0.1), row["task_error_mm"]  # "ends 0.7 mm from where it was"
+    assert stated(row["min_cp_margin_real_mm"], 61, 1), row["min_cp_margin_real_mm"]  # "61 mm inside"
+
+
+def test_g1_push_threshold_between_90_and_92_5_n() -> None:
+    recovered = trial("g1_push", force=90.0)
+    assert stands(recovered), recovered
+    assert stated(recovered["min_cp_margin_real_mm"], 4.8, 0.1), recovered["min_cp_margin_real_mm"]
+    assert stated(recovered["task_error_mm"], 1.0, 0.1), recovered["task_error_mm"]  # "ends 1.0 mm"
+    fell = trial("g1_push", force=92.5)
+    assert fell["fell"] is True, fell
+    assert stated(fell["fall_time_s"], 3.2, 0.1), fell["fall_time_s"]  # "falls at 3.2 s"
+    assert fell["fall_time_s"] > 3.0  # "not yet ... at 3 s": the reason the trial lasts 6 s
+    harder = trial("g1_push", force=150.0)
+    assert harder["fell"] is True, harder
+    assert stated(harder["fall_time_s"], 1.9, 0.1), harder["fall_time_s"]  # "150 N falls at 1.9 s"
+
+
 # --- reach_far (Test 1) ----------------------------------------------------------------------------------
 
 
