@@ -5,7 +5,7 @@
 # Run from the repository root after `make demo` (or `make .venv/.installed`):
 #   bash docs/results/study2/run.sh                 # every section, in order
 #   bash docs/results/study2/run.sh push power      # only these sections
-# Sections: grid zero_error hardware power push g1 throughput.
+# Sections: grid zero_error hardware power push g1 throughput earlier.
 set -euo pipefail
 B=.venv/bin/balance-harness
 OUT=docs/results/study2
@@ -98,11 +98,18 @@ throughput() {
   commit $OUT/throughput
 }
 
+# 6b. The first study's ablations and harder cell (docs/results/study/) are kept, not re-run: their
+#     controllers' numerics are unchanged, which a re-run of the first 3 robots of every batch checks.
+earlier() {
+  .venv/bin/python $OUT/spot_check.py --out $OUT/earlier --workers "$W"
+  commit $OUT/earlier
+}
+
 sections=("$@")
-[ ${#sections[@]} -gt 0 ] || sections=(grid zero_error hardware power push g1 throughput)
+[ ${#sections[@]} -gt 0 ] || sections=(grid zero_error hardware power push g1 throughput earlier)
 for s in "${sections[@]}"; do
   case $s in
-    grid|zero_error|hardware|power|push|g1|throughput) "$s" ;;
-    *) echo "run.sh: unknown section '$s' (allowed: grid zero_error hardware power push g1 throughput)" >&2; exit 2 ;;
+    grid|zero_error|hardware|power|push|g1|throughput|earlier) "$s" ;;
+    *) echo "run.sh: unknown section '$s' (allowed: grid zero_error hardware power push g1 throughput earlier)" >&2; exit 2 ;;
   esac
 done
