@@ -62,6 +62,11 @@ def stood_mean(trials: dict[int, dict[str, Any]], keep: list[int] | None = None)
     return float(np.mean(v)) if v else math.nan
 
 
+def mm(x: float) -> str:
+    """A length [mm] to 0.1 mm; — for none (every trial fell)."""
+    return "—" if math.isnan(x) else f"{x:.1f}"
+
+
 def fisher_p(a: int, n1: int, b: int, n2: int) -> float:
     """Two-sided Fisher exact p of ``a/n1`` against ``b/n2`` (tables as likely as the observed or less)."""
     k, n = a + b, n1 + n2
@@ -109,7 +114,7 @@ def grid_section(lines: list[str]) -> None:
             for ctrl in FIVE:
                 t = cell[ctrl]
                 k = sum(bool(r["fell"]) for r in t.values())
-                vals.append(f"{falls(k, len(t))}; {stood_mean(t):.1f}")
+                vals.append(f"{falls(k, len(t))}; {mm(stood_mean(t))}")
             lines.append(f"| {c} | " + " | ".join(vals) + " |")
         lines += [
             "",
@@ -183,7 +188,7 @@ def batch_table(lines: list[str], title: str, dirs: dict[str, Path]) -> None:
             for ctrl in FIVE:
                 t = cell.get(ctrl, {})
                 k = sum(bool(r["fell"]) for r in t.values())
-                vals.append(f"{falls(k, len(t))}; {stood_mean(t):.1f}" if t else "—")
+                vals.append(f"{falls(k, len(t))}; {mm(stood_mean(t))}" if t else "—")
             lines.append(f"| {name}, {c} | " + " | ".join(vals) + " |")
     lines.append("")
 
@@ -213,8 +218,11 @@ def time_section(lines: list[str]) -> None:
     bench = HERE / "throughput" / "bench.json"
     if bench.exists():
         b = json.loads(bench.read_text())
-        ref = b.get("reference_us", b.get("reference", {}).get("reference_us"))
-        lines.append(f"The bench's reference_us in the same sitting: {ref}.")
+        ref = b["reference_us"]
+        lines.append(
+            "The bench's reference_us in the same sitting (`throughput/bench.json`): "
+            f"median {ref['median']:.1f} µs (p90 {ref['p90']:.1f} µs)."
+        )
     lines.append("")
 
 
