@@ -75,12 +75,21 @@ def stands(row: dict[str, Any]) -> bool:
 # --- push_recovery ---------------------------------------------------------------------------------------
 
 
-def test_push_recovery_default_push_recovered_with_room_to_spare() -> None:
-    row = trial("push_recovery")  # the default push, 150 N
-    assert scenario("push_recovery").disturbance[0].force == 150.0
+@pytest.mark.parametrize(
+    "name,force,error_mm,margin_mm",
+    [
+        ("push_recovery", 150.0, 1.0, 47),  # "150 N ... 47 mm inside ... ends 1.0 mm from where it was"
+        ("g1_push", 40.0, 0.7, 61),  # "40 N ... 61 mm inside ... ends 0.7 mm from where it was"
+    ],
+)
+def test_default_push_recovered_with_room_to_spare(
+    name: str, force: float, error_mm: float, margin_mm: int
+) -> None:
+    row = trial(name)  # the scenario's default push
+    assert scenario(name).disturbance[0].force == force
     assert stands(row), row
-    assert stated(row["task_error_mm"], 1.0, 0.1), row["task_error_mm"]  # "ends 1.0 mm from where it was"
-    assert stated(row["min_cp_margin_real_mm"], 47, 1), row["min_cp_margin_real_mm"]  # "47 mm inside"
+    assert stated(row["task_error_mm"], error_mm, 0.1), row["task_error_mm"]
+    assert stated(row["min_cp_margin_real_mm"], margin_mm, 1), row["min_cp_margin_real_mm"]
 
 
 def test_push_recovery_threshold_between_245_and_250_n() -> None:
@@ -96,14 +105,6 @@ def test_push_recovery_400_n_falls_earlier() -> None:
     row = trial("push_recovery", force=400.0)
     assert row["fell"] is True, row
     assert stated(row["fall_time_s"], 2.1, 0.1), row["fall_time_s"]  # "400 N at 2.1 s"
-
-
-def test_g1_push_default_push_recovered_with_room_to_spare() -> None:
-    row = trial("g1_push")  # the default push, 40 N
-    assert scenario("g1_push").disturbance[0].force == 40.0
-    assert stands(row), row
-    assert stated(row["task_error_mm"], 0.7, 0.1), row["task_error_mm"]  # "ends 0.7 mm from where it was"
-    assert stated(row["min_cp_margin_real_mm"], 61, 1), row["min_cp_margin_real_mm"]  # "61 mm inside"
 
 
 def test_g1_push_threshold_between_90_and_92_5_n() -> None:
